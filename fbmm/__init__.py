@@ -1,0 +1,58 @@
+"""fbmm: controller research on flexible-base mobile manipulators, built on Pinocchio.
+
+The core layer: robots (:func:`load_robot`), force elements, sensors, the semi-implicit simulator
+(:func:`simulate`), results and metrics. Controllers (package ``controllers``) and scenarios
+(package ``sims``) build on it; this package never imports them.
+"""
+
+__version__ = "0.1.0"
+
+from fbmm.controller import Command, Controller, Measurement  # noqa: E402
+from fbmm.errors import (  # noqa: E402
+    FbmmError,
+    ModelError,
+    ParameterError,
+    ResultFileError,
+    SimulationDiverged,
+    SimulationError,
+)
+from fbmm.forces import (  # noqa: E402
+    Actuator,
+    ForceElement,
+    JointActuator,
+    LinearSuspension,
+    PlaneContact,
+    PointActuator,
+    Tyre,
+)
+from fbmm.result import Result, load_result  # noqa: E402
+from fbmm.robot import Robot, load_robot  # noqa: E402
+from fbmm.sensors import SensorNoise, Sensors  # noqa: E402
+from fbmm.simulator import simulate  # noqa: E402
+
+__all__ = [
+    "__version__",
+    "Actuator",
+    "Command",
+    "Controller",
+    "FbmmError",
+    "ForceElement",
+    "JointActuator",
+    "LinearSuspension",
+    "Measurement",
+    "ModelError",
+    "ParameterError",
+    "PlaneContact",
+    "PointActuator",
+    "Result",
+    "ResultFileError",
+    "Robot",
+    "SensorNoise",
+    "Sensors",
+    "SimulationDiverged",
+    "SimulationError",
+    "Tyre",
+    "load_result",
+    "load_robot",
+    "simulate",
+]

@@ -1,0 +1,71 @@
+"""The controller interface fbmm defines (DESIGN §2: fbmm never imports a controller package).
+
+A controller is any object with ``reset(robot, measurement)`` and ``__call__(t, measurement) ->
+Command``. The simulator calls it every ``control_period`` seconds and holds the command in between
+(zero-order hold). Controllers see a :class:`Measurement`, never the simulator's internals.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from fbmm.robot import Robot
+
+__all__ = ["Command", "Controller", "Measurement"]
+
+
+@dataclass
+class Measurement:
+    """What the robot's sensors report at time ``t`` (world frame, SI units).
+
+    Attributes:
+        t: time [s].
+        q: measured configuration (encoders, base pose estimate), shape (nq,).
+        v: measured generalised velocity, shape (nv,).
+        ee_force: force sensor at the tool: total force of the surface and the AVEE element on the EE [N],
+            shape (3,).
+        in_contact: contact switch at the tool (the surface pushes on the EE).
+        ee_acceleration: EE accelerometer [m/s²] (filtered finite differences of velocity), shape (3,).
+        base_acceleration: accelerometers at the base suspension points [m/s²], shape (k, 3).
+    """
+
+    t: float
+    q: np.ndarray
+    v: np.ndarray
+    ee_force: np.ndarray
+    in_contact: bool
+    ee_acceleration: np.ndarray
+    base_acceleration: np.ndarray
+
+
+@dataclass
+class Command:
+    """A controller's output.
+
+    Attributes:
+        tau: generalised actuation forces [N or N·m], shape (nv,); entries of unactuated (flexible)
+            coordinates are ignored by the simulator.
+        active: forces of the active vibration actuators by name (``"avcb"``, ``"avee"``) [N].
+        info: controller signals to log (sliding variable ``s``, desired EE position ``x_d``, ...), each a
+            float or a fixed-shape array.
+    """
+
+    tau: np.ndarray
+    active: dict[str, np.ndarray] = field(default_factory=dict)
+    info: dict[str, np.ndarray | float] = field(default_factory=dict)
+
+
+@runtime_checkable
+class Controller(Protocol):
+    """The controller protocol."""
+
+    def reset(self, robot: Robot, measurement: Measurement) -> None:
+        """Prepare for a run on ``robot`` starting from ``measurement`` (clear internal states)."""
+
+    def __call__(self, t: float, measurement: Measurement) -> Command:
+        """The command at time ``t`` [s]."""
+        ...

@@ -1,0 +1,121 @@
+"""Commanded actuator forces: the active vibration elements (AVCB on the base, AVEE at the EE)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
+
+import numpy as np
+import pinocchio as pin
+
+from fbmm.errors import ModelError, ParameterError
+from fbmm.forces.base import ForceElement
+from fbmm.forces.contact import PlaneContact
+from fbmm.validation import check_unit_vector
+
+if TYPE_CHECKING:
+    from fbmm.robot import Robot
+
+__all__ = ["Actuator", "JointActuator", "PointActuator"]
+
+RF = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+
+
+class Actuator(ForceElement):
+    """A force element driven by a command: ``set_command(u)`` before each ``compute``.
+
+    ``size`` is the number of command values (one per joint or per point).
+    """
+
+    size: int
+
+    def __init__(self, name: str, size: int) -> None:
+        super().__init__(name)
+        self.size = size
+        self.command = np.zeros(size)
+        self.values = {"force": np.zeros(size)}
+
+    def set_command(self, u: np.ndarray | float | None) -> None:
+        """Set the commanded forces [N] (None or missing = zero)."""
+        if u is None:
+            self.command[:] = 0.0
+            return
+        arr = np.asarray(u, dtype=float).reshape(-1)
+        if arr.size == 1 and self.size > 1:
+            arr = np.full(self.size, arr[0])
+        if arr.shape != (self.size,) or not np.all(np.isfinite(arr)):
+            raise ParameterError(f"command[{self.name!r}]", u, f"{self.size} finite force values [N]")
+        self.command[:] = arr
+
+
+class JointActuator(Actuator):
+    """Generalised forces on one-DOF joints (e.g. AVCB between vehicle and base on joint ``y``)."""
+
+    def __init__(self, joints: Sequence[str], name: str = "avcb") -> None:
+        super().__init__(name, len(joints))
+        self.joints = list(joints)
+        self.iv = np.zeros(len(joints), dtype=int)
+
+    def bind(self, robot: Robot) -> None:
+        """Find the joints' ``v`` indices."""
+        for i, jn in enumerate(self.joints):
+            if not robot.model.existJointName(jn):
+                raise ModelError(f"actuator {self.name!r}: joint {jn!r} not in the model")
+            self.iv[i] = robot.model.joints[robot.model.getJointId(jn)].idx_v
+
+    def compute(self, model: pin.Model, data: pin.Data, q: np.ndarray, v: np.ndarray, t: float,
+                tau: np.ndarray) -> None:
+        """Add the commanded joint forces."""
+        tau[self.iv] += self.command
+        self.values["force"][:] = self.command
+
+    def describe(self) -> str:
+        """One line for ``fbmm info``."""
+        return f"JointActuator {self.name!r} on joints {self.joints}"
+
+
+class PointActuator(Actuator):
+    """Forces ``u_i·d`` along a world direction ``d`` at robot frames.
+
+    With ``gate`` (a :class:`PlaneContact`), the actuator sits between the frame and that surface
+    (AVEE): it acts only while the surface is in contact, and along the surface's outward normal
+    unless ``direction`` is given.
+    """
+
+    def __init__(self, frames: Sequence[str], direction: np.ndarray | None = None,
+                 gate: PlaneContact | None = None, name: str = "avee") -> None:
+        super().__init__(name, len(frames))
+        if direction is None and gate is None:
+            raise ParameterError("direction", None, "a 3-vector, or a gate surface whose normal is used")
+        self.direction = gate.normal.copy() if direction is None and gate is not None else \
+            check_unit_vector("direction", direction)
+        self.frames = list(frames)
+        self.gate = gate
+        self.frame_ids: list[int] = []
+
+    def bind(self, robot: Robot) -> None:
+        """Resolve the frames."""
+        self.frame_ids = [robot.frame_id(f) for f in self.frames]
+
+    @property
+    def active(self) -> bool:
+        """Whether the actuator can act now (always, or in contact when gated)."""
+        return self.gate is None or self.gate.in_contact
+
+    def compute(self, model: pin.Model, data: pin.Data, q: np.ndarray, v: np.ndarray, t: float,
+                tau: np.ndarray) -> None:
+        """Add ``Σ J_iᵀ u_i d`` (zero when gated out of contact)."""
+        f = self.values["force"]
+        if not self.active:
+            f[:] = 0.0
+            return
+        f[:] = self.command
+        for fid, u in zip(self.frame_ids, self.command, strict=True):
+            if u != 0.0:
+                tau += pin.getFrameJacobian(model, data, fid, RF)[:3].T @ (u * self.direction)
+
+    def describe(self) -> str:
+        """One line for ``fbmm info``."""
+        d = ", ".join(f"{x:g}" for x in self.direction)
+        gate = f", only in contact with {self.gate.name!r}" if self.gate is not None else ""
+        return f"PointActuator {self.name!r} at {self.frames} along ({d}){gate}"

@@ -1,0 +1,128 @@
+"""Compliant plane contact with Coulomb friction (DESIGN §4).
+
+Normal: penalty ``f_n = max(0, K_w·δ + c_w·δ̇)`` for penetration ``δ > 0`` of a robot point into the
+half-space behind the plane. Friction: Coulomb, solved *implicitly* in the integrator step
+(:meth:`PlaneContact.friction`): the tangential force that stops the slip within the step is applied if
+it lies inside the cone ``|f_t| ≤ μ·f_n`` — so the contact truly sticks, with no creep — otherwise the
+contact slides with ``|f_t| = μ·f_n`` exactly, opposing the slip. Nothing is regularised; the named
+``slip_velocity`` only classifies the logged state (``sticking`` when the post-step slip speed is
+below it).
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+import pinocchio as pin
+
+from fbmm.forces.base import ForceElement
+from fbmm.validation import check_finite_vector, check_nonnegative, check_positive, check_unit_vector
+
+if TYPE_CHECKING:
+    from fbmm.robot import Robot
+
+__all__ = ["PlaneContact"]
+
+RF = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+
+
+class PlaneContact(ForceElement):
+    """A rigid plane (a wall or a roof) that a robot frame touches.
+
+    Args:
+        point: a point of the surface [m], world frame.
+        normal: outward normal (from the surface into free space, towards the robot); normalised.
+        stiffness: K_w [N/m], > 0.
+        damping: c_w [N·s/m], >= 0.
+        mu: Coulomb friction coefficient, >= 0.
+        frame: robot frame that touches (default: the robot's EE frame).
+        slip_velocity: slip speed [m/s] below which the contact is reported as sticking, > 0.
+        name: element name.
+    """
+
+    def __init__(self, point: np.ndarray, normal: np.ndarray, stiffness: float, damping: float = 0.0,
+                 mu: float = 0.0, frame: str | None = None, slip_velocity: float = 1e-4,
+                 name: str = "contact") -> None:
+        super().__init__(name)
+        self.point = check_finite_vector("surface point", point, 3, "m")
+        self.normal = check_unit_vector("surface normal", normal)
+        self.stiffness = check_positive("wall stiffness", stiffness, "N/m")
+        self.damping = check_nonnegative("wall damping", damping, "N·s/m")
+        self.mu = check_nonnegative("mu", mu)
+        self.slip_velocity = check_positive("slip_velocity", slip_velocity, "m/s")
+        self.frame = frame
+        self.frame_id = -1
+        # Tangent basis (two unit vectors orthogonal to the normal).
+        helper = np.array([1.0, 0.0, 0.0]) if abs(self.normal[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+        t1 = np.cross(self.normal, helper)
+        t1 /= np.linalg.norm(t1)
+        self.tangents = np.stack([t1, np.cross(self.normal, t1)])  # (2, 3)
+        self.values = {"normal_force": np.zeros(1), "penetration": np.zeros(1), "friction": np.zeros(3),
+                       "force": np.zeros(3), "sticking": np.zeros(1)}
+        self.jacobian = np.zeros((3, 0))
+        self.in_contact = False
+
+    def bind(self, robot: Robot) -> None:
+        """Resolve the contact frame (the robot's EE frame by default)."""
+        self.frame = self.frame or robot.ee_frame
+        self.frame_id = robot.frame_id(self.frame)
+
+    def penetration(self, position: np.ndarray) -> float:
+        """Penetration depth δ [m] of a world point (> 0 inside the surface)."""
+        return float(self.normal @ (self.point - position))
+
+    def compute(self, model: pin.Model, data: pin.Data, q: np.ndarray, v: np.ndarray, t: float,
+                tau: np.ndarray) -> None:
+        """Add the normal penalty force; friction comes later from :meth:`friction`."""
+        fid = self.frame_id
+        p = data.oMf[fid].translation
+        delta = self.penetration(p)
+        self.values["penetration"][0] = delta
+        self.values["friction"][:] = 0.0
+        self.values["sticking"][0] = 0.0
+        fn = 0.0
+        if delta > 0.0:
+            vel = pin.getFrameVelocity(model, data, fid, RF).linear
+            fn = max(0.0, self.stiffness * delta - self.damping * float(self.normal @ vel))
+        self.in_contact = fn > 0.0
+        self.values["normal_force"][0] = fn
+        self.values["force"][:] = fn * self.normal
+        if self.in_contact:
+            self.jacobian = pin.getFrameJacobian(model, data, fid, RF)[:3]
+            tau += self.jacobian.T @ (fn * self.normal)
+
+    def friction(self, v: np.ndarray, a_free: np.ndarray, minv: np.ndarray, dt: float) -> np.ndarray | None:
+        """Implicit Coulomb friction force (world, (3,)) for the coming step, or None out of contact.
+
+        Args:
+            v: current generalised velocity.
+            a_free: acceleration the step would have without friction.
+            minv: inverse joint-space inertia M⁻¹ at the current q.
+            dt: step [s].
+        """
+        if not self.in_contact or self.mu == 0.0:
+            return None
+        jac_t = self.tangents @ self.jacobian  # (2, nv)
+        slip_next = jac_t @ (v + dt * a_free)  # tangential velocity without friction after the step
+        g = jac_t @ minv @ jac_t.T  # tangential inverse inertia (may be singular: planar models)
+        f_stick = -np.linalg.pinv(g, rcond=1e-10, hermitian=True) @ slip_next / dt
+        limit = self.mu * self.values["normal_force"][0]
+        mag = float(np.linalg.norm(f_stick))
+        if mag <= limit:
+            f_t = f_stick
+        else:
+            f_t = f_stick * (limit / mag)
+        f_world = self.tangents.T @ f_t
+        slip_after = slip_next + dt * (g @ f_t)
+        self.values["sticking"][0] = float(np.linalg.norm(slip_after) < self.slip_velocity)
+        self.values["friction"][:] = f_world
+        self.values["force"][:] += f_world
+        return f_world
+
+    def describe(self) -> str:
+        """One line for ``fbmm info``."""
+        p = ", ".join(f"{x:g}" for x in self.point)
+        n = ", ".join(f"{x:g}" for x in self.normal)
+        return (f"PlaneContact {self.name!r}: point ({p}) m, normal ({n}), K_w = {self.stiffness:g} N/m, "
+                f"c_w = {self.damping:g} N·s/m, mu = {self.mu:g}")

@@ -1,0 +1,89 @@
+"""A tyre: vertical spring-damper between the ground and a point of the base, K(δ) = K1·δ + K2."""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+import pinocchio as pin
+
+from fbmm.forces.base import ForceElement
+from fbmm.validation import check_finite_vector, check_nonnegative, check_positive
+
+if TYPE_CHECKING:
+    from fbmm.robot import Robot
+
+__all__ = ["Tyre"]
+
+RF = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+
+
+class Tyre(ForceElement):
+    """Vertical tyre force on a point of a link (paper eq. 18, DESIGN §3.2).
+
+    The compression is ``δ = z_0 − z`` [m], ``z`` the world height of the point and ``z_0`` its height
+    with the tyre unloaded. The upward force on the point is ``f = K(δ)·δ + c·δ̇`` with
+    ``K(δ) = K1·δ + K2``. Bilateral by default (the paper's tyre never lifts off: f follows the same law
+    for δ < 0); ``unilateral=True`` gives f = 0 whenever δ < 0 (and never pulls: f = max(f, 0)).
+
+    Args:
+        link: link carrying the point.
+        point: the point in the link frame [m], shape (3,).
+        K1: [N/m²], >= 0. K2: [N/m], > 0. c: damping [N·s/m], >= 0.
+        z0: unloaded world height of the point [m].
+        unilateral: tyre may lift off.
+        name: element name; an operational frame of that name is added to the model at the point.
+    """
+
+    def __init__(self, link: str, point: np.ndarray, K1: float, K2: float, c: float, z0: float = 0.0,
+                 unilateral: bool = False, name: str = "tyre") -> None:
+        super().__init__(name)
+        self.link = link
+        self.point = check_finite_vector("point", point, 3, "m")
+        self.K1 = check_nonnegative("K1", K1, "N/m²")
+        self.K2 = check_positive("K2", K2, "N/m")
+        self.c = check_nonnegative("c_t", c, "N·s/m")
+        self.z0 = float(z0)
+        self.unilateral = bool(unilateral)
+        self.frame_id = -1
+        self.values = {"force": np.zeros(1), "compression": np.zeros(1)}
+
+    def bind(self, robot: Robot) -> None:
+        """Use (or add) an operational frame at the tyre point."""
+        self.frame_id = robot.ensure_point_frame(self.name, self.link, self.point)
+
+    def force_law(self, delta: float, delta_dot: float) -> float:
+        """Upward force [N] for compression ``delta`` [m] and its rate [m/s]."""
+        if self.unilateral and delta < 0.0:
+            return 0.0
+        f = (self.K1 * delta + self.K2) * delta + self.c * delta_dot
+        return max(f, 0.0) if self.unilateral else f
+
+    def compute(self, model: pin.Model, data: pin.Data, q: np.ndarray, v: np.ndarray, t: float,
+                tau: np.ndarray) -> None:
+        """Add ``Jᵀ (0, 0, f)``."""
+        fid = self.frame_id
+        z = data.oMf[fid].translation[2]
+        vz = pin.getFrameVelocity(model, data, fid, RF).linear[2]
+        delta = self.z0 - z
+        f = self.force_law(delta, -vz)
+        jac = pin.getFrameJacobian(model, data, fid, RF)
+        tau += jac[2] * f
+        self.values["force"][0] = f
+        self.values["compression"][0] = delta
+
+    def potential_energy(self, model: pin.Model, data: pin.Data, q: np.ndarray) -> float:
+        """``K1 δ³/3 + K2 δ²/2`` [J] (0 for a lifted unilateral tyre)."""
+        delta = self.z0 - data.oMf[self.frame_id].translation[2]
+        if self.unilateral and delta < 0:
+            return 0.0
+        return self.K1 * delta**3 / 3.0 + 0.5 * self.K2 * delta**2
+
+    def describe(self) -> str:
+        """One line for ``fbmm info``."""
+        kind = "unilateral" if self.unilateral else "bilateral"
+        p = ", ".join(f"{x:g}" for x in self.point)
+        return (f"Tyre {self.name!r} on {self.link!r} at ({p}) m: K1 = {self.K1:g} N/m², K2 = {self.K2:g} N/m, "
+                f"c = {self.c:g} N·s/m, {kind}")
+
+

@@ -1,0 +1,423 @@
+"""Robots: a Pinocchio model plus the force elements and index sets fbmm needs (DESIGN §3)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+from scipy import optimize
+
+from fbmm.description import builtin_xacro, parse_force_tags, process_xacro, read_description, validate_urdf
+from fbmm.errors import ModelError, ParameterError
+from fbmm.forces import Actuator, ForceElement, JointActuator, LinearSuspension, PointActuator, Tyre
+
+__all__ = ["Robot", "load_robot", "ParamSpec", "BUILTIN_PARAMS", "FREE_FLYER_NAMES", "package_dirs"]
+
+#: Names of a free-flyer's six velocity coordinates (Pinocchio's LOCAL frame: body-axis rates).
+FREE_FLYER_NAMES = ["x_b", "y_b", "z_b", "roll_b", "pitch_b", "yaw_b"]
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """A physical parameter of a built-in robot: default, unit, valid range and where it comes from."""
+
+    default: float | bool
+    unit: str
+    kind: str  # "positive", "nonnegative" or "bool"
+    source: str  # "paper" or "assumption: <reason>"
+
+
+_P, _N = "positive", "nonnegative"
+
+#: Parameters of the built-in robots (xacro arguments), paper values as defaults.
+BUILTIN_PARAMS: dict[str, dict[str, ParamSpec]] = {
+    "planar": {
+        "m_v": ParamSpec(5.0, "kg", _P, "paper"),
+        "m_b": ParamSpec(2.5, "kg", _P, "paper"),
+        "m1": ParamSpec(1.0, "kg", _P, "paper"),
+        "m2": ParamSpec(1.0, "kg", _P, "paper"),
+        "L1": ParamSpec(0.5, "m", _P, "paper"),
+        "L2": ParamSpec(0.5, "m", _P, "paper"),
+        "I1": ParamSpec(0.125, "kg·m²", _P, "paper (about the centre of mass)"),
+        "I2": ParamSpec(0.125, "kg·m²", _P, "paper (about the centre of mass)"),
+        "k": ParamSpec(2000.0, "N/m", _P, "paper"),
+        "c": ParamSpec(100.0, "N·s/m", _N, "paper"),
+        "h_s": ParamSpec(0.3, "m", _N, "assumption: shoulder height keeping the elbow bent at the 0.8 m roof"),
+    },
+    "spatial": {
+        "m_b": ParamSpec(20.0, "kg", _P, "paper"),
+        "Ib_x": ParamSpec(1.67, "kg·m²", _P, "paper"),
+        "Ib_y": ParamSpec(6.67, "kg·m²", _P, "paper"),
+        "Ib_z": ParamSpec(8.3, "kg·m²", _P, "paper"),
+        "a": ParamSpec(1.0, "m", _P, "paper (footprint along base x)"),
+        "b": ParamSpec(0.5, "m", _P, "paper (footprint along base y)"),
+        "h_base": ParamSpec(0.3, "m", _P, "assumption: base box height; the turret sits on its top"),
+        "K1": ParamSpec(1000.0, "N/m²", _N, "paper"),
+        "K2": ParamSpec(10000.0, "N/m", _P, "paper"),
+        "c_t": ParamSpec(200.0, "N·s/m", _N, "assumption: tyre damping ~15 % of critical per corner"),
+        "unilateral": ParamSpec(False, "", "bool", "assumption: the paper's tyres never lift off"),
+        "m1": ParamSpec(5.0, "kg", _P, "paper"),
+        "m2": ParamSpec(5.0, "kg", _P, "paper"),
+        "m3": ParamSpec(3.0, "kg", _P, "paper"),
+        "m4": ParamSpec(2.0, "kg", _P, "paper"),
+        "L1": ParamSpec(2.0, "m", _P, "paper"),
+        "L2": ParamSpec(2.0, "m", _P, "paper"),
+        "L3": ParamSpec(1.5, "m", _P, "paper"),
+        "L4": ParamSpec(1.0, "m", _P, "paper"),
+        "I1": ParamSpec(1.67, "kg·m²", _P, "paper"),
+        "I2": ParamSpec(1.67, "kg·m²", _P, "paper"),
+        "I3": ParamSpec(0.56, "kg·m²", _P, "paper"),
+        "I4": ParamSpec(0.17, "kg·m²", _P, "paper"),
+    },
+}
+
+
+def package_dirs() -> list[str]:
+    """Folders that resolve ``package://`` URIs.
+
+    example-robot-data's ``share`` folder, found through the installed distribution (v6 ships robot
+    files only, under ``cmeel.prefix/share``, and no Python module).
+    """
+    from importlib import metadata
+
+    dirs = []
+    try:
+        dist = metadata.distribution("example-robot-data")
+        share = Path(str(dist.locate_file("cmeel.prefix/share")))
+        if share.is_dir():
+            dirs.append(str(share))
+    except metadata.PackageNotFoundError:  # pragma: no cover - it is a runtime dependency
+        pass
+    return dirs
+
+
+def validate_params(robot: str, params: Mapping[str, Any]) -> dict[str, float | bool]:
+    """Check parameter names and values of a built-in robot; returns the full set with defaults."""
+    specs = BUILTIN_PARAMS[robot]
+    out: dict[str, float | bool] = {k: s.default for k, s in specs.items()}
+    for key, value in params.items():
+        if key not in specs:
+            raise ParameterError(key, value, f"one of {sorted(specs)} (parameters of robot {robot!r})",
+                                 f"unknown parameter {key!r} for robot {robot!r}; valid: {', '.join(sorted(specs))}")
+        spec = specs[key]
+        if spec.kind == "bool":
+            if not isinstance(value, bool | np.bool_):
+                raise ParameterError(key, value, "true or false")
+            out[key] = bool(value)
+            continue
+        try:
+            x = float(value)
+        except (TypeError, ValueError):
+            x = math.nan
+        ok = math.isfinite(x) and not isinstance(value, bool) and (x > 0 if spec.kind == _P else x >= 0)
+        if not ok:
+            rng = "> 0" if spec.kind == _P else ">= 0"
+            raise ParameterError(key, value, f"a finite number {rng} [{spec.unit}]")
+        out[key] = x
+    return out
+
+
+class Robot:
+    """A flexible-base mobile manipulator: Pinocchio model, force elements and coordinate index sets.
+
+    Attributes:
+        name: robot name ("planar", "spatial", or the URDF's robot name).
+        urdf: the URDF text the model was built from (saved with results so replays can rebuild it).
+        params: the xacro parameters used (built-in robots).
+        model: the ``pinocchio.Model`` (free-flyer root for tyre bases).
+        q_names: coordinate names in ``v`` order.
+        ee_frame: name of the end-effector frame.
+        flexible, base, arm: ``v`` indices of the unactuated flexible coordinates, the actuated base
+            coordinates and the arm joints. ``actuated`` = base ∪ arm.
+        force_elements: passive elements (suspension, tyres).
+        actuators: the active vibration actuators the robot carries (``"avcb"`` on the base).
+        suspension_frames: frames at the base suspension points (accelerometers, AVCB).
+        q0, v0: default initial state.
+    """
+
+    def __init__(self, name: str, urdf: str, *, params: Mapping[str, Any] | None = None, source: str = "",
+                 ee_frame: str = "ee", root: str | None = None, q0: np.ndarray | None = None,
+                 validate: bool = True) -> None:
+        self.name = name
+        self.urdf = urdf
+        self.params = dict(params or {})
+        self.source = source
+        if validate:
+            validate_urdf(urdf, source or name)
+        tags = parse_force_tags(urdf)
+        if root is None:
+            root = "free_flyer" if any(t.kind == "tyre" for t in tags) else "fixed"
+        if root not in ("free_flyer", "fixed"):
+            raise ParameterError("root", root, "'free_flyer' or 'fixed'")
+        self.root = root
+        try:
+            if root == "free_flyer":
+                self.model = pin.buildModelFromXML(urdf, pin.JointModelFreeFlyer())
+            else:
+                self.model = pin.buildModelFromXML(urdf)
+        except Exception as exc:  # Pinocchio raises RuntimeError/ValueError on bad URDFs
+            raise ModelError(f"{source or name}: Pinocchio cannot build the model ({exc})") from exc
+        if not self.model.existFrame(ee_frame):
+            raise ModelError(f"{source or name}: end-effector frame {ee_frame!r} not found "
+                             f"(frames: {[f.name for f in self.model.frames]})")
+        self.ee_frame = ee_frame
+        self._visual_model: pin.GeometryModel | None = None
+        self.q_names = self._coordinate_names()
+        self.force_elements: list[ForceElement] = []
+        self.actuators: dict[str, Actuator] = {}
+        self.suspension_frames: list[str] = []
+        self._build_force_elements(tags)
+        self._build_index_sets(tags)
+        for el in [*self.force_elements, *self.actuators.values()]:
+            el.bind(self)
+        self.data = self.model.createData()
+        self.q0 = pin.neutral(self.model) if q0 is None else np.array(q0, dtype=float)
+        self.v0 = np.zeros(self.model.nv)
+
+    # ----------------------------------------------------------------------------------------------
+    def _coordinate_names(self) -> list[str]:
+        names: list[str] = []
+        for jid in range(1, self.model.njoints):
+            j = self.model.joints[jid]
+            jn = self.model.names[jid]
+            if j.nv == 6 and jid == 1 and self.root == "free_flyer":
+                names += FREE_FLYER_NAMES
+            elif j.nv == 1:
+                names.append(jn)
+            else:
+                names += [f"{jn}[{i}]" for i in range(j.nv)]
+        return names
+
+    def _build_force_elements(self, tags: list) -> None:
+        tyre_frames = []
+        for tag in tags:
+            if tag.kind == "suspension":
+                joint = tag.get("joint")
+                self.force_elements.append(LinearSuspension(joint, float(tag.get("k")), float(tag.get("c")),
+                                                            name=f"suspension_{joint}"))
+            elif tag.kind == "tyre":
+                tyre = Tyre(tag.get("link"), np.array([float(tag.get(a)) for a in "xyz"]),
+                            float(tag.get("K1")), float(tag.get("K2")), float(tag.get("c")),
+                            z0=float(tag.get("z")), unilateral=tag.get("unilateral") == "true",
+                            name=tag.get("name"))
+                self.force_elements.append(tyre)
+                tyre_frames.append(tag.get("name"))
+            else:
+                raise ModelError(f"unknown fbmm tag <fbmm_{tag.kind}> (known: fbmm_suspension, fbmm_tyre)")
+        if tyre_frames:
+            self.suspension_frames = tyre_frames
+            # Bind now so that the frames exist before the AVCB actuator refers to them.
+            for el in self.force_elements:
+                el.bind(self)
+            self.actuators["avcb"] = PointActuator(tyre_frames, direction=np.array([0.0, 0.0, 1.0]), name="avcb")
+        else:
+            joints = [el.joint for el in self.force_elements if isinstance(el, LinearSuspension)]
+            if joints:
+                self.actuators["avcb"] = JointActuator(joints, name="avcb")
+                self.suspension_frames = [self._child_body_frame(j) for j in joints]
+
+    def _child_body_frame(self, joint: str) -> str:
+        jid = self.model.getJointId(joint)
+        for f in self.model.frames:
+            if f.parentJoint == jid and f.type == pin.FrameType.BODY:
+                return f.name
+        return joint
+
+    def _build_index_sets(self, tags: list) -> None:
+        nv = self.model.nv
+        flexible: list[int] = []
+        base: list[int] = []
+        if self.root == "free_flyer":
+            flexible = [2, 3, 4]  # heave, roll, pitch ride on the tyres
+            base = [0, 1, 5]  # the holonomic drive: x, y, yaw (base frame)
+        for el in self.force_elements:
+            if isinstance(el, LinearSuspension):
+                flexible.append(self.model.joints[self.model.getJointId(el.joint)].idx_v)
+        if self.root == "fixed":
+            # Prismatic joints before the first suspended joint drive the base (the planar vehicle x).
+            first_flex = min(flexible) if flexible else 0
+            for jid in range(1, self.model.njoints):
+                j = self.model.joints[jid]
+                if j.idx_v < first_flex and j.nv == 1 and "P" in j.shortname():
+                    base.append(j.idx_v)
+        self.flexible = np.array(sorted(flexible), dtype=int)
+        self.base = np.array(sorted(base), dtype=int)
+        self.arm = np.array([i for i in range(nv) if i not in flexible and i not in base], dtype=int)
+        self.actuated = np.array(sorted([*base, *self.arm]), dtype=int)
+
+    # ----------------------------------------------------------------------------------------------
+    @property
+    def nq(self) -> int:
+        """Configuration size."""
+        return self.model.nq
+
+    @property
+    def nv(self) -> int:
+        """Velocity size."""
+        return self.model.nv
+
+    @property
+    def ee_frame_id(self) -> int:
+        """Pinocchio index of the EE frame."""
+        return self.model.getFrameId(self.ee_frame)
+
+    @property
+    def total_mass(self) -> float:
+        """Sum of all body masses [kg]."""
+        return float(sum(i.mass for i in self.model.inertias))
+
+    @property
+    def visual_model(self) -> pin.GeometryModel:
+        """Visual geometry (boxes, cylinders, meshes of example-robot-data arms), built on first use."""
+        if self._visual_model is None:
+            self._visual_model = pin.buildGeomFromUrdfString(self.model, self.urdf, pin.GeometryType.VISUAL,
+                                                            package_dirs=package_dirs())
+        return self._visual_model
+
+    def frame_id(self, name: str) -> int:
+        """Index of frame ``name``; the error lists the frames that exist."""
+        if not self.model.existFrame(name):
+            raise ModelError(f"frame {name!r} not in robot {self.name!r} "
+                             f"(frames: {[f.name for f in self.model.frames]})")
+        return self.model.getFrameId(name)
+
+    def ensure_point_frame(self, name: str, link: str, point: np.ndarray) -> int:
+        """Index of an operational frame ``name`` at ``point`` of ``link`` (added if missing)."""
+        if self.model.existFrame(name):
+            return self.model.getFrameId(name)
+        if not self.model.existFrame(link):
+            raise ModelError(f"link {link!r} not in robot {self.name!r}")
+        parent = self.model.frames[self.model.getFrameId(link)]
+        placement = parent.placement * pin.SE3(np.eye(3), np.asarray(point, dtype=float))
+        frame = pin.Frame(name, parent.parentJoint, placement, pin.FrameType.OP_FRAME)
+        fid = self.model.addFrame(frame)
+        self.data = self.model.createData()
+        return fid
+
+    def create_data(self) -> pin.Data:
+        """A fresh ``pinocchio.Data`` for this model."""
+        return self.model.createData()
+
+    def ee_position(self, q: np.ndarray) -> np.ndarray:
+        """World position of the EE frame [m] at ``q``."""
+        pin.framesForwardKinematics(self.model, self.data, q)
+        return self.data.oMf[self.ee_frame_id].translation.copy()
+
+    def passive_force(self, q: np.ndarray, v: np.ndarray, t: float = 0.0) -> np.ndarray:
+        """Sum of the passive force elements' generalised forces at (q, v)."""
+        data = self.data
+        pin.forwardKinematics(self.model, data, q, v)
+        pin.updateFramePlacements(self.model, data)
+        pin.computeJointJacobians(self.model, data, q)
+        tau = np.zeros(self.nv)
+        for el in self.force_elements:
+            el.compute(self.model, data, q, v, t, tau)
+        return tau
+
+    def potential_energy(self, q: np.ndarray) -> float:
+        """Gravity plus elastic energy [J] at ``q`` (gravity from Pinocchio)."""
+        e = pin.computePotentialEnergy(self.model, self.data, q)
+        pin.framesForwardKinematics(self.model, self.data, q)
+        return float(e + sum(el.potential_energy(self.model, self.data, q) for el in self.force_elements))
+
+    def static_equilibrium(self, q: np.ndarray | None = None, tol: float = 1e-10) -> np.ndarray:
+        """The configuration where the flexible coordinates balance gravity, the others held at ``q``.
+
+        Solves ``G(q)[flexible] = τ_passive(q, 0)[flexible]`` with ``scipy.optimize.root``, moving only
+        the flexible coordinates (on the configuration manifold, through ``pin.integrate``).
+
+        Raises:
+            ModelError: no equilibrium found (e.g. a unilateral base that tips over).
+        """
+        q_ref = self.q0.copy() if q is None else np.array(q, dtype=float)
+        flex = self.flexible
+        if flex.size == 0:
+            return q_ref
+        zeros = np.zeros(self.nv)
+
+        def configuration(x: np.ndarray) -> np.ndarray:
+            dv = np.zeros(self.nv)
+            dv[flex] = x
+            return pin.integrate(self.model, q_ref, dv)
+
+        def residual(x: np.ndarray) -> np.ndarray:
+            qq = configuration(x)
+            g = pin.computeGeneralizedGravity(self.model, self.data, qq)
+            return (g - self.passive_force(qq, zeros))[flex]
+
+        sol = optimize.root(residual, np.zeros(flex.size), method="hybr", tol=tol)
+        if not sol.success or np.max(np.abs(residual(sol.x))) > 1e-6:
+            raise ModelError(f"no static equilibrium of {self.name!r} near the given q ({sol.message})")
+        return configuration(sol.x)
+
+    def describe(self) -> str:
+        """Human-readable summary: DOFs, masses, frames, force elements."""
+        m = self.model
+        lines = [f"robot {self.name!r}: nq = {m.nq}, nv = {m.nv}, root = {self.root}, "
+                 f"total mass = {self.total_mass:.3f} kg"]
+        lines.append("coordinates (v order): " + ", ".join(
+            f"{n}[{'flexible' if i in self.flexible else 'base' if i in self.base else 'arm'}]"
+            for i, n in enumerate(self.q_names)))
+        lines.append("bodies: " + ", ".join(f"{m.names[i]}→{m.inertias[i].mass:g} kg"
+                                            for i in range(1, m.njoints)))
+        lines.append(f"end-effector frame: {self.ee_frame!r}")
+        lines.append("frames: " + ", ".join(f.name for f in m.frames[1:]))
+        lines.append("force elements:")
+        lines += [f"  {el.describe()}" for el in self.force_elements] or ["  (none)"]
+        lines.append("actuators:")
+        lines += [f"  {a.describe()}" for a in self.actuators.values()] or ["  (none)"]
+        if self.params:
+            lines.append("parameters: " + ", ".join(f"{k}={v:g}" if not isinstance(v, bool) else f"{k}={v}"
+                                                    for k, v in self.params.items()))
+        return "\n".join(lines)
+
+    def __repr__(self) -> str:
+        return f"Robot({self.name!r}, nq={self.nq}, nv={self.nv})"
+
+
+def _default_q0(name: str, model: pin.Model) -> np.ndarray:
+    q = pin.neutral(model)
+    if name == "planar":
+        q[2], q[3] = 1.2, -1.6  # elbow bent, EE below the roof (DESIGN §3.1)
+    elif name == "spatial":
+        q[7:11] = [0.0, math.pi / 3, math.pi / 9, math.pi / 9]  # paper eq. (17), our reading
+    return q
+
+
+def load_robot(name_or_path: str | Path, *, ee_frame: str = "ee", root: str | None = None,
+               **params: Any) -> Robot:
+    """Load a robot: ``"planar"``, ``"spatial"`` or a path to a ``.urdf`` / ``.urdf.xacro``.
+
+    Args:
+        name_or_path: built-in name or file path.
+        ee_frame: end-effector frame name.
+        root: ``"free_flyer"`` or ``"fixed"``; default: free flyer when the file has tyre tags.
+        **params: xacro arguments (built-in robots: validated against :data:`BUILTIN_PARAMS`).
+
+    Raises:
+        ParameterError: unknown parameter name or bad value.
+        ModelError: missing or malformed description.
+    """
+    key = str(name_or_path)
+    if key in BUILTIN_PARAMS:
+        values = validate_params(key, params)
+        urdf = process_xacro(builtin_xacro(key), values)
+        model_probe = Robot(key, urdf, params=values, source=f"{key}.urdf.xacro", ee_frame=ee_frame, root=root)
+        model_probe.q0 = _default_q0(key, model_probe.model)
+        return model_probe
+    path = Path(key)
+    if not (path.suffix == ".urdf" or path.name.endswith(".urdf.xacro")):
+        raise ParameterError("robot", key, f"one of {sorted(BUILTIN_PARAMS)} or a path to a .urdf/.urdf.xacro file")
+    urdf = read_description(path, params)
+    import xml.etree.ElementTree as ET
+
+    try:
+        rname = ET.fromstring(urdf.encode()).get("name") or path.stem
+    except ET.ParseError:
+        rname = path.stem
+    return Robot(rname, urdf, params=params, source=path.name, ee_frame=ee_frame, root=root)
