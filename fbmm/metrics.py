@@ -1,0 +1,280 @@
+"""The metric definitions of DESIGN §7, implemented once, on plain sampled signals.
+
+Every report (the paper's study, sweeps, Monte-Carlo tables) computes its numbers with these functions, so the
+definitions below are *the* definitions:
+
+- **contact onset** ``t_c``: the first sample time at which the normal contact force is > 0
+  (:func:`contact_onset`);
+- **final value**: the mean over the last 0.25 s (:func:`final_value`);
+- **settling time** after ``t_c``: the last sample time at which ``|y − final|`` exceeds 5 % of the largest
+  deviation of ``y`` from the final value at or after ``t_c``; an absolute time, measured from ``t = 0``
+  (:func:`settling_time`);
+- **active-control window**: the first and last sample times at which ``|f| > 5 %`` of its peak
+  (:func:`active_window`);
+- **peak** of ``|y|`` (:func:`peak_abs`), **RMS** (optionally over a mask such as the contact phase,
+  :func:`rms`) and the **steady-state mean** over the last 0.5 s (:func:`steady_mean`).
+
+Times are sample times: the resolution of every time metric is the sample spacing (no interpolation).
+All functions take 1-D signals; multi-column signals are handled per column by the caller.
+Inputs are checked: ``t`` must be 1-D, finite and strictly increasing, and every signal finite and of the
+same length as ``t``; otherwise :class:`fbmm.errors.ParameterError` is raised.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from fbmm.errors import ParameterError
+
+__all__ = [
+    "contact_onset",
+    "final_value",
+    "settling_time",
+    "active_window",
+    "peak_abs",
+    "rms",
+    "steady_mean",
+]
+
+FloatArray = npt.NDArray[np.float64]
+
+
+def _signal(name: str, y: Any, n: int | None = None) -> FloatArray:
+    size = f"of length {n} (the length of t)" if n is not None else "of length >= 1"
+    valid = f"a finite 1-D array {size}"
+    try:
+        arr = np.asarray(y, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ParameterError(name, y, valid) from exc
+    if arr.ndim != 1 or arr.size == 0 or (n is not None and arr.size != n):
+        raise ParameterError(name, f"array of shape {arr.shape}", valid)
+    if not np.all(np.isfinite(arr)):
+        raise ParameterError(name, "array with non-finite entries", valid)
+    return arr
+
+
+def _time_and_signal(t: Any, y: Any, y_name: str = "y") -> tuple[FloatArray, FloatArray]:
+    times = _signal("t", t)
+    if times.size > 1 and not np.all(np.diff(times) > 0.0):
+        raise ParameterError("t", "non-monotonic time array", "strictly increasing sample times [s]")
+    return times, _signal(y_name, y, times.size)
+
+
+def _positive(name: str, value: Any, unit: str) -> float:
+    try:
+        x = float(value)
+    except (TypeError, ValueError) as exc:
+        raise ParameterError(name, value, f"a finite number > 0 [{unit}]") from exc
+    if not (math.isfinite(x) and x > 0.0):
+        raise ParameterError(name, value, f"a finite number > 0 [{unit}]")
+    return x
+
+
+def _fraction(name: str, value: Any) -> float:
+    try:
+        x = float(value)
+    except (TypeError, ValueError) as exc:
+        raise ParameterError(name, value, "a number in (0, 1)") from exc
+    if not 0.0 < x < 1.0:
+        raise ParameterError(name, value, "a number in (0, 1)")
+    return x
+
+
+def _tail_mean(t: FloatArray, y: FloatArray, window: float) -> float:
+    # Samples with t >= t_end - window; a relative slack keeps samples that sit on the boundary in exact
+    # arithmetic (t = k·dt) from dropping out through rounding.
+    cut = t[-1] - window - 1e-9 * max(window, abs(float(t[-1])), 1.0)
+    return float(np.mean(y[t >= cut]))
+
+
+def contact_onset(t: npt.ArrayLike, f_normal: npt.ArrayLike) -> float | None:
+    """First sample time at which the normal contact force is positive.
+
+    Parameters
+    ----------
+    t
+        Sample times [s], 1-D, strictly increasing.
+    f_normal
+        Normal contact force [N] (>= 0 when the contact pushes), same length as ``t``.
+
+    Returns
+    -------
+    float or None
+        The onset time [s], or ``None`` if the force is never > 0.
+    """
+    times, f = _time_and_signal(t, f_normal, "f_normal")
+    idx = np.flatnonzero(f > 0.0)
+    return float(times[idx[0]]) if idx.size else None
+
+
+def final_value(t: npt.ArrayLike, y: npt.ArrayLike, window: float = 0.25) -> float:
+    """Mean of ``y`` over the last ``window`` seconds (all samples with ``t >= t_end − window``).
+
+    Parameters
+    ----------
+    t
+        Sample times [s], 1-D, strictly increasing.
+    y
+        Signal (any unit), same length as ``t``.
+    window
+        Averaging window [s], > 0 (default 0.25 s, DESIGN §7). A window longer than the record uses all of it.
+
+    Returns
+    -------
+    float
+        The final value, in the unit of ``y``.
+    """
+    times, sig = _time_and_signal(t, y)
+    return _tail_mean(times, sig, _positive("window", window, "s"))
+
+
+def steady_mean(t: npt.ArrayLike, y: npt.ArrayLike, window: float = 0.5) -> float:
+    """Steady-state mean of ``y``: its mean over the last ``window`` seconds (default 0.5 s, DESIGN §7).
+
+    Used for the steady-state contact-force error (pass ``f − f_d``).
+
+    Parameters
+    ----------
+    t
+        Sample times [s], 1-D, strictly increasing.
+    y
+        Signal (any unit), same length as ``t``.
+    window
+        Averaging window [s], > 0.
+
+    Returns
+    -------
+    float
+        The mean, in the unit of ``y``.
+    """
+    times, sig = _time_and_signal(t, y)
+    return _tail_mean(times, sig, _positive("window", window, "s"))
+
+
+def settling_time(t: npt.ArrayLike, y: npt.ArrayLike, t_from: float | None, band: float = 0.05,
+                  window: float = 0.25) -> float | None:
+    """Settling time of ``y`` after ``t_from`` (DESIGN §7), an absolute time measured from ``t = 0``.
+
+    With ``final`` the mean of ``y`` over the last ``window`` s and ``D`` the largest ``|y − final|`` over
+    the samples with ``t >= t_from``, the result is the last sample time ``>= t_from`` at which
+    ``|y − final| > band·D``. If ``y`` never deviates from ``final`` after ``t_from`` (``D = 0``) the result
+    is ``t_from``. If the signal has not settled within the record, the result is close to the end of the
+    record (then lengthen the run).
+
+    Parameters
+    ----------
+    t
+        Sample times [s], 1-D, strictly increasing.
+    y
+        Signal (any unit), same length as ``t``.
+    t_from
+        Start of the evaluated interval [s], typically the contact onset; ``None`` (e.g. no contact)
+        gives ``None``. Must not lie after the last sample.
+    band
+        Relative band, in (0, 1) (default 0.05, i.e. 5 %).
+    window
+        Window of the final value [s], > 0 (default 0.25 s).
+
+    Returns
+    -------
+    float or None
+        The settling time [s], or ``None`` if ``t_from`` is ``None``.
+    """
+    times, sig = _time_and_signal(t, y)
+    band = _fraction("band", band)
+    window = _positive("window", window, "s")
+    if t_from is None:
+        return None
+    try:
+        start = float(t_from)
+    except (TypeError, ValueError) as exc:
+        raise ParameterError("t_from", t_from, "a finite time [s] or None") from exc
+    if not math.isfinite(start) or start > times[-1]:
+        raise ParameterError("t_from", t_from,
+                             f"a finite time [s] <= the last sample time {times[-1]:g}, or None")
+    final = _tail_mean(times, sig, window)
+    after = times >= start
+    dev = np.abs(sig[after] - final)
+    largest = float(np.max(dev))
+    if largest == 0.0:
+        return start
+    idx = np.flatnonzero(dev > band * largest)
+    return float(times[after][idx[-1]])
+
+
+def active_window(t: npt.ArrayLike, f_active: npt.ArrayLike,
+                  fraction: float = 0.05) -> tuple[float, float] | None:
+    """First and last sample times at which ``|f_active|`` exceeds ``fraction`` of its peak (DESIGN §7).
+
+    Parameters
+    ----------
+    t
+        Sample times [s], 1-D, strictly increasing.
+    f_active
+        Active vibration-control force [N], same length as ``t``.
+    fraction
+        Threshold relative to ``max |f_active|``, in (0, 1) (default 0.05).
+
+    Returns
+    -------
+    tuple of float or None
+        ``(t_first, t_last)`` [s], or ``None`` if the force is identically zero.
+    """
+    times, f = _time_and_signal(t, f_active, "f_active")
+    fraction = _fraction("fraction", fraction)
+    mag = np.abs(f)
+    peak = float(np.max(mag))
+    if peak == 0.0:
+        return None
+    idx = np.flatnonzero(mag > fraction * peak)
+    return float(times[idx[0]]), float(times[idx[-1]])
+
+
+def peak_abs(y: npt.ArrayLike) -> float:
+    """Largest absolute value of a 1-D signal (e.g. peak active force [N], peak joint torque [N·m]).
+
+    Parameters
+    ----------
+    y
+        Signal, 1-D, finite, non-empty.
+
+    Returns
+    -------
+    float
+        ``max |y|`` in the unit of ``y``.
+    """
+    return float(np.max(np.abs(_signal("y", y))))
+
+
+def rms(y: npt.ArrayLike, mask: npt.ArrayLike | None = None) -> float:
+    """Root mean square of a 1-D signal, optionally over the samples selected by ``mask``.
+
+    Used for the RMS tangential / normal tracking error over the contact phase (``mask = f_normal > 0``).
+    The mean is over samples, so it is a time average only for uniformly sampled signals.
+
+    Parameters
+    ----------
+    y
+        Signal, 1-D, finite, non-empty.
+    mask
+        Boolean array of the same length, selecting at least one sample; ``None`` (default) uses all.
+
+    Returns
+    -------
+    float
+        ``sqrt(mean(y[mask]²))`` in the unit of ``y``.
+    """
+    sig = _signal("y", y)
+    if mask is not None:
+        sel = np.asarray(mask)
+        if sel.dtype != bool or sel.shape != sig.shape:
+            raise ParameterError("mask", f"array of dtype {sel.dtype} and shape {sel.shape}",
+                                 f"a boolean array of shape {sig.shape} (the shape of y)")
+        if not np.any(sel):
+            raise ParameterError("mask", "all False", "a boolean array selecting at least one sample")
+        sig = sig[sel]
+    return float(np.sqrt(np.mean(sig * sig)))
