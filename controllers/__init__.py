@@ -1,0 +1,20 @@
+"""fbmm controllers: the paper's control laws on top of fbmm's robot and measurement types.
+
+* :class:`SMIC` — sliding-mode impedance control (eqs 3–13, errata applied);
+* :class:`Impedance` — the classic computed-torque impedance baseline;
+* :class:`AVCB` — active vibration control on the base (eq. 14);
+* :class:`AVEE` — active vibration control on the end effector (eq. 15);
+* :class:`Composite` — SMIC + AVEE as one controller.
+"""
+
+from controllers.avcb import AVCB, PAPER_AVCB_GAINS
+from controllers.avee import AVEE, PAPER_AVEE_GAINS
+from controllers.composite import Composite
+from controllers.gains import SMICGains, derive_compensator_gains
+from controllers.impedance import Impedance
+from controllers.smic import SMIC
+from controllers.task import TaskSpaceController
+from controllers.vibration import VibrationGains
+
+__all__ = ["AVCB", "AVEE", "Composite", "Impedance", "PAPER_AVCB_GAINS", "PAPER_AVEE_GAINS", "SMIC", "SMICGains",
+           "TaskSpaceController", "VibrationGains", "derive_compensator_gains"]

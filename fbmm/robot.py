@@ -351,7 +351,9 @@ class Robot:
             return (g - self.passive_force(qq, zeros))[flex]
 
         sol = optimize.root(residual, np.zeros(flex.size), method="hybr", tol=tol)
-        if not sol.success or np.max(np.abs(residual(sol.x))) > 1e-6:
+        # Judge by the residual, not sol.success: hybr reports "not making good progress" (status 5) when
+        # it reaches the root to rounding before its x-tolerance is met (e.g. the planar model from y != 0).
+        if not np.all(np.isfinite(sol.x)) or np.max(np.abs(residual(sol.x))) > 1e-6:
             raise ModelError(f"no static equilibrium of {self.name!r} near the given q ({sol.message})")
         return configuration(sol.x)
 
@@ -385,7 +387,7 @@ def _default_q0(name: str, model: pin.Model) -> np.ndarray:
     if name == "planar":
         q[2], q[3] = 1.2, -1.6  # elbow bent, EE below the roof (DESIGN §3.1)
     elif name == "spatial":
-        q[7:11] = [0.0, math.pi / 3, math.pi / 9, math.pi / 9]  # paper eq. (17), our reading
+        q[-4:] = [0.0, math.pi / 3, math.pi / 9, math.pi / 9]  # paper eq. (17), our reading
     return q
 
 

@@ -32,6 +32,8 @@ __all__ = [
     "Line",
     "Circle",
     "Piecewise",
+    "Stack",
+    "Sum",
     "Jumps",
     "ForceProfile",
     "ConstantForce",
@@ -591,6 +593,62 @@ class Piecewise(Trajectory):
     def __repr__(self) -> str:
         inner = ", ".join(f"({s:g}, {tr!r})" for s, tr in zip(self._starts, self._trajs, strict=True))
         return f"Piecewise([{inner}])"
+
+
+class Stack(Trajectory):
+    """Trajectories side by side: the axes of ``parts`` concatenated.
+
+    For example x from a :class:`Line` and z from a :class:`MinimumJerk`.
+
+    Parameters
+    ----------
+    parts
+        One or more trajectories; the result has ``dim = Σ part.dim``.
+    """
+
+    def __init__(self, parts: Iterable[Trajectory]) -> None:
+        items = tuple(parts) if not isinstance(parts, Trajectory) else (parts,)
+        if not items or not all(isinstance(p, Trajectory) for p in items):
+            raise ParameterError("parts", parts, "one or more Trajectory objects")
+        self._parts = items
+        super().__init__(sum(p.dim for p in items))
+
+    def evaluate(self, t: float) -> TrajectoryPoint:
+        """Desired state at ``t`` [s]: the parts' ``(p, v, a)`` concatenated."""
+        pts = [p.evaluate(t) for p in self._parts]
+        return (np.concatenate([x[0] for x in pts]), np.concatenate([x[1] for x in pts]),
+                np.concatenate([x[2] for x in pts]))
+
+    def __repr__(self) -> str:
+        return f"Stack([{', '.join(repr(p) for p in self._parts)}])"
+
+
+class Sum(Trajectory):
+    """Sum of trajectories of the same ``dim`` (e.g. a circle plus a constant offset, or a moving frame).
+
+    Parameters
+    ----------
+    parts
+        One or more trajectories of equal ``dim``.
+    """
+
+    def __init__(self, parts: Iterable[Trajectory]) -> None:
+        items = tuple(parts)
+        if not items or not all(isinstance(p, Trajectory) for p in items):
+            raise ParameterError("parts", parts, "one or more Trajectory objects")
+        if any(p.dim != items[0].dim for p in items):
+            raise ParameterError("parts", parts, f"trajectories of one dim ({items[0].dim})")
+        self._parts = items
+        super().__init__(items[0].dim)
+
+    def evaluate(self, t: float) -> TrajectoryPoint:
+        """Desired state at ``t`` [s]: the parts' ``(p, v, a)`` summed."""
+        pts = [p.evaluate(t) for p in self._parts]
+        return (np.sum([x[0] for x in pts], axis=0), np.sum([x[1] for x in pts], axis=0),
+                np.sum([x[2] for x in pts], axis=0))
+
+    def __repr__(self) -> str:
+        return f"Sum([{', '.join(repr(p) for p in self._parts)}])"
 
 
 # --- force profiles -------------------------------------------------------------------------------

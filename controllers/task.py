@@ -1,0 +1,310 @@
+"""Shared machinery of the task-space controllers (SMIC and the impedance baseline).
+
+A task-space controller decides a desired EE acceleration ``ẍ_des`` (its control law) and this class
+turns it into actuation the same way for every law (DESIGN §5):
+
+* **Kinematics from Pinocchio**: EE position, the task rows of the frame Jacobian ``J`` and the drift
+  ``J̇·q̇`` (the EE classical acceleration at zero joint acceleration), ``LOCAL_WORLD_ALIGNED``.
+* **Redundancy**: the actuated base follows its own path (``base_path``, with a PD on the base
+  coordinates); the flexible coordinates are treated as rigid (``q̈_flex = 0``, the paper's "slow"
+  model of eq. 2); the arm solves ``J_arm q̈_arm = ẍ_des − J̇q̇ − J_base q̈_base`` with a damped
+  pseudo-inverse (damping only near a singularity, Nakamura & Hanafusa's scheme) and, when the arm is
+  redundant (3×4 spatial), a joint-posture PD projected into the null space.
+* **Torques** from the rigid model with Pinocchio: ``τ = RNEA(q, q̇, q̈_des)`` (= ``M q̈ + C q̇ + G``,
+  eq. 13 with the errata applied), minus ``Jᵀ F_sensor`` so that the measured surface force does not
+  disturb the commanded acceleration (eq. 1 has no external force; ours does).
+
+``dynamics="rigid"`` is the paper's slow model. ``dynamics="flexible"`` inverts the *whole* model
+instead: the flexible rows of ``M a + h = Sᵀτ + τ_passive + Jᵀ F_sensor`` give
+``a_f = M_ff⁻¹(b_f − M_fa a_a)``, so the EE task is solved with the generalised Jacobian
+``J* = J_a − J_f M_ff⁻¹ M_fa`` (Umetani & Yoshida's for free-floating robots, here with the tyre or
+suspension forces of the model at the measured state). It is needed when the arm's reaction on the
+soft base is large: on the spatial robot at the paper's start pose the turret's effective inertia with
+the base free to pitch is 0.98 kg·m² against 8.28 kg·m² with the base rigid, and the slow model's
+8× over-drive makes the EE loop unstable.
+"""
+
+from __future__ import annotations
+
+import abc
+import copy
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+
+from fbmm.controller import Command, Measurement
+from fbmm.errors import ParameterError
+from fbmm.robot import Robot
+from fbmm.trajectory import ConstantForce, ForceProfile, Trajectory
+from fbmm.validation import check_nonnegative, check_positive
+
+__all__ = ["TaskSpaceController", "task_rows_for"]
+
+RF = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+
+
+def task_rows_for(robot: Robot) -> list[int]:
+    """World rows of the EE position task: (x, z) for a planar robot in the x–z plane, else (x, y, z)."""
+    return [0, 2] if robot.root == "fixed" and robot.name == "planar" else [0, 1, 2]
+
+
+class TaskSpaceController(abc.ABC):
+    """Base of the EE task-space controllers.
+
+    Args:
+        trajectory: desired EE position ``x_d(t)`` in task coordinates [m].
+        force: desired force ``F_d(t)`` the EE applies on the surface, task coordinates [N]
+            (default zero).
+        base_path: desired trajectory of the actuated base coordinates (``robot.base`` order; None: hold
+            the start).
+        base_gains: (K_p [1/s²], K_d [1/s]) of the base-path PD.
+        posture_gains: (K_p, K_d) of the null-space posture PD (redundant arms only).
+        singular_threshold: smallest singular value [m] of ``J_arm`` below which damping starts.
+        max_damping: damping factor at a singularity [m].
+        task_rows: world rows of the task (default from :func:`task_rows_for`).
+        force_feedforward: subtract ``Jᵀ F_sensor`` in the torque.
+        dynamics: ``"rigid"`` (the paper's slow model, flexible coordinates treated as rigid) or
+            ``"flexible"`` (whole-model inversion with the generalised Jacobian).
+        task_feedback: ``"measured"`` (the EE position of the measured state) or ``"slow"`` (the EE position
+            with the flexible coordinates at their static equilibrium: the arm regulates the EE relative to
+            the ideal rigid base, and the base vibration is left to AVCB/AVEE — the singular-perturbation
+            split of the paper's slow model). The force error always uses the measured force.
+        equilibrium_period: how often [s] the "slow" equilibrium is recomputed for the current arm pose.
+    """
+
+    def __init__(self, trajectory: Trajectory, force: ForceProfile | None = None, *,
+                 base_path: Trajectory | None = None, base_gains: tuple[float, float] = (100.0, 20.0),
+                 posture_gains: tuple[float, float] = (25.0, 10.0), singular_threshold: float = 0.05,
+                 max_damping: float = 0.05, task_rows: Sequence[int] | None = None,
+                 force_feedforward: bool = True, dynamics: str = "rigid", task_feedback: str = "measured",
+                 equilibrium_period: float = 0.05) -> None:
+        if not isinstance(trajectory, Trajectory):
+            raise ParameterError("trajectory", trajectory, "an fbmm.trajectory.Trajectory")
+        self.trajectory = trajectory
+        self.dim = trajectory.dim
+        self.force = force if force is not None else ConstantForce(np.zeros(self.dim))
+        if not isinstance(self.force, ForceProfile) or self.force.dim != self.dim:
+            raise ParameterError("force", force, f"an fbmm.trajectory.ForceProfile of dimension {self.dim}")
+        self.base_path = base_path
+        self.base_gains = (check_nonnegative("base_gains[0]", base_gains[0], "1/s²"),
+                           check_nonnegative("base_gains[1]", base_gains[1], "1/s"))
+        self.posture_gains = (check_nonnegative("posture_gains[0]", posture_gains[0], "1/s²"),
+                              check_nonnegative("posture_gains[1]", posture_gains[1], "1/s"))
+        self.singular_threshold = check_positive("singular_threshold", singular_threshold, "m")
+        self.max_damping = check_nonnegative("max_damping", max_damping, "m")
+        self.task_rows = list(task_rows) if task_rows is not None else None
+        self.force_feedforward = bool(force_feedforward)
+        if dynamics not in ("rigid", "flexible"):
+            raise ParameterError("dynamics", dynamics, "'rigid' or 'flexible'")
+        self.dynamics = dynamics
+        if task_feedback not in ("measured", "slow"):
+            raise ParameterError("task_feedback", task_feedback, "'measured' or 'slow'")
+        self.task_feedback = task_feedback
+        self.equilibrium_period = check_positive("equilibrium_period", equilibrium_period, "s")
+        self.robot: Robot | None = None
+
+    # -- the law --------------------------------------------------------------------------------
+    @abc.abstractmethod
+    def _reset_law(self, e: np.ndarray, e_dot: np.ndarray, e_f: np.ndarray) -> None:
+        """Initialise the law's internal states from the first errors."""
+
+    @abc.abstractmethod
+    def _error_acceleration(self, t: float, dt: float, e: np.ndarray, e_dot: np.ndarray,
+                            e_f: np.ndarray) -> np.ndarray:
+        """Desired error acceleration ``ë_des`` [m/s²]; may advance internal states by ``dt`` [s]."""
+
+    def _law_info(self) -> dict[str, Any]:
+        return {}
+
+    # -- the protocol ---------------------------------------------------------------------------
+    def reset(self, robot: Robot, measurement: Measurement) -> None:
+        """Bind to ``robot`` and start from ``measurement``."""
+        self.robot = robot
+        self.data = robot.model.createData()
+        self.rows = self.task_rows if self.task_rows is not None else task_rows_for(robot)
+        if len(self.rows) != self.dim:
+            raise ParameterError("trajectory", self.trajectory,
+                                 f"a trajectory of dimension {len(self.rows)} (task rows {self.rows})")
+        if self.base_path is not None and self.base_path.dim != robot.base.size:
+            raise ParameterError("base_path", self.base_path,
+                                 f"a trajectory of dimension {robot.base.size} (base coordinates "
+                                 f"{[robot.q_names[i] for i in robot.base]})")
+        self.ee_id = robot.ee_frame_id
+        # Private copies of the passive elements: the controller's model of the suspension/tyres.
+        self._passive = copy.deepcopy(robot.force_elements)
+        self.q_arm_ref = self._arm_coordinates(measurement.q)
+        self.base_ref = self._base_coordinates(measurement.q)
+        self._t_last: float | None = None
+        self.q_eq = robot.static_equilibrium(measurement.q) if self.task_feedback == "slow" else measurement.q
+        self._t_eq = measurement.t
+        x, xd, _, _ = self._kinematics(*self._task_state(measurement.q, measurement.v))
+        e, e_dot, e_f = self._errors(measurement.t, x, xd, measurement)
+        self._reset_law(e, e_dot, e_f)
+
+    def __call__(self, t: float, measurement: Measurement) -> Command:
+        """Torques for the desired EE acceleration of the law at time ``t`` [s]."""
+        assert self.robot is not None, "reset() must be called before the first command"
+        robot = self.robot
+        dt = 0.0 if self._t_last is None else t - self._t_last
+        self._t_last = t
+        q, v = measurement.q, measurement.v
+        if self.task_feedback == "slow" and t - self._t_eq >= self.equilibrium_period:
+            # The equilibrium moves with the arm: refresh it at a slow rate (warm-started root solve).
+            self.q_eq = self.robot.static_equilibrium(self._with_flexible_of(q, self.q_eq))
+            self._t_eq = t
+        x, x_dot, jac, drift = self._kinematics(*self._task_state(q, v))
+        if self.task_feedback == "slow":
+            self._kinematics(q, v)  # forces and torques below need the measured state's kinematics
+        e, e_dot, e_f = self._errors(t, x, x_dot, measurement)
+        xd, xd_dot, xd_ddot = self.trajectory(t)
+        e_ddot = self._error_acceleration(t, dt, e, e_dot, e_f)
+        x_ddot_des = xd_ddot + e_ddot
+        jac_full = pin.getFrameJacobian(robot.model, self.data, self.ee_id, RF)[:3].copy()
+        tau_ext = jac_full.T @ measurement.ee_force if self.force_feedforward else np.zeros(robot.nv)
+        if self.dynamics == "flexible":
+            a_des, tau = self._flexible_inverse(t, q, v, jac, drift, x_ddot_des, tau_ext)
+        else:
+            a_des = self._joint_accelerations(t, q, v, jac, drift, x_ddot_des)
+            tau = pin.rnea(robot.model, self.data, q, v, a_des) - tau_ext
+        info = {"x": x, "x_d": xd, "e": e, "e_f": e_f, "F_d": self.force(t), **self._law_info()}
+        return Command(tau=tau, info=info)
+
+    # -- helpers --------------------------------------------------------------------------------
+    def _kinematics(self, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        model, data = self.robot.model, self.data  # type: ignore[union-attr]
+        pin.forwardKinematics(model, data, q, v, np.zeros(model.nv))
+        pin.computeJointJacobians(model, data, q)
+        pin.updateFramePlacements(model, data)
+        jac = pin.getFrameJacobian(model, data, self.ee_id, RF)[:3][self.rows]
+        drift = pin.getFrameClassicalAcceleration(model, data, self.ee_id, RF).linear[self.rows]
+        x = data.oMf[self.ee_id].translation[self.rows]
+        x_dot = jac @ v
+        return x, x_dot, jac, drift
+
+    def _with_flexible_of(self, q: np.ndarray, q_flex: np.ndarray) -> np.ndarray:
+        """``q`` with its flexible coordinates (free flyer: heave, roll, pitch) taken from ``q_flex``."""
+        saved = self.q_eq
+        self.q_eq = q_flex
+        try:
+            return self._task_state(q, np.zeros(self.robot.nv))[0]
+        finally:
+            self.q_eq = saved
+
+    def _task_state(self, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The state the EE task is evaluated at: measured, or with the flexible coordinates at equilibrium."""
+        if self.task_feedback == "measured":
+            return q, v
+        robot = self.robot
+        q_s, v_s = q.copy(), v.copy()
+        v_s[robot.flexible] = 0.0
+        if robot.root == "free_flyer":
+            # Keep the measured planar pose (x, y, yaw); heave, roll and pitch from the equilibrium.
+            rot_eq = pin.Quaternion(self.q_eq[3:7]).toRotationMatrix()
+            yaw = pin.rpy.matrixToRpy(pin.Quaternion(q[3:7]).toRotationMatrix())[2]
+            yaw_eq = pin.rpy.matrixToRpy(rot_eq)[2]
+            rot = pin.rpy.rpyToMatrix(0.0, 0.0, yaw - yaw_eq) @ rot_eq
+            q_s[2] = self.q_eq[2]
+            q_s[3:7] = pin.Quaternion(rot).coeffs()
+        else:
+            for i in robot.flexible:
+                jid = robot.model.getJointId(robot.q_names[i])
+                iq = robot.model.joints[jid].idx_q
+                q_s[iq] = self.q_eq[iq]
+        return q_s, v_s
+
+    def _errors(self, t: float, x: np.ndarray, x_dot: np.ndarray,
+                m: Measurement) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        xd, xd_dot, _ = self.trajectory(t)
+        f_env = -m.ee_force[self.rows]  # force the EE applies on the surface
+        return x - xd, x_dot - xd_dot, f_env - self.force(t)
+
+    def _arm_coordinates(self, q: np.ndarray) -> np.ndarray:
+        robot = self.robot
+        idx = [robot.model.joints[robot.model.getJointId(robot.q_names[i])].idx_q for i in robot.arm]
+        return q[idx].copy()
+
+    def _base_coordinates(self, q: np.ndarray) -> np.ndarray:
+        """Base coordinates as the base path measures them: planar vehicle x; free flyer (x, y, yaw)."""
+        robot = self.robot
+        if robot.root == "free_flyer":
+            yaw = pin.rpy.matrixToRpy(pin.Quaternion(q[3:7]).toRotationMatrix())[2]
+            return np.array([q[0], q[1], yaw])
+        return np.array([q[robot.model.joints[robot.model.getJointId(robot.q_names[i])].idx_q]
+                         for i in robot.base])
+
+    def _base_accelerations(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        robot = self.robot
+        b = self._base_coordinates(q)
+        if robot.root == "free_flyer":
+            rot = pin.Quaternion(q[3:7]).toRotationMatrix()
+            vel_world = np.array([*(rot @ v[0:3])[:2], (rot @ v[3:6])[2]])
+        else:
+            vel_world = v[robot.base]
+        if self.base_path is not None:
+            bd, bd_dot, bd_ddot = self.base_path(t)
+        else:
+            bd, bd_dot, bd_ddot = self.base_ref, np.zeros(b.size), np.zeros(b.size)
+        err = b - bd
+        if robot.root == "free_flyer":
+            err[2] = (err[2] + np.pi) % (2 * np.pi) - np.pi
+        kp, kd = self.base_gains
+        acc_world = bd_ddot - kp * err - kd * (vel_world - bd_dot)
+        if robot.root == "free_flyer":
+            # Base-frame drive: rotate the planar acceleration into the base axes (yaw rate ≈ body z rate).
+            lin = rot.T @ np.array([acc_world[0], acc_world[1], 0.0])
+            return np.array([lin[0], lin[1], acc_world[2]])
+        return acc_world
+
+    def _flexible_inverse(self, t: float, q: np.ndarray, v: np.ndarray, jac: np.ndarray, drift: np.ndarray,
+                          x_ddot_des: np.ndarray, tau_ext: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Whole-model inversion: (a, τ) with the flexible accelerations following the model."""
+        robot = self.robot
+        model, data = robot.model, self.data
+        f, base, arm = robot.flexible, robot.base, robot.arm
+        tau_pass = np.zeros(robot.nv)
+        for el in self._passive:  # kinematics of (q, v) are in data from _kinematics()
+            el.compute(model, data, q, v, t, tau_pass)
+        mass = pin.crba(model, data, q)
+        mass = np.triu(mass) + np.triu(mass, 1).T
+        h = pin.nonLinearEffects(model, data, q, v)
+        b_f = (tau_pass + tau_ext - h)[f]
+        m_ff = mass[np.ix_(f, f)]
+        gen = np.linalg.solve(m_ff, np.column_stack([mass[np.ix_(f, np.r_[base, arm])], b_f]))
+        coupling, a_f0 = gen[:, :-1], gen[:, -1]  # a_f = a_f0 − coupling · a_actuated
+        j_f = np.zeros_like(jac[:, f]) if self.task_feedback == "slow" else jac[:, f]
+        nb = base.size
+        j_star = jac[:, np.r_[base, arm]] - j_f @ coupling
+        a = np.zeros(robot.nv)
+        a[base] = self._base_accelerations(t, q, v)
+        rhs = x_ddot_des - drift - j_f @ a_f0 - j_star[:, :nb] @ a[base]
+        a[arm] = self._solve_arm(q, v, j_star[:, nb:], rhs)
+        a[f] = a_f0 - coupling @ a[np.r_[base, arm]]
+        tau = mass @ a + h - tau_pass - tau_ext
+        return a, tau
+
+    def _solve_arm(self, q: np.ndarray, v: np.ndarray, j_arm: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+        """Damped pseudo-inverse solve of ``J_arm a_arm = rhs`` plus the null-space posture PD."""
+        robot = self.robot
+        u, sv, vt = np.linalg.svd(j_arm, full_matrices=False)
+        eps = self.singular_threshold
+        smin = sv[-1]
+        lam2 = 0.0 if smin >= eps else (1.0 - (smin / eps) ** 2) * self.max_damping**2
+        inv = vt.T @ np.diag(sv / (sv**2 + lam2)) @ u.T
+        a_arm = inv @ rhs
+        if j_arm.shape[1] > j_arm.shape[0]:
+            kp, kd = self.posture_gains
+            a_post = -kp * (self._arm_coordinates(q) - self.q_arm_ref) - kd * v[robot.arm]
+            a_arm += (np.eye(j_arm.shape[1]) - inv @ j_arm) @ a_post
+        return a_arm
+
+    def _joint_accelerations(self, t: float, q: np.ndarray, v: np.ndarray, jac: np.ndarray, drift: np.ndarray,
+                             x_ddot_des: np.ndarray) -> np.ndarray:
+        robot = self.robot
+        a = np.zeros(robot.nv)
+        a[robot.base] = self._base_accelerations(t, q, v)
+        j_arm = jac[:, robot.arm]
+        rhs = x_ddot_des - drift - jac[:, robot.base] @ a[robot.base]
+        a[robot.arm] = self._solve_arm(q, v, j_arm, rhs)
+        return a

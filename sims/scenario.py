@@ -1,0 +1,389 @@
+"""Scenarios: a robot, a surface, a trajectory and controllers put together (DESIGN §2, issue 9).
+
+``load_scenario(name, vibration=..., controller=..., **overrides)`` builds a :class:`Scenario`;
+``run(scenario)`` simulates it. Every number a scenario uses is a named parameter in one table per
+scenario (:data:`SCENARIO_PARAMS`), with its unit and its source: the paper's value, or an assumption
+and its reason. ``fbmm info --scenario NAME`` prints that table; overrides are validated against it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+import fbmm
+from controllers import AVCB, AVEE, SMIC, Composite, Impedance, SMICGains, VibrationGains
+from fbmm.errors import ParameterError
+from fbmm.forces import PlaneContact
+from fbmm.result import Result
+from fbmm.robot import BUILTIN_PARAMS, Robot
+from fbmm.sensors import SensorNoise, Sensors
+from fbmm.trajectory import Circle, Constant, ConstantForce, Line, MinimumJerk, Piecewise, Stack, Trajectory
+
+__all__ = ["Scenario", "ScenarioParam", "SCENARIO_PARAMS", "VIBRATIONS", "CONTROLLERS", "load_scenario", "run",
+           "scenario_names", "register_scenario"]
+
+VIBRATIONS = ("none", "avcb", "avee")
+CONTROLLERS = ("smic", "impedance")
+
+
+@dataclass(frozen=True)
+class ScenarioParam:
+    """A scenario parameter: default, unit, kind and source.
+
+    Kinds: ``positive``, ``nonnegative``, ``finite``, ``int``, ``bool``, ``choice``; source: ``paper`` or
+    ``assumption: reason``.
+    """
+
+    default: Any
+    unit: str
+    kind: str
+    source: str
+
+
+def _paper(default: Any, unit: str, kind: str = "positive", note: str = "") -> ScenarioParam:
+    return ScenarioParam(default, unit, kind, "paper" + (f" ({note})" if note else ""))
+
+
+def _assume(default: Any, unit: str, reason: str, kind: str = "positive") -> ScenarioParam:
+    return ScenarioParam(default, unit, kind, f"assumption: {reason}")
+
+
+_SMIC_DEFAULTS = SMICGains.default(1)
+_GAIN_REASON = "SMIC default, see docs/controllers.md (the paper gives no impedance or sliding gains)"
+
+
+def _common_params() -> dict[str, ScenarioParam]:
+    return {
+        "dt": _assume(1e-3, "s", "integration step; 20x below the stiffest period (wall + suspension)"),
+        "control_period": _assume(1e-3, "s", "1 kHz controller, a common force-control rate"),
+        "M_m": _assume(float(_SMIC_DEFAULTS.M_m[0, 0]), "kg", _GAIN_REASON),
+        "B_m": _assume(float(_SMIC_DEFAULTS.B_m[0, 0]), "N·s/m", _GAIN_REASON),
+        "K_m": _assume(float(_SMIC_DEFAULTS.K_m[0, 0]), "N/m", _GAIN_REASON),
+        "K_f": _assume(1.0, "-", "force gain along the surface normal only (tangential 0, so friction does "
+                       "not bias tangential tracking)"),
+        "F1": _assume(float(_SMIC_DEFAULTS.F1[0, 0]), "1/s", _GAIN_REASON),
+        "A": _assume(float(_SMIC_DEFAULTS.A[0, 0]), "1/s", _GAIN_REASON, "finite"),
+        "k_s": _assume(float(_SMIC_DEFAULTS.k[0]), "m/s²", _GAIN_REASON, "nonnegative"),
+        "alpha": _assume(float(_SMIC_DEFAULTS.alpha[0]), "1/s", _GAIN_REASON, "nonnegative"),
+        "beta": _assume(float(_SMIC_DEFAULTS.beta[0]), "1/s²", _GAIN_REASON, "nonnegative"),
+        "phi": _assume(float(_SMIC_DEFAULTS.phi[0]), "m/s", _GAIN_REASON),
+        "K_bI": _paper(8.0, "kg", "nonnegative", "Case 1 AVCB"),
+        "K_bD": _paper(80.0, "N·s/m", "nonnegative", "Case 1 AVCB"),
+        "K_bP": _paper(8.0, "N/m", "nonnegative", "Case 1 AVCB"),
+        "K_eI": _paper(0.6, "kg", "nonnegative", "Case 2 AVEE"),
+        "K_eD": _paper(7.0, "N·s/m", "nonnegative", "Case 2 AVEE"),
+        "K_eP": _paper(1.0, "N/m", "nonnegative", "Case 2 AVEE"),
+        "noise_q": _assume(0.0, "m or rad", "noise-free sensors unless a study sets noise", "nonnegative"),
+        "noise_v": _assume(0.0, "m/s or rad/s", "noise-free sensors unless a study sets noise", "nonnegative"),
+        "noise_force": _assume(0.0, "N", "noise-free sensors unless a study sets noise", "nonnegative"),
+        "noise_accel": _assume(0.0, "m/s²", "noise-free sensors unless a study sets noise", "nonnegative"),
+        "accel_cutoff": _assume(50.0, "Hz", "accelerometer low-pass, well above the 3-4 Hz base modes"),
+        "seed": _assume(0, "", "seed of the sensor-noise generator", "int"),
+    }
+
+
+PLANAR_PARAMS: dict[str, ScenarioParam] = {
+    "y_d": _paper(0.8, "m", note="desired EE height on the roof, the paper's y is our z"),
+    "F_d": _paper(2.25, "N", note="desired contact force"),
+    "wall_stiffness": _paper(1000.0, "N/m", note="roof stiffness K"),
+    "wall_damping": _assume(0.0, "N·s/m", "the paper gives only a stiffness", "nonnegative"),
+    "mu": _assume(0.0, "-", "the paper considers friction only in the 10-DOF study", "nonnegative"),
+    "duration": _assume(4.0, "s", "the paper's figures span about 4 s"),
+    "theta1_0": _assume(1.2, "rad", "start with the elbow bent, EE 0.25 m below the roof", "finite"),
+    "theta2_0": _assume(-1.6, "rad", "start with the elbow bent, EE 0.25 m below the roof", "finite"),
+    "approach_start": _assume(0.3, "s", "rest before the approach", "nonnegative"),
+    "approach_end": _assume(1.85, "s", "minimum-jerk approach timed so contact happens near the paper's 1.6 s"),
+    "speed": _assume(0.05, "m/s", "vehicle and EE travel along x at constant speed (painting pass)", "finite"),
+    "speed_ramp": _assume(0.5, "s", "smooth start of the travel", "nonnegative"),
+    "dynamics_model": _assume("rigid", "", "the paper's slow (rigid-base) model in the torque law", "choice"),
+    "task_feedback": _assume("measured", "", "the EE position of the measured state", "choice"),
+    **{f"robot_{k}": ScenarioParam(v.default, v.unit, v.kind, v.source) for k, v in BUILTIN_PARAMS["planar"].items()},
+    **_common_params(),
+}
+
+SPATIAL_PARAMS: dict[str, ScenarioParam] = {
+    "y_d": _paper(2.0, "m", note="desired EE position on the wall, world y"),
+    "F_d": _paper(2.5, "N", note="desired contact force F_dy"),
+    "radius": _paper(0.5, "m", note="circle traced on the wall"),
+    "wall_stiffness": _assume(1000.0, "N/m", "not given for the 10-DOF study; the planar study's value"),
+    "wall_damping": _assume(0.0, "N·s/m", "the paper gives only a stiffness", "nonnegative"),
+    "mu": _assume(0.3, "-", "the paper includes friction (a 'medium contact') but gives no value",
+                  "nonnegative"),
+    "duration": _assume(10.0, "s", "contact transient plus one full circle"),
+    "circle_centre_z": _assume(4.0, "m", "circle centre height: reachable with the elbow bent"),
+    "circle_centre_x": _assume(0.0, "m", "circle centre in front of the turret", "finite"),
+    "circle_start": _assume(4.0, "s", "start the circle after the contact transient has been observed"),
+    "circle_period": _assume(5.0, "s", "a slow finishing pass (0.63 m/s peak)"),
+    "circle_ramp": _assume(1.0, "s", "smooth angular-speed ramp at the start of the circle", "nonnegative"),
+    "approach_start": _assume(0.3, "s", "rest before the approach", "nonnegative"),
+    "approach_end": _assume(2.5, "s", "minimum-jerk approach from the paper's start pose to the wall"),
+    "dynamics_model": _assume("flexible", "", "whole-model inversion: with the slow model the arm's reaction "
+                              "pitches the soft base and the EE loop goes unstable (docs/controllers.md)", "choice"),
+    "task_feedback": _assume("slow", "", "EE task relative to the ideal rigid base: with the measured EE the "
+                             "arm chases the base tilt and the internal (base) dynamics go unstable", "choice"),
+    **{f"robot_{k}": ScenarioParam(v.default, v.unit, v.kind, v.source)
+       for k, v in BUILTIN_PARAMS["spatial"].items()},
+    **_common_params(),
+}
+
+#: Parameter tables by scenario name.
+SCENARIO_PARAMS: dict[str, dict[str, ScenarioParam]] = {"planar": PLANAR_PARAMS, "spatial": SPATIAL_PARAMS}
+
+
+@dataclass
+class Scenario:
+    """Everything a run needs. Build with :func:`load_scenario`; run with :func:`run` or :meth:`run`."""
+
+    name: str
+    vibration: str
+    controller_kind: str
+    params: dict[str, Any]
+    robot: Robot
+    q0: np.ndarray
+    v0: np.ndarray
+    surface: PlaneContact
+    trajectory: Trajectory
+    force: ConstantForce
+    base_path: Trajectory | None
+    controller: Any
+    sensors: Sensors
+    task_rows: list[int]
+    extra_meta: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def dt(self) -> float:
+        """Integration step [s]."""
+        return float(self.params["dt"])
+
+    @property
+    def duration(self) -> float:
+        """Simulated time [s]."""
+        return float(self.params["duration"])
+
+    def gains(self) -> dict[str, Any]:
+        """The gains of this case (for reports)."""
+        p = self.params
+        g: dict[str, Any] = {"smic": {k: p[k] for k in ("M_m", "B_m", "K_m", "K_f", "F1", "A", "k_s", "alpha",
+                                                          "beta", "phi")}}
+        if self.controller_kind == "impedance":
+            g = {"impedance": {k: p[k] for k in ("M_m", "B_m", "K_m", "K_f")}}
+        if self.vibration == "avcb":
+            g["avcb"] = {"K_bI": p["K_bI"], "K_bD": p["K_bD"], "K_bP": p["K_bP"]}
+        if self.vibration == "avee":
+            g["avee"] = {"K_eI": p["K_eI"], "K_eD": p["K_eD"], "K_eP": p["K_eP"]}
+        return g
+
+    def meta(self) -> dict[str, Any]:
+        """Metadata stored in the result: enough to rebuild the scenario."""
+        return {"scenario": {"name": self.name, "vibration": self.vibration, "controller": self.controller_kind,
+                             "params": self.params},
+                "F_d": float(self.params["F_d"]), "task_rows": self.task_rows, "gains": self.gains(),
+                **self.extra_meta}
+
+    def run(self, progress: Callable[[float], None] | None = None, **kwargs: Any) -> Result:
+        """Simulate this scenario (see :func:`run`)."""
+        return run(self, progress=progress, **kwargs)
+
+    def describe(self) -> str:
+        """The parameter table with sources (``fbmm info --scenario``)."""
+        return describe_params(self.name, self.params)
+
+
+def describe_params(name: str, values: dict[str, Any] | None = None) -> str:
+    """Table of a scenario's parameters: value, unit and source (paper or assumption with reason)."""
+    table = SCENARIO_PARAMS[name]
+    values = values or {k: p.default for k, p in table.items()}
+    width = max(len(k) for k in table)
+    lines = [f"scenario {name!r}: {len(table)} parameters (paper values, and assumptions with their reasons)"]
+    for key, spec in table.items():
+        val = values[key]
+        sval = f"{val:g}" if isinstance(val, float) else str(val)
+        lines.append(f"  {key:<{width}}  {sval:>10} {spec.unit:<13} {spec.source}")
+    return "\n".join(lines)
+
+
+def _validate(name: str, overrides: dict[str, Any]) -> dict[str, Any]:
+    table = SCENARIO_PARAMS[name]
+    out = {k: p.default for k, p in table.items()}
+    for key, value in overrides.items():
+        if key not in table:
+            raise ParameterError(key, value, f"one of the parameters of scenario {name!r}",
+                                 f"unknown parameter {key!r} for scenario {name!r}; valid: {', '.join(table)}")
+        spec = table[key]
+        if spec.kind == "bool":
+            if not isinstance(value, bool | np.bool_):
+                raise ParameterError(key, value, "true or false")
+            out[key] = bool(value)
+            continue
+        if spec.kind == "choice":
+            choices = ("rigid", "flexible") if key == "dynamics_model" else ("measured", "slow")
+            if value not in choices:
+                raise ParameterError(key, value, " or ".join(repr(c) for c in choices))
+            out[key] = value
+            continue
+        if spec.kind == "int":
+            if isinstance(value, bool) or not isinstance(value, int | np.integer):
+                raise ParameterError(key, value, "an integer")
+            out[key] = int(value)
+            continue
+        try:
+            x = float(value)
+        except (TypeError, ValueError):
+            x = math.nan
+        ok = math.isfinite(x) and not isinstance(value, bool)
+        valid = {"positive": "> 0", "nonnegative": ">= 0", "finite": "finite"}[spec.kind]
+        if ok and spec.kind == "positive":
+            ok = x > 0
+        if ok and spec.kind == "nonnegative":
+            ok = x >= 0
+        if not ok:
+            raise ParameterError(key, value, f"a number {valid} [{spec.unit}]" if spec.kind != "finite"
+                                 else f"a finite number [{spec.unit}]")
+        out[key] = x
+    return out
+
+
+def _smic_gains(p: dict[str, Any], dim: int, normal_row: int) -> SMICGains:
+    k_f = np.zeros(dim)
+    k_f[normal_row] = p["K_f"]
+    return SMICGains(dim, M_m=p["M_m"], B_m=p["B_m"], K_m=p["K_m"], K_f=k_f, F1=p["F1"], F2=1.0, A=p["A"],
+                     k=p["k_s"], alpha=p["alpha"], beta=p["beta"], phi=p["phi"])
+
+
+def _controller(kind: str, vibration: str, p: dict[str, Any], trajectory: Trajectory, force: ConstantForce,
+                base_path: Trajectory | None, surface: PlaneContact, normal_row: int, rows: list[int]) -> Any:
+    gains = _smic_gains(p, trajectory.dim, normal_row)
+    opts = {"base_path": base_path, "task_rows": rows, "dynamics": p["dynamics_model"],
+            "task_feedback": p["task_feedback"]}
+    if kind == "smic":
+        main: Any = SMIC(trajectory, force, gains, **opts)
+    else:
+        main = Impedance.from_gains(trajectory, force, gains, **opts)
+    parts = [main]
+    if vibration == "avcb":
+        parts.append(AVCB(VibrationGains(p["K_bI"], p["K_bD"], p["K_bP"])))
+    elif vibration == "avee":
+        parts.append(AVEE(surface.normal, trajectory, VibrationGains(p["K_eI"], p["K_eD"], p["K_eP"]),
+                          task_rows=rows))
+    return Composite(*parts) if len(parts) > 1 else main
+
+
+def _sensors(p: dict[str, Any]) -> Sensors:
+    noise = SensorNoise(q=p["noise_q"], v=p["noise_v"], force=p["noise_force"], accel=p["noise_accel"])
+    return Sensors(noise, seed=p["seed"], accel_cutoff=p["accel_cutoff"])
+
+
+def _robot_params(p: dict[str, Any]) -> dict[str, Any]:
+    return {k.removeprefix("robot_"): v for k, v in p.items() if k.startswith("robot_")}
+
+
+def _build_planar(p: dict[str, Any], vibration: str, kind: str) -> Scenario:
+    robot = fbmm.load_robot("planar", **_robot_params(p))
+    q_start = robot.q0.copy()
+    q_start[2], q_start[3] = p["theta1_0"], p["theta2_0"]
+    q0 = robot.static_equilibrium(q_start)
+    p0 = robot.ee_position(q0)
+    if p["approach_end"] <= p["approach_start"]:
+        raise ParameterError("approach_end", p["approach_end"], f"> approach_start = {p['approach_start']:g} s")
+    if p0[2] >= p["y_d"] - p["F_d"] / p["wall_stiffness"]:
+        raise ParameterError("theta1_0", p["theta1_0"], "a start pose with the EE below the roof")
+    travel = Line([0.0], [p["speed"]], 0.0, ramp=p["speed_ramp"]) if p["speed"] else Constant([0.0])
+    x_traj = _offset(travel, p0[0])
+    z_traj = MinimumJerk([p0[2]], [p["y_d"]], p["approach_start"], p["approach_end"])
+    trajectory = Stack([x_traj, z_traj])
+    base_path = _offset(travel, q0[0])
+    roof_height = p["y_d"] - p["F_d"] / p["wall_stiffness"]  # the EE at y_d presses F_d into the roof
+    surface = PlaneContact([0.0, 0.0, roof_height], [0.0, 0.0, -1.0], p["wall_stiffness"], p["wall_damping"],
+                           p["mu"], name="roof")
+    force = ConstantForce([0.0, p["F_d"]])
+    rows = [0, 2]
+    ctrl = _controller(kind, vibration, p, trajectory, force, base_path, surface, 1, rows)
+    return Scenario("planar", vibration, kind, p, robot, q0, np.zeros(robot.nv), surface, trajectory, force,
+                    base_path, ctrl, _sensors(p), rows, {"roof_height": roof_height})
+
+
+def _offset(traj: Trajectory, offset: float) -> Trajectory:
+    from fbmm.trajectory import Sum
+
+    return Sum([traj, Constant([offset])])
+
+
+def _build_spatial(p: dict[str, Any], vibration: str, kind: str) -> Scenario:
+    robot = fbmm.load_robot("spatial", **_robot_params(p))
+    q0 = robot.static_equilibrium(robot.q0)
+    p0 = robot.ee_position(q0)
+    wall_y = p["y_d"] - p["F_d"] / p["wall_stiffness"]
+    if p0[1] >= wall_y:
+        raise ParameterError("y_d", p["y_d"], f"a wall beyond the start EE position y = {p0[1]:.3f} m")
+    if p["approach_end"] <= p["approach_start"]:
+        raise ParameterError("approach_end", p["approach_end"], f"> approach_start = {p['approach_start']:g} s")
+    if p["circle_start"] < p["approach_end"]:
+        raise ParameterError("circle_start", p["circle_start"], f">= approach_end = {p['approach_end']:g} s")
+    centre = np.array([p["circle_centre_x"], p["y_d"], p["circle_centre_z"]])
+    start_pt = centre + np.array([p["radius"], 0.0, 0.0])
+    approach = MinimumJerk(p0, start_pt, p["approach_start"], p["approach_end"])
+    circle = Circle(centre, p["radius"], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0], p["circle_period"], p["circle_start"],
+                    ramp=p["circle_ramp"])
+    trajectory = Piecewise([(0.0, approach), (p["circle_start"], circle)])
+    surface = PlaneContact([0.0, wall_y, 0.0], [0.0, -1.0, 0.0], p["wall_stiffness"], p["wall_damping"], p["mu"],
+                           name="wall")
+    force = ConstantForce([0.0, p["F_d"], 0.0])
+    rows = [0, 1, 2]
+    ctrl = _controller(kind, vibration, p, trajectory, force, None, surface, 1, rows)
+    return Scenario("spatial", vibration, kind, p, robot, q0, np.zeros(robot.nv), surface, trajectory, force,
+                    None, ctrl, _sensors(p), rows, {"wall_y": wall_y})
+
+
+_BUILDERS: dict[str, Callable[[dict[str, Any], str, str], Scenario]] = {
+    "planar": _build_planar,
+    "spatial": _build_spatial,
+}
+
+
+def register_scenario(name: str, params: dict[str, ScenarioParam],
+                      builder: Callable[[dict[str, Any], str, str], Scenario]) -> None:
+    """Add a scenario (its parameter table and builder) to the registry."""
+    SCENARIO_PARAMS[name] = params
+    _BUILDERS[name] = builder
+
+
+def scenario_names() -> list[str]:
+    """Names of the registered scenarios."""
+    return list(_BUILDERS)
+
+
+def load_scenario(name: str, vibration: str = "none", controller: str = "smic", **overrides: Any) -> Scenario:
+    """Build scenario ``name`` with the active vibration control ``vibration`` and main ``controller``.
+
+    Args:
+        name: one of :func:`scenario_names` (``"planar"``, ``"spatial"``, ...).
+        vibration: ``"none"``, ``"avcb"`` (paper Case 1) or ``"avee"`` (paper Case 2).
+        controller: ``"smic"`` (the paper's) or ``"impedance"`` (baseline).
+        **overrides: parameters of the scenario's table (:data:`SCENARIO_PARAMS`), validated by name.
+
+    Raises:
+        ParameterError: unknown name, vibration, controller or parameter, or a bad value.
+    """
+    if name not in _BUILDERS:
+        raise ParameterError("scenario", name, f"one of {scenario_names()}")
+    if vibration not in VIBRATIONS:
+        raise ParameterError("vibration", vibration, f"one of {list(VIBRATIONS)}")
+    if controller not in CONTROLLERS:
+        raise ParameterError("controller", controller, f"one of {list(CONTROLLERS)}")
+    params = _validate(name, overrides)
+    if params["control_period"] < params["dt"]:
+        raise ParameterError("control_period", params["control_period"], f">= dt = {params['dt']:g} s")
+    return _BUILDERS[name](params, vibration, controller)
+
+
+def run(scenario: Scenario, progress: Callable[[float], None] | None = None, **kwargs: Any) -> Result:
+    """Simulate ``scenario``; extra keyword arguments go to :func:`fbmm.simulate` (``record_every``, ...)."""
+    return fbmm.simulate(scenario.robot, scenario.q0, scenario.v0, scenario.duration, scenario.dt,
+                         scenario.controller, scenario.surface, sensors=scenario.sensors,
+                         control_period=scenario.params["control_period"], progress=progress,
+                         meta=scenario.meta(), avee=True, **kwargs)
