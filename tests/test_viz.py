@@ -1,0 +1,430 @@
+"""Visualisation layer: loopback-only meshcat server, standalone HTML replays, headless-browser playback."""
+
+from __future__ import annotations
+
+import base64
+import contextlib
+import os
+import re
+import subprocess
+import sys
+import textwrap
+import time
+from importlib.metadata import distribution
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+import psutil
+import pytest
+
+from fbmm.errors import ParameterError
+from fbmm.viz import start_meshcat_server, write_replay
+from fbmm.viz.browser import SCENE_MESHES_JS, browser_missing, headless_chromium, open_replay, screenshot_replay
+from fbmm.viz.replay import LOOP_REPEAT, frame_indices
+from fbmm.viz.scene import add_path, add_plane, arrow_state, geometry_node, set_arrow
+
+pytestmark = [
+    # meshcat 0.3.2 imports zmq.eventloop.ioloop, deprecated since pyzmq 17 (fbmm.viz silences it on import,
+    # but pinocchio.visualize may import meshcat first in some orders).
+    pytest.mark.filterwarnings("ignore:zmq.eventloop.ioloop is deprecated:DeprecationWarning"),
+]
+
+MB = 1024 * 1024
+SERVER_MODULE = "fbmm.viz._meshcat_server"
+
+TWO_BOX_URDF = """<?xml version="1.0"?>
+<robot name="two_box">
+  <link name="world"/>
+  <link name="cart">
+    <inertial><mass value="1"/><inertia ixx="0.01" iyy="0.01" izz="0.01" ixy="0" ixz="0" iyz="0"/></inertial>
+    <visual>
+      <geometry><box size="0.4 0.3 0.2"/></geometry>
+      <material name="blue"><color rgba="0.2 0.4 0.8 1"/></material>
+    </visual>
+  </link>
+  <link name="arm">
+    <inertial>
+      <origin xyz="0 0 0.25"/><mass value="1"/>
+      <inertia ixx="0.02" iyy="0.02" izz="0.001" ixy="0" ixz="0" iyz="0"/>
+    </inertial>
+    <visual>
+      <origin xyz="0 0 0.25"/>
+      <geometry><box size="0.05 0.05 0.5"/></geometry>
+      <material name="orange"><color rgba="0.9 0.5 0.1 1"/></material>
+    </visual>
+  </link>
+  <joint name="x" type="prismatic">
+    <parent link="world"/><child link="cart"/><axis xyz="1 0 0"/>
+    <limit lower="-2" upper="2" effort="100" velocity="10"/>
+  </joint>
+  <joint name="theta" type="revolute">
+    <parent link="cart"/><child link="arm"/><origin xyz="0 0 0.1"/><axis xyz="0 -1 0"/>
+    <limit lower="-3" upper="3" effort="100" velocity="10"/>
+  </joint>
+</robot>
+"""
+ROOF = {"name": "roof", "point": (0.0, 0.0, 0.62), "normal": (0.0, 0.0, -1.0), "size": (1.5, 0.6)}
+
+
+# ------------------------------------------------------------------------------------------------ fixtures
+@pytest.fixture(scope="module")
+def two_box():
+    model = pin.buildModelFromXML(TWO_BOX_URDF)
+    visual = pin.buildGeomFromUrdfString(model, TWO_BOX_URDF, pin.GeometryType.VISUAL)
+    return model, visual
+
+
+@pytest.fixture(scope="module")
+def ur5():
+    share = Path(str(distribution("example-robot-data").locate_file("cmeel.prefix/share")))
+    urdf = share / "example-robot-data/robots/ur_description/urdf/ur5_robot.urdf"
+    model, visual = pin.buildModelsFromUrdf(str(urdf), package_dirs=[str(share)],
+                                            geometry_types=pin.GeometryType.VISUAL)
+    return model, visual
+
+
+def planar_motion(model, duration=4.0, dt=1e-3):
+    """4 s of cart + arm motion, the EE tip path and a contact force that is zero half of the time."""
+    t = np.arange(0.0, duration + 0.5 * dt, dt)
+    q = np.stack([0.3 * np.sin(np.pi * t), 0.6 * np.sin(2 * np.pi * t)], axis=1)
+    data = model.createData()
+    arm = model.getFrameId("arm")
+    ee = np.empty((t.size, 3))
+    for k, qk in enumerate(q):
+        pin.forwardKinematics(model, data, qk)
+        pin.updateFramePlacements(model, data)
+        ee[k] = data.oMf[arm].act(np.array([0.0, 0.0, 0.5]))
+    force = np.zeros((t.size, 3))
+    force[:, 2] = -20.0 * np.clip(np.sin(np.pi * t), 0.0, None)
+    return t, q, ee, force
+
+
+@pytest.fixture(scope="module")
+def box_replay(two_box, tmp_path_factory):
+    model, visual = two_box
+    t, q, ee, force = planar_motion(model)
+    path = tmp_path_factory.mktemp("replay") / "two_box.html"
+    out = write_replay(path, model, visual, t, q, fps=30, surfaces=[ROOF],
+                       arrows={"contact": (ee, force, 0xFF0000)}, ee_path=ee, title="two boxes <test>")
+    return out, model, visual, t
+
+
+@pytest.fixture(scope="module")
+def ur5_replay(ur5, tmp_path_factory):
+    model, visual = ur5
+    t = np.linspace(0.0, 4.0, 401)
+    q = np.zeros((t.size, model.nq))
+    q[:, 0] = np.sin(t)
+    q[:, 1] = -1.0 + 0.3 * np.sin(2 * t)
+    q[:, 2] = 1.2
+    wall = {"name": "wall", "point": (0.6, 0.0, 0.4), "normal": (-1.0, 0.0, 0.0), "size": 1.0}
+    path = tmp_path_factory.mktemp("replay") / "ur5.html"
+    out = write_replay(path, model, visual, t, q, surfaces=[wall], title="ur5")
+    return out, model, visual, t
+
+
+def commands(html: str) -> list[dict]:
+    """Decode the msgpack commands the static page replays (base64 data: URLs)."""
+    import umsgpack
+
+    blobs = re.findall(r'data:application/octet-binary;base64,([A-Za-z0-9+/=]+)"', html)
+    return [umsgpack.unpackb(base64.b64decode(b)) for b in blobs]
+
+
+def gone(pid: int, create_time: float, timeout: float = 5.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            proc = psutil.Process(pid)
+            if proc.create_time() != create_time or proc.status() == psutil.STATUS_ZOMBIE:
+                return True
+        except psutil.NoSuchProcess:
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def live_servers() -> list[psutil.Process]:
+    """meshcat servers started by this test process (others on the machine are not ours to judge)."""
+    found = []
+    for proc in psutil.Process().children(recursive=True):
+        with contextlib.suppress(psutil.NoSuchProcess):
+            if SERVER_MODULE in proc.cmdline() and proc.status() != psutil.STATUS_ZOMBIE:
+                found.append(proc)
+    return found
+
+
+# ------------------------------------------------------------------------------------------------ (a) server
+def test_server_listens_on_loopback_only():
+    with start_meshcat_server() as server:
+        proc = psutil.Process(server.pid)
+        created = proc.create_time()
+        listening = [c for c in proc.net_connections(kind="inet") if c.status == psutil.CONN_LISTEN]
+        ports = {c.laddr.port for c in listening}
+        assert len(listening) >= 2, listening
+        assert all(c.laddr.ip == "127.0.0.1" for c in listening), listening
+        zmq_port = int(server.zmq_url.rsplit(":", 1)[1])
+        web_port = int(re.match(r"http://127\.0\.0\.1:(\d+)/static/$", server.web_url).group(1))
+        assert {zmq_port, web_port} <= ports
+        assert server.zmq_url.startswith("tcp://127.0.0.1:")
+        assert [p.pid for p in live_servers()] == [server.pid]  # the browser test's "no server" check works
+    assert gone(server.pid, created)
+    assert live_servers() == []
+    assert not server.running
+
+
+def test_server_stopped_after_exception_and_keyboard_interrupt():
+    for exc in (RuntimeError("boom"), KeyboardInterrupt()):
+        with pytest.raises(type(exc)):
+            with start_meshcat_server() as server:
+                pid, created = server.pid, psutil.Process(server.pid).create_time()
+                raise exc
+        assert gone(pid, created)
+
+
+def test_server_close_is_idempotent_and_visualizer_round_trips():
+    server = start_meshcat_server()
+    created = psutil.Process(server.pid).create_time()
+    try:
+        vis = server.visualizer()
+        import meshcat.geometry as mg
+
+        vis["probe"].set_object(mg.Box([0.1, 0.2, 0.3]))
+        page = vis.static_html()
+        assert any(c.get("path") == "/meshcat/probe" for c in commands(page))
+    finally:
+        server.close()
+        server.close()
+    assert gone(server.pid, created)
+
+
+def test_server_stopped_at_interpreter_exit_and_when_parent_dies(tmp_path):
+    for ending in ("pass", "os.kill(os.getpid(), signal.SIGKILL)"):
+        script = textwrap.dedent(f"""
+            import os, signal
+            from fbmm.viz import start_meshcat_server
+            server = start_meshcat_server()
+            print(server.pid, flush=True)
+            {ending}
+        """)
+        res = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60,
+                             cwd=tmp_path, env={**os.environ, "PYTHONPATH": str(Path(__file__).parents[1])})
+        pid = int(res.stdout.split()[0])
+        try:
+            created = psutil.Process(pid).create_time()
+        except psutil.NoSuchProcess:
+            continue
+        assert gone(pid, created, timeout=5.0), f"server {pid} outlived its parent ({ending})"
+
+
+def test_server_rejects_bad_ports_and_reports_a_taken_port():
+    with pytest.raises(ParameterError) as err:
+        start_meshcat_server(zmq_port=70000)
+    assert err.value.name == "zmq_port"
+    with pytest.raises(ParameterError):
+        start_meshcat_server(web_port="80")  # type: ignore[arg-type]
+    from fbmm.viz import MeshcatServerError
+
+    with start_meshcat_server() as first:
+        web_port = int(first.web_url.rsplit(":", 1)[1].split("/")[0])
+        with pytest.raises(MeshcatServerError, match="did not start"):
+            start_meshcat_server(web_port=web_port, timeout=20)
+
+
+# ------------------------------------------------------------------------------------------------ (b) replay file
+def test_replay_is_standalone_small_and_animated(box_replay):
+    path, model, visual, t = box_replay
+    size = path.stat().st_size
+    print(f"\nplanar two-box replay (4 s, 30 fps, primitives): {size / MB:.2f} MB")
+    assert size < 5 * MB
+    html = path.read_text(encoding="utf-8")
+    assert "<title>two boxes &lt;test&gt;</title>" in html
+    for server_ref in ("http://127.0.0.1", "tcp://", "localhost:"):
+        assert server_ref not in html
+    # the page's own script builds the viewer and replays inlined data: URLs; it never opens a websocket
+    # (meshcat's bundled JS contains a ws:// template for Viewer.connect(), which is not called)
+    page_script = html.split("new MeshCat.Viewer", 1)[1]
+    assert "connect(" not in page_script and "ws://" not in page_script and "WebSocket" not in page_script
+    schemes = set(re.findall(r'fetch\("([a-z]+):', page_script))
+    assert schemes == {"data"}
+    cmds = commands(html)
+    anims = [c for c in cmds if c["type"] == "set_animation"]
+    assert len(anims) == 1
+    anim = anims[0]
+    assert anim["options"]["play"] is True
+    assert anim["options"]["loopMode"] == LOOP_REPEAT
+    assert anim["options"]["repetitions"] == float("inf")
+    clips = {a["path"]: a["clip"] for a in anim["animations"]}
+    n_frames = len(frame_indices(t, 30.0))
+    assert n_frames == 121
+    for g in visual.geometryObjects:
+        clip = clips["/meshcat/" + geometry_node("robot", g.name)]
+        assert clip["fps"] == 30.0
+        names = {tr["name"]: tr for tr in clip["tracks"]}
+        assert set(names) == {".position", ".quaternion"}
+        assert len(names[".position"]["keys"]) == n_frames
+        assert names[".position"]["keys"][-1]["time"] == pytest.approx(4.0 * 30)
+    # the cart slides along x: its keyed x positions follow 0.3 sin(pi t)
+    cart = clips["/meshcat/" + geometry_node("robot", visual.geometryObjects[0].name)]
+    xs = np.array([k["value"][0] for k in {tr["name"]: tr for tr in cart["tracks"]}[".position"]["keys"]])
+    assert xs.max() == pytest.approx(0.3, abs=1e-3) and xs.min() == pytest.approx(-0.3, abs=1e-3)
+    # the force arrow: length follows |F| (0.05 m/N), hidden while F = 0
+    arrow = {tr["name"]: tr for tr in clips["/meshcat/arrows/contact"]["tracks"]}
+    visible = [k["value"] for k in arrow[".visible"]["keys"]]
+    assert any(visible) and not all(visible)
+    shaft = [k["value"][1] for k in {tr["name"]: tr for tr in clips["/meshcat/arrows/contact/shaft"]["tracks"]}
+             [".scale"]["keys"]]
+    head = [k["value"][1] for k in {tr["name"]: tr for tr in clips["/meshcat/arrows/contact/head"]["tracks"]}
+            [".position"]["keys"]]
+    assert max(shaft) == pytest.approx(20.0 * 0.05 - 0.04, abs=1e-3)  # 1 m arrow minus its 4 cm head
+    assert max(head) == pytest.approx(max(shaft))
+    objects = {c["path"] for c in cmds if c["type"] == "set_object"}
+    assert {"/meshcat/surfaces/roof", "/meshcat/ee_path", "/meshcat/arrows/contact/shaft"} <= objects
+    assert not list(path.parent.glob(".*.tmp"))  # atomic write left no temporary file
+
+
+def test_ur5_replay_carries_meshes(ur5_replay):
+    path, model, visual, t = ur5_replay
+    size = path.stat().st_size
+    print(f"\nUR5 replay (4 s, 30 fps, example-robot-data visual DAE meshes): {size / MB:.2f} MB")
+    assert size < 16 * MB  # the visual meshes alone are 6.6 MB of COLLADA text
+    cmds = commands(path.read_text(encoding="utf-8"))
+    meshes = {c["path"] for c in cmds if c["type"] == "set_object"
+              and c["object"]["object"].get("type") == "_meshfile_object"}
+    assert meshes == {"/meshcat/" + geometry_node("robot", g.name) for g in visual.geometryObjects}
+    assert len(meshes) == 7
+
+
+def test_replay_overwrites_atomically(two_box, tmp_path):
+    model, visual = two_box
+    t = np.linspace(0.0, 1.0, 11)
+    q = np.zeros((t.size, model.nq))
+    target = tmp_path / "r.html"
+    target.write_text("old")
+    out = write_replay(target, model, visual, t, q, fps=10, loop=False)
+    assert out == target.resolve()
+    html = target.read_text(encoding="utf-8")
+    anim = next(c for c in commands(html) if c["type"] == "set_animation")
+    assert anim["options"]["repetitions"] == 1 and anim["options"]["loopMode"] == 2200
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["r.html"]
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "name"),
+    [
+        ({"t": np.array([0.0, 0.2, 0.1])}, "t"),
+        ({"t": np.array([0.0, 0.1, 0.1])}, "t"),
+        ({"t": np.array([0.0])}, "t"),
+        ({"q": np.zeros((3, 3))}, "q"),
+        ({"q": np.zeros((4, 2))}, "q"),
+        ({"fps": 0}, "fps"),
+        ({"fps": 241}, "fps"),
+        ({"fps": -5.0}, "fps"),
+        ({"arrows": {"f": (np.zeros((3, 3)), np.zeros((2, 3)), 0xFF0000)}}, "arrows['f'].vectors"),
+        ({"arrows": {"f": (np.zeros((3, 3)), np.zeros((3, 3)), "red")}}, "arrows['f'].color"),
+        ({"ee_path": np.zeros((5, 2))}, "ee_path"),
+        ({"arrow_scale": 0.0}, "arrow_scale"),
+    ],
+)
+def test_replay_validates_inputs(two_box, tmp_path, kwargs, name):
+    model, visual = two_box
+    args = {"t": np.array([0.0, 0.1, 0.2]), "q": np.zeros((3, model.nq))}
+    args.update(kwargs)
+    t, q = args.pop("t"), args.pop("q")
+    with pytest.raises(ParameterError) as err:
+        write_replay(tmp_path / "x.html", model, visual, t, q, **args)
+    assert err.value.name == name
+    assert not (tmp_path / "x.html").exists()
+
+
+def test_frame_indices_decimate_and_never_repeat():
+    t = np.linspace(0.0, 2.0, 2001)
+    idx = frame_indices(t, 30.0)
+    assert len(idx) == 61 and idx[0] == 0 and idx[-1] == 2000
+    assert np.allclose(t[idx][:-1], np.arange(60) / 30.0, atol=6e-4)
+    sparse = np.linspace(0.0, 1.0, 6)  # 5 Hz data shown at 30 fps: each sample once
+    assert list(frame_indices(sparse, 30.0)) == [0, 1, 2, 3, 4, 5]
+
+
+def test_arrow_geometry_follows_the_vector():
+    rng = np.random.default_rng(3)
+    vectors = [*rng.normal(size=(20, 3)), np.array([0.0, -2.0, 0.0]), np.array([0.0, 5.0, 0.0])]
+    for v in vectors:
+        st = arrow_state((1.0, 2.0, 3.0), v, 0.05)
+        rot = st.transform[:3, :3]
+        assert np.allclose(rot @ rot.T, np.eye(3)) and np.linalg.det(rot) == pytest.approx(1.0)
+        assert np.allclose(rot @ [0.0, 1.0, 0.0], v / np.linalg.norm(v))
+        assert np.allclose(st.transform[:3, 3], (1.0, 2.0, 3.0))
+        length = 0.05 * np.linalg.norm(v)
+        assert st.shaft_length + 0.04 * st.head_scale == pytest.approx(length)
+        assert st.visible
+    assert not arrow_state((0, 0, 0), (0, 0, 0), 0.05).visible
+
+
+def test_live_helpers_send_their_objects():
+    with start_meshcat_server() as server:
+        vis = server.visualizer()
+        add_plane(vis, "surfaces/wall", (1.0, 0.0, 0.5), (-1.0, 0.0, 0.0), (1.0, 0.5))
+        add_path(vis, "ee_path", np.array([[0.0, 0.0, 0.0], [0.5, 0.0, 0.5], [1.0, 0.0, 0.5]]))
+        set_arrow(vis, "arrows/f", (0.0, 0.0, 1.0), (0.0, 0.0, -10.0), scale=0.05)
+        set_arrow(vis, "arrows/f", (0.0, 0.0, 1.0), (0.0, 0.0, 0.0), scale=0.05)  # zero hides it
+        with pytest.raises(ParameterError) as err:
+            add_plane(vis, "bad", (0, 0, 0), (0, 0, 0), 1.0)
+        assert err.value.name == "normal"
+        cmds = commands(vis.static_html())
+    objects = {c["path"] for c in cmds if c["type"] == "set_object"}
+    assert {"/meshcat/surfaces/wall", "/meshcat/ee_path", "/meshcat/arrows/f/shaft",
+            "/meshcat/arrows/f/head"} <= objects
+    visibility = [c["value"] for c in cmds if c["type"] == "set_property" and c["path"] == "/meshcat/arrows/f"]
+    assert visibility == [False, True, False]  # created hidden, shown, hidden again
+    wall = next(c for c in cmds if c["type"] == "set_transform" and c["path"] == "/meshcat/surfaces/wall")
+    matrix = np.array(wall["matrix"]).reshape(4, 4).T  # column-major on the wire
+    assert np.allclose(matrix[:3, 2], (-1.0, 0.0, 0.0))  # box thickness axis along the normal
+    assert np.allclose(matrix[:3, 3], (1.0025, 0.0, 0.5))  # front face in the plane, box behind it
+
+
+# ------------------------------------------------------------------------------------------------ (c) browser
+INSPECT_JS = """
+const a = window.viewer.animator;
+return {
+    actions: a.actions.length,
+    tracks: a.actions.reduce((n, act) => n + act.getClip().tracks.length, 0),
+    duration: a.duration,
+    playing: a.playing,
+    looping: a.actions.every(act => act.loop === 2201 && act.repetitions === Infinity),
+    clock: a.clock.elapsedTime,
+    running: a.clock.running,
+};
+"""
+
+
+@pytest.mark.browser
+@pytest.mark.parametrize("replay", ["box_replay", "ur5_replay"])
+def test_replay_plays_in_headless_chromium_from_file(replay, request):
+    reason = browser_missing()
+    if reason is not None:
+        pytest.skip(f"headless browser test needs Debian chromium + chromium-driver: {reason}")
+    path, model, visual, t = request.getfixturevalue(replay)
+    assert live_servers() == [], "a meshcat server is still alive; the replay must play without one"
+    with headless_chromium((800, 600)) as driver:
+        open_replay(driver, path, timeout=90)
+        assert driver.execute_script("return typeof window.viewer === 'object' && window.viewer !== null")
+        meshes = set(driver.execute_script(SCENE_MESHES_JS))
+        expected = {geometry_node("robot", g.name) for g in visual.geometryObjects}
+        expected.add("surfaces/roof" if replay == "box_replay" else "surfaces/wall")
+        assert expected <= meshes, sorted(expected - meshes)
+        first = driver.execute_script(INSPECT_JS)
+        assert first["actions"] >= len(visual.geometryObjects)
+        assert first["tracks"] >= 2 * len(visual.geometryObjects)
+        assert first["duration"] == pytest.approx(t[-1] - t[0], abs=1e-6)
+        assert first["playing"] and first["running"] and first["looping"]
+        time.sleep(0.5)
+        second = driver.execute_script(INSPECT_JS)
+        assert second["clock"] > first["clock"], (first, second)
+        severe = [e for e in driver.get_log("browser") if e.get("level") == "SEVERE"]
+        assert severe == []
+    shot = os.environ.get("FBMM_SCREENSHOT")
+    if shot and replay == "box_replay":
+        out = screenshot_replay(path, shot, size=(800, 600))
+        assert out.stat().st_size > 1000
