@@ -103,6 +103,7 @@ def _atomic_write(path: Path, write: Any) -> None:
             write(f)
             f.flush()
             os.fsync(f.fileno())
+        os.chmod(tmp, 0o644)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -130,7 +131,8 @@ def load_result(path: str | Path) -> Result:
         found = meta.get("schema") if isinstance(meta, dict) else None
         raise ResultFileError(f"{meta_path.name} has schema {found!r}; this fbmm reads {SCHEMA!r}")
     try:
-        with np.load(path, allow_pickle=False) as npz:
+        # Open the file ourselves: np.load(path) leaks its file handle when the zip is unreadable.
+        with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as npz:
             arrays = {k: npz[k] for k in npz.files}
     except (zipfile.BadZipFile, OSError, ValueError, EOFError) as exc:
         raise ResultFileError(f"{path.name} is not a readable .npz (truncated or corrupted?): {exc}") from exc

@@ -68,7 +68,8 @@ def simulate(robot: Robot, q0: np.ndarray | None = None, v0: np.ndarray | None =
              surface: PlaneContact | Sequence[PlaneContact] | None = None, *,
              sensors: Sensors | None = None, control_period: float | None = None, record_every: int = 1,
              avee: bool = True, progress: Callable[[float], None] | None = None,
-             meta: dict[str, Any] | None = None, max_penetration: float = 0.1) -> Result:
+             meta: dict[str, Any] | None = None, max_penetration: float = 0.1,
+             observer: Callable[[float, np.ndarray], None] | None = None) -> Result:
     """Simulate ``robot`` from ``(q0, v0)`` for ``duration`` seconds.
 
     Args:
@@ -85,6 +86,7 @@ def simulate(robot: Robot, q0: np.ndarray | None = None, v0: np.ndarray | None =
         progress: called with the fraction done (0..1) about 100 times per run.
         meta: extra metadata stored in the result (the scenario, ...).
         max_penetration: a penetration deeper than this [m] is reported as divergence.
+        observer: called with ``(t, q)`` at every recorded sample (live views).
 
     Returns:
         the :class:`~fbmm.result.Result`.
@@ -193,7 +195,10 @@ def simulate(robot: Robot, q0: np.ndarray | None = None, v0: np.ndarray | None =
                 if name not in actuators:
                     raise SimulationError(f"controller commands actuator {name!r}, which this run does not "
                                           f"have (actuators: {sorted(actuators)})")
-        tau_total = tau_p + mask * command.tau
+        # np.where, not mask * tau: entries of unactuated coordinates are ignored (Command's contract), even
+        # a NaN there (0 * NaN would be NaN).
+        applied = np.where(mask > 0.0, command.tau, 0.0)
+        tau_total = tau_p + applied
         for name, act in actuators.items():
             act.set_command(command.active.get(name))
             act.compute(model, data, q, v, t, tau_total)
@@ -215,7 +220,7 @@ def simulate(robot: Robot, q0: np.ndarray | None = None, v0: np.ndarray | None =
             logs["q"][r] = q
             logs["v"][r] = v
             logs["a"][r] = a
-            logs["tau"][r] = mask * command.tau
+            logs["tau"][r] = applied
             logs["ee_position"][r] = data.oMf[ee_id].translation
             logs["ee_velocity"][r] = pin.getFrameVelocity(model, data, ee_id, RF).linear
             if surfaces:
@@ -237,6 +242,8 @@ def simulate(robot: Robot, q0: np.ndarray | None = None, v0: np.ndarray | None =
                     logs[lk] = np.zeros((n_rec, *np.shape(val)))
                 logs[lk][r] = val
             next_record += 1
+            if observer is not None:
+                observer(t, q)
         if progress is not None and (k % progress_every == 0 or k == n_steps):
             progress(k / n_steps)
         if k == n_steps:

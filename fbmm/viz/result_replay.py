@@ -1,0 +1,63 @@
+"""Replays of saved results: rebuild the robot from the result's URDF text and animate it."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+
+from fbmm.errors import ResultFileError
+from fbmm.result import Result
+
+__all__ = ["replay_from_result", "robot_from_result"]
+
+
+def robot_from_result(result: Result) -> Any:
+    """The :class:`fbmm.Robot` a result was computed with (from ``meta['urdf']``)."""
+    from fbmm.robot import Robot
+
+    urdf = result.meta.get("urdf")
+    if not urdf:
+        raise ResultFileError("the result carries no URDF text (meta['urdf']); it cannot be replayed")
+    return Robot(result.meta.get("robot", "robot"), urdf, params=result.meta.get("robot_params"),
+                 ee_frame=result.meta.get("ee_frame", "ee"), root=result.meta.get("root"), validate=False)
+
+
+def replay_from_result(result: Result, path: str | Path, *, fps: float = 30.0) -> Path:
+    """Write a standalone HTML replay of ``result``: robot, surfaces, EE path and force arrows.
+
+    Arrows: the surface force on the EE (green), the AVEE force (red) and the AVCB forces at the base
+    suspension points (blue), each with a length that follows the force (0.05 m/N).
+    """
+    from fbmm.viz.replay import write_replay
+
+    robot = robot_from_result(result)
+    t, q, ee = result.t, result.q, result.ee_position
+    arrows: dict[str, tuple[np.ndarray, np.ndarray, int]] = {}
+    if np.any(result.contact_force):
+        arrows["contact"] = (ee, np.asarray(result.contact_force), 0x22AA22)
+    surfaces = result.meta.get("surfaces") or []
+    act = result.series("active")
+    if "avee" in act and surfaces:
+        normal = np.asarray(surfaces[0]["normal"])
+        arrows["avee"] = (ee, np.outer(act["avee"].reshape(-1), normal), 0xDD2222)
+    if "avcb" in act and robot.suspension_frames:
+        data = robot.model.createData()
+        fids = [robot.frame_id(f) for f in robot.suspension_frames]
+        pos = np.zeros((len(t), len(fids), 3))
+        for i, qi in enumerate(q):
+            pin.framesForwardKinematics(robot.model, data, qi)
+            for j, fid in enumerate(fids):
+                pos[i, j] = data.oMf[fid].translation
+        forces = np.reshape(act["avcb"], (len(t), -1))
+        for j, name in enumerate(robot.suspension_frames):
+            vec = np.zeros((len(t), 3))
+            vec[:, 2] = forces[:, j]
+            arrows[f"avcb_{name}"] = (pos[:, j], vec, 0x2255DD)
+    surf = [(s["name"], s["point"], s["normal"]) for s in surfaces]
+    scen = result.meta.get("scenario") or {}
+    title = f"fbmm {scen.get('name', robot.name)} / {scen.get('vibration', '')}".strip(" /")
+    return write_replay(path, robot.model, robot.visual_model, t, q, fps=fps, surfaces=surf, arrows=arrows,
+                        ee_path=ee, title=title)
