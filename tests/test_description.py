@@ -1,0 +1,119 @@
+"""Robot descriptions: committed URDFs, xacro arguments, model sizes and URDF validation errors."""
+
+from __future__ import annotations
+
+import re
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import pytest
+
+import fbmm
+from fbmm.description import URDF_DIR, builtin_xacro, process_xacro, validate_urdf, write_builtin_urdfs
+from fbmm.errors import ModelError
+from fbmm.robot import BUILTIN_PARAMS
+
+XACRO_NS = "{http://www.ros.org/wiki/xacro}"
+
+
+@pytest.mark.parametrize("name", ["planar", "spatial"])
+def test_committed_urdf_equals_fresh_xacro_output(name: str) -> None:
+    committed = (URDF_DIR / f"{name}.urdf").read_text()
+    assert committed == process_xacro(builtin_xacro(name))
+
+
+def test_write_builtin_urdfs_reproduces_the_committed_files(tmp_path: Path) -> None:
+    for src in ("planar", "spatial"):
+        (tmp_path / f"{src}.urdf.xacro").write_text(builtin_xacro(src).read_text())
+    paths = write_builtin_urdfs(tmp_path)
+    assert [p.name for p in paths] == ["planar.urdf", "spatial.urdf"]
+    for p in paths:
+        assert p.read_text() == (URDF_DIR / p.name).read_text()
+
+
+@pytest.mark.parametrize("name", ["planar", "spatial"])
+def test_xacro_args_match_builtin_params(name: str) -> None:
+    root = ET.parse(builtin_xacro(name)).getroot()
+    args = {el.get("name"): el.get("default") for el in root.iter(f"{XACRO_NS}arg")}
+    assert set(args) == set(BUILTIN_PARAMS[name])
+    for key, spec in BUILTIN_PARAMS[name].items():  # and the defaults agree
+        if spec.kind == "bool":
+            assert args[key] == ("true" if spec.default else "false")
+        else:
+            assert float(args[key]) == pytest.approx(spec.default, rel=1e-15), key
+    # every $(arg ...) the file uses is declared
+    used = set(re.findall(r"\$\(arg (\w+)\)", builtin_xacro(name).read_text()))
+    assert used <= set(args)
+
+
+def test_planar_coordinates() -> None:
+    robot = fbmm.load_robot("planar")
+    assert robot.q_names == ["x", "y", "theta1", "theta2"]
+    assert robot.nq == robot.nv == 4
+    assert list(robot.flexible) == [1] and list(robot.base) == [0] and list(robot.arm) == [2, 3]
+    assert robot.total_mass == pytest.approx(5.0 + 2.5 + 1.0 + 1.0, abs=1e-12)
+
+
+def test_spatial_sizes_and_mass() -> None:
+    robot = fbmm.load_robot("spatial")
+    assert robot.nv == 10 and robot.nq == 11
+    assert robot.root == "free_flyer"
+    assert robot.q_names == ["x_b", "y_b", "z_b", "roll_b", "pitch_b", "yaw_b", "theta1", "theta2", "theta3",
+                             "theta4"]
+    assert robot.total_mass == pytest.approx(35.0, abs=1e-12)
+    assert list(robot.flexible) == [2, 3, 4] and list(robot.base) == [0, 1, 5]
+    assert sorted(el.name for el in robot.force_elements) == ["tyre_fl", "tyre_fr", "tyre_rl", "tyre_rr"]
+
+
+GOOD = """<?xml version="1.0"?>
+<robot name="r">
+  <link name="a"><inertial><mass value="1"/><inertia ixx="0.1" iyy="0.1" izz="0.1" ixy="0" ixz="0" iyz="0"/>
+  </inertial></link>
+  <link name="b"><inertial><mass value="{mass}"/>
+    <inertia ixx="{ixx}" iyy="0.1" izz="0.1" ixy="0" ixz="0" iyz="0"/></inertial></link>
+  <link name="ee"/>
+  <joint name="j" type="revolute"><parent link="a"/><child link="{child}"/><axis xyz="0 0 1"/>
+    <limit lower="-1" upper="1" effort="1" velocity="1"/></joint>
+  <joint name="ee_joint" type="fixed"><parent link="b"/><child link="ee"/></joint>
+</robot>
+"""
+
+
+def urdf(mass: str = "1", ixx: str = "0.1", child: str = "b") -> str:
+    return GOOD.format(mass=mass, ixx=ixx, child=child)
+
+
+def test_good_urdf_passes_and_loads() -> None:
+    validate_urdf(urdf(), "good.urdf")
+    robot = fbmm.Robot("r", urdf())
+    assert robot.nv == 1
+
+
+@pytest.mark.parametrize(("text", "words"), [
+    (urdf()[: len(urdf()) // 2], ["bad.urdf", "malformed XML"]),
+    (urdf(child="nowhere"), ["bad.urdf", "'j'", "'nowhere'", "does not exist"]),
+    (urdf(ixx="-0.5"), ["bad.urdf", "'b'", "ixx", "-0.5"]),
+    (urdf(mass="-2"), ["bad.urdf", "'b'", "mass", "-2"]),
+    (urdf(mass="0"), ["bad.urdf", "'b'", "mass"]),
+    (urdf(mass="heavy"), ["bad.urdf", "'b'", "'heavy'", "not a number"]),
+    ('<?xml version="1.0"?><model name="x"/>', ["bad.urdf", "<model>", "<robot>"]),
+], ids=["truncated", "missing-link", "negative-inertia", "negative-mass", "zero-mass", "nan-mass", "not-robot"])
+def test_malformed_urdf_raises_model_error_naming_the_problem(text: str, words: list[str]) -> None:
+    with pytest.raises(ModelError) as info:
+        validate_urdf(text, "bad.urdf")
+    for w in words:
+        assert w in str(info.value)
+
+
+def test_malformed_urdf_file_through_load_robot(tmp_path: Path) -> None:
+    path = tmp_path / "broken.urdf"
+    path.write_text(urdf(child="nowhere"))
+    with pytest.raises(ModelError, match=r"broken\.urdf.*'nowhere'"):
+        fbmm.load_robot(path)
+    with pytest.raises(ModelError, match="does not exist"):
+        fbmm.load_robot(tmp_path / "missing.urdf")
+
+
+def test_missing_ee_frame_names_the_frames() -> None:
+    with pytest.raises(ModelError, match=r"'tool'.*frames"):
+        fbmm.Robot("r", urdf(), ee_frame="tool")
