@@ -72,6 +72,8 @@ class TaskSpaceController(abc.ABC):
             the ideal rigid base, and the base vibration is left to AVCB/AVEE — the singular-perturbation
             split of the paper's slow model). The force error always uses the measured force.
         equilibrium_period: how often [s] the "slow" equilibrium is recomputed for the current arm pose.
+        measured_rows: with ``task_feedback="slow"``, task rows (indices into the task) that still use the
+            measured EE (e.g. the surface normal, so that the impedance acts on the true penetration).
     """
 
     def __init__(self, trajectory: Trajectory, force: ForceProfile | None = None, *,
@@ -79,7 +81,7 @@ class TaskSpaceController(abc.ABC):
                  posture_gains: tuple[float, float] = (25.0, 10.0), singular_threshold: float = 0.05,
                  max_damping: float = 0.05, task_rows: Sequence[int] | None = None,
                  force_feedforward: bool = True, dynamics: str = "rigid", task_feedback: str = "measured",
-                 equilibrium_period: float = 0.05) -> None:
+                 equilibrium_period: float = 0.05, measured_rows: Sequence[int] = ()) -> None:
         if not isinstance(trajectory, Trajectory):
             raise ParameterError("trajectory", trajectory, "an fbmm.trajectory.Trajectory")
         self.trajectory = trajectory
@@ -103,6 +105,9 @@ class TaskSpaceController(abc.ABC):
             raise ParameterError("task_feedback", task_feedback, "'measured' or 'slow'")
         self.task_feedback = task_feedback
         self.equilibrium_period = check_positive("equilibrium_period", equilibrium_period, "s")
+        self.measured_rows = [int(r) for r in measured_rows]
+        if any(r < 0 or r >= self.dim for r in self.measured_rows):
+            raise ParameterError("measured_rows", measured_rows, f"task row indices in [0, {self.dim - 1}]")
         self.robot: Robot | None = None
 
     # -- the law --------------------------------------------------------------------------------
@@ -155,8 +160,14 @@ class TaskSpaceController(abc.ABC):
             self.q_eq = self.robot.static_equilibrium(self._with_flexible_of(q, self.q_eq))
             self._t_eq = t
         x, x_dot, jac, drift = self._kinematics(*self._task_state(q, v))
+        jf_mask = np.zeros(self.dim) if self.task_feedback == "slow" else np.ones(self.dim)
         if self.task_feedback == "slow":
-            self._kinematics(q, v)  # forces and torques below need the measured state's kinematics
+            # Forces and torques below need the measured state's kinematics; measured rows replace slow ones.
+            xm, xm_dot, jac_m, drift_m = self._kinematics(q, v)
+            for r in self.measured_rows:
+                x[r], x_dot[r], jac[r], drift[r] = xm[r], xm_dot[r], jac_m[r], drift_m[r]
+                jf_mask[r] = 1.0
+        self._jf_mask = jf_mask
         e, e_dot, e_f = self._errors(t, x, x_dot, measurement)
         xd, xd_dot, xd_ddot = self.trajectory(t)
         e_ddot = self._error_acceleration(t, dt, e, e_dot, e_f)
@@ -273,7 +284,7 @@ class TaskSpaceController(abc.ABC):
         m_ff = mass[np.ix_(f, f)]
         gen = np.linalg.solve(m_ff, np.column_stack([mass[np.ix_(f, np.r_[base, arm])], b_f]))
         coupling, a_f0 = gen[:, :-1], gen[:, -1]  # a_f = a_f0 − coupling · a_actuated
-        j_f = np.zeros_like(jac[:, f]) if self.task_feedback == "slow" else jac[:, f]
+        j_f = jac[:, f] * self._jf_mask[:, None]
         nb = base.size
         j_star = jac[:, np.r_[base, arm]] - j_f @ coupling
         a = np.zeros(robot.nv)

@@ -102,6 +102,7 @@ PLANAR_PARAMS: dict[str, ScenarioParam] = {
     "speed_ramp": _assume(0.5, "s", "smooth start of the travel", "nonnegative"),
     "dynamics_model": _assume("rigid", "", "the paper's slow (rigid-base) model in the torque law", "choice"),
     "task_feedback": _assume("measured", "", "the EE position of the measured state", "choice"),
+    "measured_normal": _assume(True, "", "only used with task_feedback = slow", "bool"),
     **{f"robot_{k}": ScenarioParam(v.default, v.unit, v.kind, v.source) for k, v in BUILTIN_PARAMS["planar"].items()},
     **_common_params(),
 }
@@ -126,6 +127,8 @@ SPATIAL_PARAMS: dict[str, ScenarioParam] = {
                               "pitches the soft base and the EE loop goes unstable (docs/controllers.md)", "choice"),
     "task_feedback": _assume("slow", "", "EE task relative to the ideal rigid base: with the measured EE the "
                              "arm chases the base tilt and the internal (base) dynamics go unstable", "choice"),
+    "measured_normal": _assume(True, "", "with slow feedback, the normal row still uses the measured EE so the "
+                               "impedance acts on the true penetration (force tracked)", "bool"),
     **{f"robot_{k}": ScenarioParam(v.default, v.unit, v.kind, v.source)
        for k, v in BUILTIN_PARAMS["spatial"].items()},
     **_common_params(),
@@ -259,7 +262,8 @@ def _controller(kind: str, vibration: str, p: dict[str, Any], trajectory: Trajec
                 base_path: Trajectory | None, surface: PlaneContact, normal_row: int, rows: list[int]) -> Any:
     gains = _smic_gains(p, trajectory.dim, normal_row)
     opts = {"base_path": base_path, "task_rows": rows, "dynamics": p["dynamics_model"],
-            "task_feedback": p["task_feedback"]}
+            "task_feedback": p["task_feedback"],
+            "measured_rows": [normal_row] if p["task_feedback"] == "slow" and p["measured_normal"] else []}
     if kind == "smic":
         main: Any = SMIC(trajectory, force, gains, **opts)
     else:
