@@ -1,0 +1,65 @@
+"""The fbmm command: one-line errors with exit code 2, runs that write their files, replays."""
+
+import json
+import subprocess
+import sys
+
+from sims.cli import main
+
+
+def test_help_lists_commands(capsys):
+    try:
+        main(["--help"])
+    except SystemExit as exc:
+        assert exc.code == 0
+    out = capsys.readouterr().out
+    for cmd in ("info", "run", "compare", "reproduce", "replay", "bench"):
+        assert cmd in out
+
+
+def test_info_robot_and_scenario(capsys):
+    assert main(["info", "planar"]) == 0
+    out = capsys.readouterr().out
+    assert "nq = 4" in out and "suspension" in out.lower() and "'ee'" in out
+    assert main(["info", "spatial"]) == 0
+    out = capsys.readouterr().out
+    assert "nv = 10" in out and out.count("Tyre ") == 4
+    assert main(["info", "--scenario", "planar"]) == 0
+    out = capsys.readouterr().out
+    assert "paper" in out and "assumption:" in out and "wall_stiffness" in out
+
+
+def test_bad_input_is_one_line_and_exit_2(capsys):
+    assert main(["info", "planar", "--set", "m1=-1"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "m1" in err and "> 0" in err and "Traceback" not in err
+    assert main(["run", "planar", "--set", "nosuch=1", "--out", "x"]) == 2
+    err = capsys.readouterr().err
+    assert "nosuch" in err and "valid:" in err
+    assert main(["run", "nosuch", "--out", "x"]) == 2
+    assert "scenario" in capsys.readouterr().err
+
+
+def test_bad_input_in_a_real_process_has_no_traceback(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "sims.cli", "run", "planar", "--set", "dt=-1", "--out",
+                           str(tmp_path)], capture_output=True, text=True)
+    assert proc.returncode == 2
+    assert "Traceback" not in proc.stderr and "dt" in proc.stderr
+
+
+def test_run_writes_results_and_replay(tmp_path, capsys):
+    out = tmp_path / "avee"
+    assert main(["run", "planar", "--vibration", "avee", "--duration", "1.8", "--out", str(out), "--replay"]) == 0
+    assert (out / "run.npz").is_file() and (out / "run.json").is_file()
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["contact_onset_s"] is not None
+    html = (out / "replay.html").read_text()
+    assert "<html" in html.lower() and len(html) < 5_000_000
+    again = tmp_path / "again.html"
+    assert main(["replay", str(out / "run.npz"), "--html", str(again)]) == 0
+    assert again.is_file()
+
+
+def test_replay_of_missing_file_is_an_error(tmp_path, capsys):
+    assert main(["replay", str(tmp_path / "none.npz"), "--html", str(tmp_path / "x.html")]) == 2
+    assert "does not exist" in capsys.readouterr().err
