@@ -1,0 +1,661 @@
+"""Reproduce the paper's section VI: both studies, every case, our metrics beside the paper's numbers.
+
+The paper (Salehi & Vossoughi) reports a planar study (2-DOF arm on a 1-DOF flexible base, Figs 2-13: SMIC
+with AVCB, Case 1, and with AVEE, Case 2) and a spatial one (4-DOF arm on a 6-DOF flexible base, Figs 15-17:
+SMIC with and without AVEE). :data:`PAPER` holds what it reports; :func:`compare` runs one study's cases and
+computes the DESIGN §7 metrics (:meth:`fbmm.result.Result.metrics`); :func:`claims` checks the paper's
+claims on our numbers; :func:`format_table` prints both side by side; :func:`reproduce` does it all and writes
+runs, figures, ``comparison.json`` and ``report.md`` (``fbmm reproduce --out DIR``).
+
+The paper leaves the impedance gains, the trajectory and the timing unstated (DESIGN §6), so our numbers do
+not match it to the digit; the claims to test are the orderings (AVEE needs less force, for a shorter
+time, settles earlier, with about 10x smaller gains) and the tracking of the desired force and position.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any, cast
+
+import numpy as np
+
+from fbmm.errors import FbmmError, ParameterError, SimulationDiverged, SimulationError
+from fbmm.result import Result
+from sims.scenario import SCENARIO_PARAMS, VIBRATIONS, describe_params, load_scenario, run
+
+__all__ = [
+    "PAPER",
+    "QUICK_DURATIONS",
+    "METRIC_KEYS",
+    "compare",
+    "format_table",
+    "claims",
+    "write_figures",
+    "reproduce",
+]
+
+#: What the paper reports (section VI). ``cases`` holds numbers keyed like our metrics; metrics listed in
+#: ``upper_bounds`` are "damped before X s", those in ``approximate`` are "about X".
+PAPER: dict[str, dict[str, Any]] = {
+    "planar": {
+        "source": "Salehi & Vossoughi, section VI, Figs 2-13 (2-DOF arm on a 1-DOF flexible base)",
+        "y_d_m": 0.8,
+        "F_d_N": 2.25,
+        "wall_stiffness_N_per_m": 1000.0,
+        "cases": {
+            "avcb": {
+                "peak_active_force_N": 1.71,
+                "active_window_s": [1.6, 2.5],
+                "base_settling_time_s": 2.3,
+                "contact_force_settling_time_s": 2.3,
+                "contact_force_steady_N": 2.5,
+                "contact_force_steady_error_N": 0.25,
+                "gains": {"avcb": {"K_bI": 8.0, "K_bD": 80.0, "K_bP": 8.0}},
+            },
+            "avee": {
+                "peak_active_force_N": 1.52,
+                "active_window_s": [1.6, 1.75],
+                "base_settling_time_s": 1.8,
+                "contact_force_settling_time_s": 1.8,
+                "contact_force_steady_N": 2.5,
+                "contact_force_steady_error_N": 0.25,
+                "gains": {"avee": {"K_eI": 0.6, "K_eD": 7.0, "K_eP": 1.0}},
+            },
+        },
+        "upper_bounds": ["base_settling_time_s", "contact_force_settling_time_s"],
+        "approximate": ["peak_active_force_N", "active_window_s", "contact_force_steady_N",
+                        "contact_force_steady_error_N"],
+        "claims": [
+            "AVEE needs a lower peak active force than AVCB (1.52 N vs 1.71 N)",
+            "AVEE is active for a shorter time (1.6-1.75 s vs 1.6-2.5 s)",
+            "base vibration and contact force are damped before 1.8 s with AVEE, before 2.3 s with AVCB",
+            "AVEE works with about 10x smaller gains: (0.6, 7, 1) vs (8, 80, 8)",
+            "both cases provide the desired position y_d = 0.8 m and force (contact force about 2.5 N, F_d = 2.25 N)",
+        ],
+    },
+    "spatial": {
+        "source": "Salehi & Vossoughi, section VI, Figs 15-17 (4-DOF arm on a 6-DOF flexible base)",
+        "y_d_m": 2.0,
+        "F_d_N": 2.5,
+        "radius_m": 0.5,
+        "cases": {},
+        "upper_bounds": [],
+        "approximate": [],
+        "claims": [
+            "AVEE damps the base vibration after contact faster and with lower amplitude than SMIC alone (Fig. 15)",
+            "AVEE damps the contact force faster and with lower amplitude than SMIC alone (Fig. 16)",
+            "SMIC/AVEE traces the circle R = 0.5 m on the wall y_d = 2 m pressing F_dy = 2.5 N (Fig. 17)",
+        ],
+    },
+}
+
+#: Simulated durations [s] of ``reproduce(quick=True)`` (tests): contact and its first transient only.
+QUICK_DURATIONS: dict[str, float] = {"planar": 2.2, "spatial": 2.5}
+
+#: Metric keys every case of a comparison has (None when not available, e.g. a run that diverged early).
+METRIC_KEYS: tuple[str, ...] = (
+    "contact_onset_s",
+    "peak_active_force_N",
+    "active_window_s",
+    "base_settling_time_s",
+    "contact_force_settling_time_s",
+    "contact_force_steady_N",
+    "contact_force_steady_error_N",
+    "peak_contact_force_N",
+    "ee_normal_steady_error_m",
+    "ee_tangential_rms_error_m",
+    "peak_joint_torque_Nm",
+    "peak_joint_torques_Nm",
+    "gains",
+)
+_SPATIAL_KEYS = ("base_vibration_rms_after_contact_m", "peak_friction_force_N")
+
+_GAIN_ORDER = {"avcb": ("K_bI", "K_bD", "K_bP"), "avee": ("K_eI", "K_eD", "K_eP")}
+
+Progress = Callable[[str, float], None]
+
+
+# ---------------------------------------------------------------------------------------------- compare
+def _case_entry(result: Result | None, status: str, message: str | None, wall: float,
+                gains: dict[str, Any], spatial: bool) -> dict[str, Any]:
+    keys = METRIC_KEYS + (_SPATIAL_KEYS if spatial else ())
+    entry: dict[str, Any] = {"status": status, "message": message, "wall_time_s": round(wall, 3),
+                             "simulated_s": None, **{k: None for k in keys}}
+    if result is not None and len(result) >= 2:
+        entry["simulated_s"] = float(result.t[-1])
+        try:
+            entry.update(result.metrics())
+            fn = np.asarray(result.contact_normal_force, dtype=float)
+            entry["peak_contact_force_N"] = float(np.max(np.abs(fn))) if np.all(np.isfinite(fn)) else None
+        except (FbmmError, ValueError) as exc:  # a partial result the metrics cannot digest
+            entry["message"] = f"{message or ''} (metrics failed: {exc})".strip()
+    if entry["gains"] is None:
+        entry["gains"] = gains
+    return entry
+
+
+def compare(name: str, *, cases: Sequence[str] = VIBRATIONS, progress: Progress | None = None,
+            return_results: bool = False, controller: str = "smic",
+            **overrides: Any) -> dict[str, Any] | tuple[dict[str, Any], dict[str, Result | None]]:
+    """Run the cases of scenario ``name`` and collect their metrics beside the paper's numbers.
+
+    Parameters
+    ----------
+    name : str
+        Scenario name (``"planar"`` or ``"spatial"``; other registered scenarios get ``paper = None``).
+    cases : sequence of str
+        Vibration-control cases, from ``"none"``, ``"avcb"``, ``"avee"``.
+    progress : callable, optional
+        Called as ``progress(case, fraction)`` with the fraction (0..1) of that case's run done.
+    return_results : bool
+        Also return the :class:`~fbmm.result.Result` of each case.
+    controller : str
+        Main controller, ``"smic"`` (the paper's) or ``"impedance"``.
+    **overrides
+        Scenario parameters (e.g. ``duration=2.2`` [s]), validated by :func:`sims.scenario.load_scenario`.
+
+    Returns
+    -------
+    dict or (dict, dict)
+        ``{"scenario", "controller", "overrides", "F_d_N", "cases": {case: entry}, "paper"}``; an entry holds
+        ``status`` (``"ok"``, ``"diverged"``, ``"failed"``), ``message`` (None when ok), ``wall_time_s``,
+        ``simulated_s`` and the metrics of :data:`METRIC_KEYS` (plus, for the spatial study,
+        ``base_vibration_rms_after_contact_m`` and ``peak_friction_force_N``) with every other metric of
+        :meth:`~fbmm.result.Result.metrics`. ``peak_contact_force_N`` (max normal force [N]) is added here.
+        With ``return_results``, also ``{case: Result or None}`` (the partial result of a diverged run).
+
+    Raises
+    ------
+    ParameterError
+        Unknown scenario, case or parameter, or a bad value (before anything runs).
+
+    Notes
+    -----
+    A run that diverges (:class:`fbmm.SimulationDiverged`) does not stop the others: its entry gets status
+    ``"diverged"``, the message, and the metrics of the partial result.
+    """
+    if name not in SCENARIO_PARAMS:
+        raise ParameterError("scenario", name, f"one of {sorted(SCENARIO_PARAMS)}")
+    bad = [c for c in cases if c not in VIBRATIONS]
+    if bad or not cases:
+        raise ParameterError("cases", list(cases), f"a non-empty list from {list(VIBRATIONS)}")
+    scenarios = {case: load_scenario(name, case, controller, **overrides) for case in cases}  # validate first
+    spatial = name == "spatial" or any(s.robot.model.nq > s.robot.model.nv for s in scenarios.values())
+    entries: dict[str, dict[str, Any]] = {}
+    results: dict[str, Result | None] = {}
+    for case, scn in scenarios.items():
+        cb = (lambda f, c=case: progress(c, f)) if progress is not None else None
+        status, message, res = "ok", None, None
+        t0 = time.perf_counter()
+        try:
+            res = run(scn, progress=cb)
+        except SimulationDiverged as exc:
+            status, message, res = "diverged", str(exc), exc.result
+        except SimulationError as exc:
+            status, message = "failed", str(exc)
+        entries[case] = _case_entry(res, status, message, time.perf_counter() - t0, scn.gains(), spatial)
+        results[case] = res
+    first = next(iter(scenarios.values()))
+    comparison = {"scenario": name, "controller": controller, "overrides": dict(overrides),
+                  "F_d_N": float(first.params["F_d"]), "cases": entries, "paper": PAPER.get(name)}
+    return (comparison, results) if return_results else comparison
+
+
+def _compare_with_results(name: str, progress: Progress | None, overrides: dict[str, Any]
+                          ) -> tuple[dict[str, Any], dict[str, Result | None]]:
+    return cast("tuple[dict[str, Any], dict[str, Result | None]]",
+                compare(name, progress=progress, return_results=True, **overrides))
+
+
+# ---------------------------------------------------------------------------------------------- table
+def _fmt(v: Any) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, bool):
+        return str(v)
+    if isinstance(v, int | float | np.floating):
+        x = float(v)
+        if not math.isfinite(x):
+            return str(x)
+        return "0" if x == 0 else f"{x:.4g}"
+    if isinstance(v, list | tuple):
+        if len(v) == 2 and all(isinstance(x, int | float) for x in v):
+            return f"{_fmt(v[0])}-{_fmt(v[1])}"
+        return "(" + ", ".join(_fmt(x) for x in v) + ")"
+    return str(v)
+
+
+def _gain_vector(gains: Any, case: str) -> list[float] | None:
+    """The AVCB or AVEE gains (I, D, P) of a gains dict (``{"avcb": {"K_bI": ..}}``), or None."""
+    if not isinstance(gains, Mapping) or case not in _GAIN_ORDER or not isinstance(gains.get(case), Mapping):
+        return None
+    g = gains[case]
+    try:
+        return [float(g[k]) for k in _GAIN_ORDER[case]]
+    except (KeyError, TypeError, ValueError):
+        return None
+
+
+_ROWS: tuple[tuple[str, str], ...] = (
+    ("status", "status"),
+    ("contact onset [s]", "contact_onset_s"),
+    ("peak active force [N]", "peak_active_force_N"),
+    ("active window [s]", "active_window_s"),
+    ("base settling time [s]", "base_settling_time_s"),
+    ("contact-force settling time [s]", "contact_force_settling_time_s"),
+    ("contact force, steady [N]", "contact_force_steady_N"),
+    ("contact-force error, steady [N]", "contact_force_steady_error_N"),
+    ("peak contact force [N]", "peak_contact_force_N"),
+    ("EE normal error, steady [m]", "ee_normal_steady_error_m"),
+    ("EE tangential RMS error [m]", "ee_tangential_rms_error_m"),
+    ("peak joint torque [N·m]", "peak_joint_torque_Nm"),
+    ("base vibration RMS after contact [m]", "base_vibration_rms_after_contact_m"),
+    ("peak friction force [N]", "peak_friction_force_N"),
+    ("vibration gains (I, D, P)", "gains"),
+    ("wall time [s]", "wall_time_s"),
+)
+
+
+def _paper_cell(paper: Mapping[str, Any], case: str, key: str) -> str:
+    value = (paper.get("cases") or {}).get(case, {}).get(key)
+    if value is None:
+        return ""
+    if key == "gains":
+        return _fmt(_gain_vector(value, case))
+    text = _fmt(value)
+    if key in paper.get("upper_bounds", ()):
+        return f"< {text}"
+    if key in paper.get("approximate", ()):
+        return f"~ {text}"
+    return text
+
+
+def format_table(comparison: Mapping[str, Any]) -> str:
+    """A plain-text table of the metrics per case, with the paper's numbers beside its cases.
+
+    Parameters
+    ----------
+    comparison : mapping
+        A :func:`compare` result.
+
+    Returns
+    -------
+    str
+        The table (one metric per line; columns: our value per case, then ``paper <case>`` where the paper
+        reports that case; ``< x`` = "damped before x", ``~ x`` = "about x"), followed by the desired force
+        and, for the spatial study, the paper's qualitative claims.
+    """
+    name = comparison.get("scenario", "?")
+    cases: Mapping[str, Mapping[str, Any]] = comparison.get("cases", {})
+    paper: Mapping[str, Any] = comparison.get("paper") or {}
+    columns: list[tuple[str, Callable[[str], str]]] = []
+    for case, entry in cases.items():
+        def ours(key: str, entry: Mapping[str, Any] = entry, case: str = case) -> str:
+            if key == "gains":
+                return _fmt(_gain_vector(entry.get("gains"), case))
+            return _fmt(entry.get(key))
+        columns.append((case, ours))
+        if case in (paper.get("cases") or {}):
+            def theirs(key: str, case: str = case) -> str:
+                return _paper_cell(paper, case, key)
+            columns.append((f"paper {case}", theirs))
+    present = [(label, key) for label, key in _ROWS
+               if any(key in e for e in cases.values()) or key == "gains"]
+    body = [[label] + [cell(key) for _, cell in columns] for label, key in present]
+    header = ["metric"] + [c for c, _ in columns]
+    widths = [max(len(r[i]) for r in [header, *body]) for i in range(len(header))]
+
+    def line(row: list[str]) -> str:
+        return "  ".join(f"{c:<{widths[0]}}" if i == 0 else f"{c:>{widths[i]}}" for i, c in enumerate(row)).rstrip()
+
+    out = [f"{name} study: our metrics beside the paper's numbers ({paper.get('source', 'no paper numbers')})",
+           line(header), line(["-" * w for w in widths]), *(line(r) for r in body)]
+    f_d = comparison.get("F_d_N")
+    if f_d is not None or paper.get("F_d_N") is not None:
+        out.append(f"desired force F_d: ours {_fmt(f_d)} N, paper {_fmt(paper.get('F_d_N'))} N")
+    if not paper.get("cases") and paper.get("claims"):
+        out.append("the paper reports no numbers for this study, only:")
+        out.extend(f"  - {c}" for c in paper["claims"])
+    return "\n".join(out)
+
+
+# ---------------------------------------------------------------------------------------------- claims
+def _value(cases: Mapping[str, Mapping[str, Any]], case: str, key: str) -> tuple[Any, str | None]:
+    """(value, None) or (None, reason it is not available)."""
+    entry = cases.get(case)
+    if entry is None:
+        return None, f"no {case} run"
+    status = entry.get("status", "ok")
+    if status != "ok":
+        return None, f"{case} {status}"
+    value = entry.get(key)
+    if value is None:
+        return None, f"{case}: {key} not available"
+    return value, None
+
+
+def _claim(text: str, paper: str, ours: str, holds: bool) -> dict[str, Any]:
+    return {"claim": text, "paper": paper, "ours": ours, "holds": bool(holds)}
+
+
+def _ordering(cases: Mapping[str, Mapping[str, Any]], text: str, paper: str, key: str, better: str, worse: str,
+              unit: str, transform: Callable[[Any], float] = float, show: Callable[[Any], str] | None = None
+              ) -> dict[str, Any]:
+    """Claim "``better`` has a smaller ``transform(key)`` than ``worse``"."""
+    a, why_a = _value(cases, better, key)
+    b, why_b = _value(cases, worse, key)
+    if why_a or why_b:
+        return _claim(text, paper, f"not evaluable ({'; '.join(w for w in (why_a, why_b) if w)})", False)
+    va, vb = transform(a), transform(b)
+    show = show or (lambda v: f"{_fmt(transform(v))} {unit}")
+    return _claim(text, paper, f"{better} {show(a)} vs {worse} {show(b)}", va < vb)
+
+
+def _window_length(w: Any) -> float:
+    return float(w[1]) - float(w[0])
+
+
+def _force_tracked(cases: Mapping[str, Mapping[str, Any]], case: str, f_d: float | None, tol: float,
+                   paper: str) -> dict[str, Any]:
+    text = f"{case.upper()}: contact force tracked (steady within {tol:.0%} of F_d)"
+    steady, why = _value(cases, case, "contact_force_steady_N")
+    if why:
+        return _claim(text, paper, f"not evaluable ({why})", False)
+    if f_d is None:
+        err = cases[case].get("contact_force_steady_error_N")
+        f_d = None if err is None else float(steady) - float(err)
+    if f_d is None or f_d == 0:
+        return _claim(text, paper, "not evaluable (no F_d)", False)
+    rel = abs(float(steady) - f_d) / abs(f_d)
+    return _claim(text, paper, f"{_fmt(steady)} N vs F_d {_fmt(f_d)} N ({rel:.1%} off)", rel <= tol)
+
+
+def _ee_tracked(cases: Mapping[str, Mapping[str, Any]], case: str, tol: float, paper: str) -> dict[str, Any]:
+    text = f"{case.upper()}: EE height tracked (steady normal error within {tol * 1e3:g} mm)"
+    err, why = _value(cases, case, "ee_normal_steady_error_m")
+    if why:
+        return _claim(text, paper, f"not evaluable ({why})", False)
+    return _claim(text, paper, f"{float(err) * 1e3:.3g} mm", abs(float(err)) <= tol)
+
+
+def _gain_claim(cases: Mapping[str, Mapping[str, Any]], ratio: float) -> dict[str, Any]:
+    text = f"AVEE works with about 10x smaller gains than AVCB (every gain smaller, geometric-mean ratio >= {ratio:g})"
+    paper = "AVCB (8, 80, 8) vs AVEE (0.6, 7, 1): ratios 13, 11, 8; geometric mean 10.7"
+    vecs = {}
+    for case in ("avcb", "avee"):
+        entry = cases.get(case)
+        vec = _gain_vector(entry.get("gains"), case) if entry is not None else None
+        if vec is None:
+            return _claim(text, paper, f"not evaluable (no {case} gains)", False)
+        vecs[case] = np.asarray(vec)
+    if np.any(vecs["avee"] <= 0):
+        return _claim(text, paper, f"AVEE gains {_fmt(list(vecs['avee']))} not all > 0", False)
+    ratios = vecs["avcb"] / vecs["avee"]
+    gmean = float(np.exp(np.mean(np.log(np.maximum(ratios, 1e-300)))))
+    ours = (f"AVCB {_fmt(list(vecs['avcb']))} vs AVEE {_fmt(list(vecs['avee']))}: ratios "
+            f"{', '.join(f'{r:.3g}' for r in ratios)}; geometric mean {gmean:.3g}")
+    return _claim(text, paper, ours, bool(np.all(ratios > 1.0)) and gmean >= ratio)
+
+
+def claims(comparison: Mapping[str, Any], *, force_tolerance: float = 0.05, ee_tolerance_m: float = 1e-3,
+           gain_ratio: float = 5.0) -> list[dict[str, Any]]:
+    """The paper's claims evaluated on our numbers.
+
+    Parameters
+    ----------
+    comparison : mapping
+        A :func:`compare` result (or a hand-made dict of the same shape: ``scenario`` and ``cases``).
+    force_tolerance : float
+        Relative tolerance [-] of "the contact force is tracked": ``|steady − F_d| <= tol · F_d``.
+    ee_tolerance_m : float
+        Tolerance [m] of "the EE height is tracked": ``|steady normal EE error| <= tol``.
+    gain_ratio : float
+        "About 10x smaller gains" holds when every AVEE gain is smaller than its AVCB counterpart and the
+        geometric mean of the ratios is at least this.
+
+    Returns
+    -------
+    list of dict
+        ``{"claim": str, "paper": str, "ours": str, "holds": bool}`` per claim. Planar study: AVEE vs AVCB on
+        peak active force, active-window length, base settling, contact-force settling, gains, and the force
+        and EE-height tracking of each case. Spatial study: AVEE vs none on the base vibration RMS after
+        contact, the contact-force settling time and peak, and the force tracking. Other scenarios: [].
+        A claim on a case that is missing, diverged or lacks the metric does not hold (``ours`` says why).
+    """
+    name = comparison.get("scenario")
+    cases: Mapping[str, Mapping[str, Any]] = comparison.get("cases", {})
+    f_d = comparison.get("F_d_N")
+    f_d = float(f_d) if f_d is not None else None
+    out: list[dict[str, Any]] = []
+    if name == "planar":
+        out.append(_ordering(cases, "AVEE needs a lower peak active force than AVCB", "AVEE 1.52 N vs AVCB 1.71 N",
+                             "peak_active_force_N", "avee", "avcb", "N"))
+        out.append(_ordering(cases, "AVEE is active for a shorter time than AVCB (active-window length)",
+                             "AVEE 1.6-1.75 s (0.15 s) vs AVCB 1.6-2.5 s (0.9 s)", "active_window_s", "avee",
+                             "avcb", "s", _window_length,
+                             lambda w: f"{_fmt(w)} s ({_fmt(_window_length(w))} s)"))
+        out.append(_ordering(cases, "AVEE damps the base vibration earlier than AVCB (base settling time)",
+                             "AVEE before 1.8 s vs AVCB before 2.3 s", "base_settling_time_s", "avee", "avcb", "s"))
+        out.append(_ordering(cases, "AVEE damps the contact force earlier than AVCB (contact-force settling time)",
+                             "AVEE before 1.8 s vs AVCB before 2.3 s", "contact_force_settling_time_s", "avee",
+                             "avcb", "s"))
+        out.append(_gain_claim(cases, gain_ratio))
+        for case in ("avcb", "avee"):
+            if case in cases:
+                out.append(_force_tracked(cases, case, f_d, force_tolerance,
+                                          "desired force provided (contact force ~2.5 N, F_d = 2.25 N)"))
+        for case in ("avcb", "avee"):
+            if case in cases:
+                out.append(_ee_tracked(cases, case, ee_tolerance_m, "desired position y_d = 0.8 m provided"))
+    elif name == "spatial":
+        out.append(_ordering(cases, "AVEE lowers the base vibration after contact (RMS of the tyre-point heights)",
+                             "Fig. 15: damped better, lower time and amplitude with AVEE",
+                             "base_vibration_rms_after_contact_m", "avee", "none", "m"))
+        out.append(_ordering(cases, "AVEE damps the contact force sooner (contact-force settling time)",
+                             "Fig. 16: damped better, lower time with AVEE", "contact_force_settling_time_s",
+                             "avee", "none", "s"))
+        if any("peak_contact_force_N" in e for e in cases.values()):
+            out.append(_ordering(cases, "AVEE lowers the contact-force amplitude (peak normal force)",
+                                 "Fig. 16: lower amplitude with AVEE", "peak_contact_force_N", "avee", "none", "N"))
+        for case in ("none", "avee"):
+            if case in cases:
+                out.append(_force_tracked(cases, case, f_d, force_tolerance, "F_dy = 2.5 N on the wall"))
+    return out
+
+
+# ---------------------------------------------------------------------------------------------- figures
+def _usable(res: Result | None) -> Result | None:
+    return res if res is not None and len(res) >= 2 else None
+
+
+def write_figures(name: str, results: Mapping[str, Result | None], fig_dir: str | Path, *,
+                  dpi: float = 90) -> list[Path]:
+    """Write the paper-equivalent comparison figures of one study.
+
+    Parameters
+    ----------
+    name : {"planar", "spatial"}
+        The study.
+    results : mapping of case to Result or None
+        The runs of :func:`compare` (``return_results=True``).
+    fig_dir : str or Path
+        Folder of the PNGs (created when missing).
+    dpi : float
+        Resolution [dots/in].
+
+    Returns
+    -------
+    list of Path
+        Planar (Figs 2-13, AVCB left, AVEE right, SMIC alone as a grey reference): ``planar_ee_position``,
+        ``planar_contact_force``, ``planar_base_vibration``, ``planar_active_force``, ``planar_torque_link1``,
+        ``planar_torque_link2``. Spatial (Figs 15-17, without AVEE left, with AVEE right):
+        ``spatial_base_vibration``, ``spatial_contact_force``, ``spatial_ee_path_3d``. Other names: [].
+    """
+    from fbmm import plots
+
+    fig_dir = Path(fig_dir)
+    res = {k: _usable(v) for k, v in results.items()}
+    paths: list[Path] = []
+    if name == "planar":
+        cols = [("Case 1: SMIC/AVCB", res.get("avcb")), ("Case 2: SMIC/AVEE", res.get("avee"))]
+        ref = res.get("none")
+        specs: list[tuple[str, Callable[..., Any], str, dict[str, Any]]] = [
+            ("ee_position", plots.plot_ee_position, "EE vertical position (paper Figs 2-3)", {}),
+            ("contact_force", plots.plot_contact_force, "contact force on the roof (paper Figs 4-5)", {}),
+            ("base_vibration", plots.plot_base_vibration, "vibration of the base (paper Figs 6-7)", {}),
+            ("active_force", plots.plot_active_force, "active control force (paper Figs 8-9)", {}),
+            ("torque_link1", plots.plot_joint_torques, "control torque of link 1 (paper Figs 10-11)",
+             {"joints": ["theta1"]}),
+            ("torque_link2", plots.plot_joint_torques, "control torque of link 2 (paper Figs 12-13)",
+             {"joints": ["theta2"]}),
+        ]
+        if not any(r is not None for _, r in cols):
+            return paths
+        for fname, fn, title, kw in specs:
+            fig = plots.comparison_figure(fn, cols, reference=ref, suptitle=title, **kw)
+            paths.append(plots.save_figure(fig, fig_dir / f"planar_{fname}.png", dpi=dpi))
+    elif name == "spatial":
+        none, avee = res.get("none"), res.get("avee")
+        cols = [("(a) without AVEE (SMIC only)", none), ("(b) with AVEE (SMIC/AVEE)", avee)]
+        if none is None and avee is None:
+            return paths
+        fig = plots.comparison_figure(plots.plot_base_vibration, cols, reference=none,
+                                      rows=[{"component": c} for c in ("heave", "roll", "pitch")],
+                                      suptitle="vibration of the base after contact (paper Fig. 15)")
+        paths.append(plots.save_figure(fig, fig_dir / "spatial_base_vibration.png", dpi=dpi))
+        fig = plots.comparison_figure(plots.plot_contact_force, cols, reference=none,
+                                      suptitle="contact force (paper Fig. 16)")
+        paths.append(plots.save_figure(fig, fig_dir / "spatial_contact_force.png", dpi=dpi))
+        main = avee or none
+        if main is not None:
+            fig = plots.plot_ee_path_3d({plots.CASE_LABELS["avee" if avee else "none"]: main},
+                                        title="3-D motion of the EE (paper Fig. 17)")
+            paths.append(plots.save_figure(fig, fig_dir / "spatial_ee_path_3d.png", dpi=dpi))
+    return paths
+
+
+# ---------------------------------------------------------------------------------------------- reproduce
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, Path):
+        return str(obj)
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+def _dump(obj: Any) -> str:
+    return json.dumps(obj, indent=2, default=_json_default) + "\n"
+
+
+def _params_text(name: str, results: Mapping[str, Result | None], overrides: Mapping[str, Any]) -> str:
+    for res in results.values():
+        params = ((res.meta.get("scenario") or {}).get("params") if res is not None else None)
+        if params:
+            return describe_params(name, params)
+    values = {k: p.default for k, p in SCENARIO_PARAMS[name].items()}
+    values.update(overrides)
+    return describe_params(name, values)
+
+
+_STUDY_TITLES = {
+    "planar": "Planar study: 2-DOF arm on a 1-DOF flexible base (paper Figs 2-13)",
+    "spatial": "Spatial study: 4-DOF arm on a 6-DOF flexible base (paper Figs 15-17)",
+}
+
+
+def _report(out: Path, studies: Mapping[str, dict[str, Any]], figures: Mapping[str, list[Path]],
+            params: Mapping[str, str], command: str, quick: bool) -> str:
+    lines = ["# Reproduction of Salehi & Vossoughi, section VI (SMIC with AVCB / AVEE)", "",
+             f"Regenerate with `{command}`.", ""]
+    if quick:
+        lines += [f"**Quick mode**: shortened runs ({', '.join(f'{k} {v:g} s' for k, v in QUICK_DURATIONS.items())})"
+                  " for tests; the steady-state numbers and settling times are not meaningful.", ""]
+    lines += ["Our numbers do not match the paper's to the digit: the paper leaves the impedance gains, the "
+              "trajectory and the timing unstated (DESIGN §6), so the claims tested are the orderings and the "
+              "tracking. Metric definitions: DESIGN §7 (`fbmm/run_metrics.py`). In the tables `< x` means the "
+              "paper says \"damped before x\", `~ x` \"about x\", `-` not available.", ""]
+    for name, cmp_ in studies.items():
+        lines += [f"## {_STUDY_TITLES.get(name, name)}", "", "### Runs", ""]
+        for case, entry in cmp_["cases"].items():
+            status = entry["status"] + (f": {entry['message']}" if entry.get("message") else "")
+            sim = entry.get("simulated_s")
+            lines.append(f"- `{case}`: {status}; simulated {_fmt(sim)} s in {_fmt(entry['wall_time_s'])} s "
+                         f"(`{name}/{case}/run.npz`, `{name}/{case}/metrics.json`)")
+        lines += ["", "### Metrics beside the paper's numbers", "", "```text", format_table(cmp_), "```", "",
+                  "### The paper's claims on our numbers", ""]
+        for i, c in enumerate(cmp_.get("claims", []), 1):
+            verdict = "holds" if c["holds"] else "does not hold"
+            lines.append(f"{i}. **{verdict}**: {c['claim']}. Paper: {c['paper']}. Ours: {c['ours']}.")
+        if not cmp_.get("claims"):
+            lines.append("(no claims for this study)")
+        lines += ["", "### Figures", ""]
+        for p in figures.get(name, []):
+            rel = p.relative_to(out) if p.is_relative_to(out) else p
+            lines.append(f"![{p.stem}]({rel.as_posix()})")
+        lines += ["", "### Scenario parameters (paper values and our assumptions)", "", "```text", params[name],
+                  "```", ""]
+    return "\n".join(lines)
+
+
+def reproduce(out_dir: str | Path, *, quick: bool = False, progress: Progress | None = None,
+              studies: Sequence[str] = ("planar", "spatial")) -> Path:
+    """Run both studies, every case, and write runs, metrics, figures, ``comparison.json`` and ``report.md``.
+
+    Parameters
+    ----------
+    out_dir : str or Path
+        Output folder (created when missing; existing files are overwritten).
+    quick : bool
+        Shortened runs (:data:`QUICK_DURATIONS`: planar 2.2 s, spatial 2.5 s) for tests.
+    progress : callable, optional
+        Called as ``progress("<study>/<case>", fraction)`` while each case runs.
+    studies : sequence of str
+        The studies to run, from ``"planar"`` and ``"spatial"``.
+
+    Returns
+    -------
+    Path
+        The written ``out_dir/report.md``.
+
+    Notes
+    -----
+    Writes ``<study>/<case>/run.npz`` (+ ``run.json``, :meth:`~fbmm.result.Result.save`; the partial result
+    of a diverged run) and ``<study>/<case>/metrics.json``; ``figures/<study>_*.png``
+    (:func:`write_figures`); ``comparison.json`` (``{"schema", "quick", "command", "studies": {study:
+    comparison with its "claims"}}``); ``report.md``. A diverged case is recorded with status
+    ``"diverged"`` and its message; the other cases go on.
+    """
+    out = Path(out_dir)
+    bad = [s for s in studies if s not in PAPER]
+    if bad or not studies:
+        raise ParameterError("studies", list(studies), f"a non-empty list from {sorted(PAPER)}")
+    out.mkdir(parents=True, exist_ok=True)
+    command = f"fbmm reproduce --out {out}" + (" --quick" if quick else "")
+    comparisons: dict[str, dict[str, Any]] = {}
+    figures: dict[str, list[Path]] = {}
+    params: dict[str, str] = {}
+    for name in studies:
+        overrides: dict[str, Any] = {"duration": QUICK_DURATIONS[name]} if quick else {}
+        cb = (lambda case, f, n=name: progress(f"{n}/{case}", f)) if progress is not None else None
+        cmp_, results = _compare_with_results(name, cb, overrides)
+        cmp_["claims"] = claims(cmp_)
+        for case, res in results.items():
+            case_dir = out / name / case
+            case_dir.mkdir(parents=True, exist_ok=True)
+            if res is not None:
+                res.save(case_dir / "run.npz")
+            (case_dir / "metrics.json").write_text(_dump(cmp_["cases"][case]))
+        figures[name] = write_figures(name, results, out / "figures")
+        params[name] = _params_text(name, results, overrides)
+        comparisons[name] = cmp_
+    doc = {"schema": "fbmm-reproduce/1", "quick": quick, "command": command, "studies": comparisons}
+    (out / "comparison.json").write_text(_dump(doc))
+    report = out / "report.md"
+    report.write_text(_report(out, comparisons, figures, params, command, quick))
+    return report

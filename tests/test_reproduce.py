@@ -1,0 +1,218 @@
+"""sims.reproduce: the paper's study end to end (quick mode), the table, the claims, and fbmm.plots."""
+
+from __future__ import annotations
+
+import copy
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fbmm import plots
+from fbmm.errors import ParameterError
+from fbmm.result import Result, load_result
+from sims import reproduce as rp
+
+PNG = b"\x89PNG\r\n\x1a\n"
+CASES = ("none", "avcb", "avee")
+PLANAR_FIGS = ("ee_position", "contact_force", "base_vibration", "active_force", "torque_link1", "torque_link2")
+SPATIAL_FIGS = ("base_vibration", "contact_force", "ee_path_3d")
+
+
+@pytest.fixture(scope="module")
+def out(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    d = tmp_path_factory.mktemp("reproduce")
+    seen: set[str] = set()
+    report = rp.reproduce(d, quick=True, progress=lambda label, f: seen.add(label))
+    assert report == d / "report.md"
+    assert seen == {f"{s}/{c}" for s in ("planar", "spatial") for c in CASES}
+    return d
+
+
+def test_reproduce_writes_runs_and_metrics(out: Path) -> None:
+    for study, duration in rp.QUICK_DURATIONS.items():
+        for case in CASES:
+            case_dir = out / study / case
+            res = load_result(case_dir / "run.npz")
+            assert res.t[-1] == pytest.approx(duration)
+            metrics = json.loads((case_dir / "metrics.json").read_text())
+            assert metrics["status"] == "ok"
+            assert set(rp.METRIC_KEYS) <= set(metrics)
+
+
+def test_reproduce_writes_figures(out: Path) -> None:
+    names = [f"planar_{n}" for n in PLANAR_FIGS] + [f"spatial_{n}" for n in SPATIAL_FIGS]
+    assert sorted(p.stem for p in (out / "figures").glob("*.png")) == sorted(names)
+    for name in names:
+        data = (out / "figures" / f"{name}.png").read_bytes()
+        assert data[:8] == PNG
+        assert 5_000 < len(data) < 400_000  # small PNGs
+
+
+def test_comparison_json_schema(out: Path) -> None:
+    doc = json.loads((out / "comparison.json").read_text())
+    assert doc["quick"] is True and doc["command"].startswith("fbmm reproduce --out ")
+    assert set(doc["studies"]) == {"planar", "spatial"}
+    for study, cmp_ in doc["studies"].items():
+        assert {"scenario", "cases", "paper", "claims"} <= set(cmp_)
+        assert cmp_["scenario"] == study
+        assert list(cmp_["cases"]) == list(CASES)
+        for case, entry in cmp_["cases"].items():
+            keys = set(rp.METRIC_KEYS) | {"status", "message", "wall_time_s"}
+            if study == "spatial":
+                keys |= {"base_vibration_rms_after_contact_m", "peak_friction_force_N"}
+            assert keys <= set(entry), (study, case, keys - set(entry))
+            assert (entry["active_window_s"] is None) == (case == "none")
+        assert all(isinstance(c["holds"], bool) for c in cmp_["claims"])
+    assert doc["studies"]["planar"]["paper"]["cases"]["avee"]["peak_active_force_N"] == 1.52
+
+
+def test_report_mentions_cases_claims_and_assumptions(out: Path) -> None:
+    text = (out / "report.md").read_text()
+    for case in CASES:
+        assert f"`{case}`" in text
+    assert "fbmm reproduce --out" in text
+    assert "holds" in text and "assumption:" in text
+    assert "1.71" in text and "1.52" in text
+    for png in (out / "figures").glob("*.png"):
+        assert f"figures/{png.name}" in text
+
+
+def test_format_table_has_paper_numbers(out: Path) -> None:
+    doc = json.loads((out / "comparison.json").read_text())
+    table = rp.format_table(doc["studies"]["planar"])
+    for number in ("1.71", "1.52", "1.6-2.5", "1.6-1.75", "< 2.3", "< 1.8", "2.5", "2.25", "(8, 80, 8)",
+                   "(0.6, 7, 1)"):
+        assert number in table, number
+    for case in ("none", "avcb", "avee", "paper avcb", "paper avee"):
+        assert case in table.splitlines()[1]
+    spatial = rp.format_table(doc["studies"]["spatial"])
+    assert "R = 0.5 m" in spatial and "2.5 N" in spatial
+
+
+# ------------------------------------------------------------------------------- claims on hand-made numbers
+def _entry(**kw: object) -> dict[str, object]:
+    base: dict[str, object] = {"status": "ok", "message": None, **{k: None for k in rp.METRIC_KEYS}}
+    base.update(kw)
+    return base
+
+
+PLANAR = {
+    "scenario": "planar",
+    "F_d_N": 2.25,
+    "paper": rp.PAPER["planar"],
+    "cases": {
+        "none": _entry(contact_force_steady_N=2.25, ee_normal_steady_error_m=0.0),
+        "avcb": _entry(peak_active_force_N=1.7, active_window_s=[1.6, 2.5], base_settling_time_s=2.3,
+                       contact_force_settling_time_s=2.0, contact_force_steady_N=2.30, ee_normal_steady_error_m=5e-4,
+                       gains={"smic": {}, "avcb": {"K_bI": 8.0, "K_bD": 80.0, "K_bP": 8.0}}),
+        "avee": _entry(peak_active_force_N=1.5, active_window_s=[1.6, 1.75], base_settling_time_s=1.8,
+                       contact_force_settling_time_s=2.1, contact_force_steady_N=2.50, ee_normal_steady_error_m=2e-3,
+                       gains={"smic": {}, "avee": {"K_eI": 0.6, "K_eD": 7.0, "K_eP": 1.0}}),
+    },
+}
+
+
+def _holds(cmp_: dict) -> list[bool]:
+    return [c["holds"] for c in rp.claims(cmp_)]
+
+
+def test_planar_claims_known_answers() -> None:
+    result = rp.claims(PLANAR)
+    assert all(set(c) == {"claim", "paper", "ours", "holds"} for c in result)
+    # peak force, window, base settling hold; contact-force settling does not (2.1 > 2.0); gains hold;
+    # force: AVCB 2.2 % off holds, AVEE 11 % off does not; EE: AVCB 0.5 mm holds, AVEE 2 mm does not.
+    assert _holds(PLANAR) == [True, True, True, False, True, True, False, True, False]
+    assert "1.52" in result[0]["paper"] and "1.5 N" in result[0]["ours"]
+
+
+def test_planar_claims_gains_and_tolerances() -> None:
+    cmp_ = copy.deepcopy(PLANAR)
+    cmp_["cases"]["avee"]["gains"]["avee"] = {"K_eI": 8.0, "K_eD": 7.0, "K_eP": 1.0}  # K_eI not smaller
+    assert _holds(cmp_)[4] is False
+    cmp_["cases"]["avee"]["gains"]["avee"] = {"K_eI": 4.0, "K_eD": 40.0, "K_eP": 4.0}  # only 2x smaller
+    assert _holds(cmp_)[4] is False
+    assert rp.claims(cmp_, gain_ratio=1.5)[4]["holds"] is True
+    assert rp.claims(PLANAR, force_tolerance=0.2, ee_tolerance_m=5e-3)[6]["holds"] is True
+    assert rp.claims(PLANAR, ee_tolerance_m=5e-3)[8]["holds"] is True
+
+
+def test_claims_on_diverged_or_missing_cases_do_not_hold() -> None:
+    cmp_ = copy.deepcopy(PLANAR)
+    cmp_["cases"]["avee"]["status"] = "diverged"
+    result = rp.claims(cmp_)
+    assert [c["holds"] for c in result[:4]] == [False] * 4
+    assert "diverged" in result[0]["ours"]
+    del cmp_["cases"]["avcb"]
+    assert not any(c["holds"] for c in rp.claims(cmp_)[:5])
+    assert rp.claims({"scenario": "other", "cases": {}}) == []
+
+
+def test_spatial_claims_known_answers() -> None:
+    cmp_ = {"scenario": "spatial", "F_d_N": 2.5, "cases": {
+        "none": _entry(base_vibration_rms_after_contact_m=0.01, contact_force_settling_time_s=5.0,
+                       peak_contact_force_N=40.0, contact_force_steady_N=2.0),
+        "avee": _entry(base_vibration_rms_after_contact_m=0.005, contact_force_settling_time_s=6.0,
+                       peak_contact_force_N=30.0, contact_force_steady_N=2.45),
+    }}
+    result = rp.claims(cmp_)
+    assert [c["holds"] for c in result] == [True, False, True, False, True]
+    assert "none" in result[0]["ours"] and "avee" in result[0]["ours"]
+    # F_d taken from steady - error when the comparison has no F_d_N
+    del cmp_["F_d_N"]
+    cmp_["cases"]["avee"]["contact_force_steady_error_N"] = -0.05
+    assert rp.claims(cmp_)[-1]["holds"] is True
+
+
+def test_compare_validates_before_running() -> None:
+    with pytest.raises(ParameterError):
+        rp.compare("planar", cases=("avcb", "bogus"))
+    with pytest.raises(ParameterError):
+        rp.compare("nowhere")
+    with pytest.raises(ParameterError):
+        rp.compare("planar", not_a_parameter=1.0)
+
+
+def test_compare_records_divergence_and_goes_on(monkeypatch: pytest.MonkeyPatch) -> None:
+    from fbmm.errors import SimulationDiverged
+
+    real_run = rp.run
+
+    def fake_run(scn, progress=None, **kw):  # the AVCB run diverges after its partial result
+        res = real_run(scn, progress=progress, **kw)
+        if scn.vibration == "avcb":
+            part = Result({k: v[: len(v) // 2] for k, v in res.arrays.items()}, res.meta)
+            raise SimulationDiverged("state became non-finite (test)", time=0.05, step=50, result=part)
+        return res
+
+    monkeypatch.setattr(rp, "run", fake_run)
+    cmp_, results = rp.compare("planar", duration=0.1, return_results=True)
+    assert cmp_["cases"]["avcb"]["status"] == "diverged"
+    assert "non-finite" in cmp_["cases"]["avcb"]["message"]
+    assert cmp_["cases"]["avcb"]["simulated_s"] == pytest.approx(0.049, abs=2e-3)
+    assert cmp_["cases"]["none"]["status"] == cmp_["cases"]["avee"]["status"] == "ok"
+    assert len(results["avcb"]) < len(results["avee"])
+    assert "diverged" in rp.format_table(cmp_)
+
+
+# ------------------------------------------------------------------------------- fbmm.plots on one run
+def test_save_run_figures_and_plot_api(out: Path, tmp_path: Path) -> None:
+    planar = load_result(out / "planar" / "avee" / "run.npz")
+    spatial = load_result(out / "spatial" / "avee" / "run.npz")
+    paths = plots.save_run_figures(planar, tmp_path / "p")
+    assert [p.stem for p in paths] == ["ee_position", "contact_force", "base_vibration", "active_force",
+                                       "joint_torques"]
+    paths = plots.save_run_figures(spatial, tmp_path / "s")
+    assert paths[-1].name == "ee_path_3d.png"
+    assert all(p.read_bytes()[:8] == PNG for p in paths)
+    fig = plots.plot_base_vibration(spatial)
+    assert len(fig.axes) == 3
+    fig = plots.plot_joint_torques({"a": planar, "b": planar}, joints=["theta2"])
+    assert len(fig.axes[0].lines) >= 2
+    line = plots.plot_ee_position(planar).axes[0].lines[0]
+    assert np.allclose(line.get_ydata(), planar.ee_position[:, 2])  # planar normal coordinate is world z
+    line = plots.plot_ee_position(spatial).axes[0].lines[0]
+    assert np.allclose(line.get_ydata(), spatial.ee_position[:, 1])  # spatial pushes along world y
+    with pytest.raises(ValueError):
+        plots.plot_joint_torques(planar, joints=["theta9"])
