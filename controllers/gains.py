@@ -288,10 +288,15 @@ def derive_compensator_gains(
     )
     _check_invertible("M_m", M)
     _check_invertible("F2", f2)
-    a_f2inv = _right_solve(f2, a)  # A F2^-1
-    K1 = scipy.linalg.solve(f2, scipy.linalg.solve(M, K)) + a_f2inv @ f1
-    K2 = scipy.linalg.solve(f2, scipy.linalg.solve(M, B)) - scipy.linalg.solve(f2, f1) + a_f2inv
-    K3 = scipy.linalg.solve(f2, scipy.linalg.solve(M, Kf))
+    with np.errstate(over="ignore", invalid="ignore"):  # overflow is reported below, by name
+        a_f2inv = _right_solve(f2, a)  # A F2^-1
+        K1 = scipy.linalg.solve(f2, scipy.linalg.solve(M, K)) + a_f2inv @ f1
+        K2 = scipy.linalg.solve(f2, scipy.linalg.solve(M, B)) - scipy.linalg.solve(f2, f1) + a_f2inv
+        K3 = scipy.linalg.solve(f2, scipy.linalg.solve(M, Kf))
+    for name, gain in (("K1", K1), ("K2", K2), ("K3", K3)):
+        if not np.all(np.isfinite(gain)):
+            raise ParameterError("A, F1, F2, M_m, B_m, K_m, K_f", f"derived {name} not finite",
+                                 "gains whose derived K1, K2, K3 are finite (no overflow)")
     return np.asarray(K1, dtype=float), np.asarray(K2, dtype=float), np.asarray(K3, dtype=float)
 
 

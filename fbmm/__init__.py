@@ -28,7 +28,7 @@ from fbmm.forces import (  # noqa: E402
 from fbmm.result import Result, load_result  # noqa: E402
 from fbmm.robot import Robot, load_robot  # noqa: E402
 from fbmm.sensors import SensorNoise, Sensors  # noqa: E402
-from fbmm.simulator import simulate  # noqa: E402
+from fbmm.simulator import StabilityWarning, simulate, stability_estimate  # noqa: E402
 
 __all__ = [
     "__version__",
@@ -51,8 +51,10 @@ __all__ = [
     "Sensors",
     "SimulationDiverged",
     "SimulationError",
+    "StabilityWarning",
     "Tyre",
     "load_result",
     "load_robot",
     "simulate",
+    "stability_estimate",
 ]

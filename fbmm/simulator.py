@@ -18,6 +18,7 @@ command at k).
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -33,7 +34,16 @@ from fbmm.robot import Robot
 from fbmm.sensors import Sensors
 from fbmm.validation import check_positive
 
-__all__ = ["simulate", "make_avee"]
+__all__ = ["simulate", "make_avee", "stability_estimate", "StabilityWarning"]
+
+
+#: Largest number of integration steps of one run, and of recorded samples (memory bound, ~1 GB of logs).
+MAX_STEPS = 100_000_000
+MAX_RECORDS = 2_000_000
+
+
+class StabilityWarning(UserWarning):
+    """``dt`` is above the explicit-stability estimate of a stiff element (:func:`stability_estimate`)."""
 
 RF = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
@@ -68,7 +78,7 @@ def simulate(robot: Robot, q0: np.ndarray | None = None, v0: np.ndarray | None =
              surface: PlaneContact | Sequence[PlaneContact] | None = None, *,
              sensors: Sensors | None = None, control_period: float | None = None, record_every: int = 1,
              avee: bool = True, progress: Callable[[float], None] | None = None,
-             meta: dict[str, Any] | None = None, max_penetration: float = 0.1,
+             meta: dict[str, Any] | None = None, max_penetration: float = 0.1, max_kinetic_energy: float = 1e5,
              observer: Callable[[float, np.ndarray], None] | None = None) -> Result:
     """Simulate ``robot`` from ``(q0, v0)`` for ``duration`` seconds.
 
@@ -86,6 +96,8 @@ def simulate(robot: Robot, q0: np.ndarray | None = None, v0: np.ndarray | None =
         progress: called with the fraction done (0..1) about 100 times per run.
         meta: extra metadata stored in the result (the scenario, ...).
         max_penetration: a penetration deeper than this [m] is reported as divergence.
+        max_kinetic_energy: a kinetic energy above this [J] is reported as divergence (energy blow-up;
+            the default is ~60× the energy of the 35 kg spatial robot moving at 10 m/s).
         observer: called with ``(t, q)`` at every recorded sample (live views).
 
     Returns:
@@ -96,18 +108,28 @@ def simulate(robot: Robot, q0: np.ndarray | None = None, v0: np.ndarray | None =
         SimulationDiverged: non-finite state or runaway penetration; ``.result`` holds the samples so far.
     """
     duration = check_positive("duration", duration, "s")
+    max_penetration = check_positive("max_penetration", max_penetration, "m")
+    max_kinetic_energy = check_positive("max_kinetic_energy", max_kinetic_energy, "J")
     dt = check_positive("dt", dt, "s")
-    if dt > 0.1:
-        raise ParameterError("dt", dt, "a step in (0, 0.1] s")
+    if dt > 0.1 or dt < 1e-6:
+        raise ParameterError("dt", dt, "a step in [1e-06, 0.1] s")
     if dt > duration:
         raise ParameterError("dt", dt, f"a step no longer than duration = {duration:g} s")
     if isinstance(record_every, bool) or not isinstance(record_every, int | np.integer) or record_every < 1:
         raise ParameterError("record_every", record_every, "an integer >= 1")
     q, v = _check_state(robot, q0, v0)
     n_steps = int(round(duration / dt))
+    if n_steps > MAX_STEPS:
+        raise ParameterError("duration", duration, f"at most {MAX_STEPS:.0e} steps: duration <= "
+                             f"{MAX_STEPS * dt:g} s at dt = {dt:g} s")
+    if n_steps // record_every > MAX_RECORDS:
+        raise ParameterError("record_every", record_every, f"an integer >= {n_steps // MAX_RECORDS + 1} "
+                             f"(at most {MAX_RECORDS:.0e} recorded samples)")
     ctrl_every = 1
     if control_period is not None:
         control_period = check_positive("control_period", control_period, "s")
+        if control_period > duration:
+            raise ParameterError("control_period", control_period, f"a period <= duration = {duration:g} s")
         ratio = control_period / dt
         if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:
             raise ParameterError("control_period", control_period, f"a whole multiple of dt = {dt:g} s")
@@ -125,6 +147,7 @@ def simulate(robot: Robot, q0: np.ndarray | None = None, v0: np.ndarray | None =
     if surfaces and avee:
         actuators["avee"] = make_avee(surfaces[0], robot.ee_frame)
         actuators["avee"].bind(robot)
+    _warn_if_unstable(robot, q, surfaces, dt)
     sensors = sensors or Sensors()
     accel_frames = [robot.ee_frame_id] + [robot.frame_id(f) for f in robot.suspension_frames]
     sensors.reset(len(accel_frames), dt)
@@ -256,6 +279,13 @@ def simulate(robot: Robot, q0: np.ndarray | None = None, v0: np.ndarray | None =
             raise SimulationDiverged(f"state became non-finite at t = {t + dt:.6g} s (step {k + 1}) "
                                      f"in coordinate {name!r}", time=t + dt, step=k + 1, coordinate=name,
                                      result=partial(next_record, "diverged"))
+        kinetic = pin.computeKineticEnergy(model, data, q, v)
+        if not kinetic <= max_kinetic_energy:
+            raise SimulationDiverged(
+                f"kinetic energy {kinetic:.3g} J exceeds max_kinetic_energy = {max_kinetic_energy:g} J at "
+                f"t = {t + dt:.6g} s (step {k + 1}); fastest coordinate "
+                f"{robot.q_names[int(np.argmax(np.abs(v)))]!r}", time=t + dt, step=k + 1,
+                coordinate=robot.q_names[int(np.argmax(np.abs(v)))], result=partial(next_record, "diverged"))
         for s in surfaces:
             depth = s.penetration(data.oMf[s.frame_id].translation)
             if depth > max_penetration:
@@ -264,6 +294,48 @@ def simulate(robot: Robot, q0: np.ndarray | None = None, v0: np.ndarray | None =
                     f"{max_penetration:g} m at t = {t:.6g} s (step {k})", time=t, step=k, coordinate=s.name,
                     result=partial(next_record, "diverged"))
     return Result(logs, {**base_meta, "status": "ok"})
+
+
+def stability_estimate(robot: Robot, q: np.ndarray, surfaces: Sequence[PlaneContact] = ()) -> dict[str, float]:
+    """Largest stable step [s] of symplectic Euler for each stiff element: ``2/ω`` with ``ω = sqrt(k/m_eff)``.
+
+    ``m_eff`` is the inverse of the element's direction through ``M⁻¹`` at ``q`` (joint: the joint's entry of
+    ``M⁻¹``; tyre or surface: ``1/(dᵀ J M⁻¹ Jᵀ d)`` along the force direction ``d``); ``k`` is the
+    suspension stiffness, the tyre's ``K2`` (its small-compression stiffness) or the wall stiffness.
+    """
+    from fbmm.forces import LinearSuspension, Tyre
+
+    model = robot.model
+    data = model.createData()
+    minv = pin.computeMinverse(model, data, q)
+    minv = np.triu(minv) + np.triu(minv, 1).T
+    pin.computeJointJacobians(model, data, q)
+    pin.updateFramePlacements(model, data)
+    out: dict[str, float] = {}
+
+    def limit(k: float, inv_mass: float) -> float:
+        return 2.0 / np.sqrt(k * inv_mass) if inv_mass > 0 else np.inf
+
+    for el in robot.force_elements:
+        if isinstance(el, LinearSuspension):
+            out[el.name] = limit(el.k, minv[el.iv, el.iv])
+        elif isinstance(el, Tyre):
+            jz = pin.getFrameJacobian(model, data, el.frame_id, RF)[2]
+            out[el.name] = limit(el.K2, float(jz @ minv @ jz))
+    for srf in surfaces:
+        jn = srf.normal @ pin.getFrameJacobian(model, data, srf.frame_id, RF)[:3]
+        out[srf.name] = limit(srf.stiffness, float(jn @ minv @ jn))
+    return out
+
+
+def _warn_if_unstable(robot: Robot, q: np.ndarray, surfaces: Sequence[PlaneContact], dt: float) -> None:
+    limits = stability_estimate(robot, q, surfaces)
+    if not limits:
+        return
+    name = min(limits, key=lambda k: limits[k])
+    if dt > limits[name]:
+        warnings.warn(f"dt = {dt:g} s is above the stability estimate {limits[name]:.3g} s of the stiffest "
+                      f"element {name!r}; the run is likely to diverge", StabilityWarning, stacklevel=3)
 
 
 def _first_bad(q: np.ndarray, v: np.ndarray) -> int | None:
