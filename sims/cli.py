@@ -51,7 +51,14 @@ class _Progress:
         self.enabled = sys.stderr.isatty()
         self.last = -1
 
-    def __call__(self, fraction: float) -> None:
+    def __call__(self, *args: Any) -> None:
+        """``(fraction)`` or ``(label, fraction)`` (the reproduction reports its case as the label)."""
+        if len(args) == 2:
+            label, fraction = args
+            if label != self.label:
+                self.label, self.last = str(label), -1
+        else:
+            (fraction,) = args
         pct = int(fraction * 100)
         if not self.enabled or pct == self.last:
             return
