@@ -14,6 +14,7 @@ import pinocchio as pin
 
 from controllers.vibration import VibrationGains
 from fbmm.controller import Command, Measurement
+from fbmm.errors import ParameterError
 from fbmm.robot import Robot
 
 __all__ = ["AVCB", "PAPER_AVCB_GAINS"]
@@ -35,6 +36,8 @@ class AVCB:
 
     def __init__(self, gains: VibrationGains | None = None, reference_q: np.ndarray | None = None) -> None:
         self.gains = gains if gains is not None else PAPER_AVCB_GAINS
+        if not isinstance(self.gains, VibrationGains):
+            raise ParameterError("gains", gains, "a controllers.VibrationGains (K_bI, K_bD, K_bP)")
         self.reference_q = None if reference_q is None else np.array(reference_q, dtype=float)
         self.robot: Robot | None = None
 

@@ -48,6 +48,8 @@ class AVEE:
             raise ParameterError("trajectory", trajectory, "an fbmm.trajectory.Trajectory")
         self.trajectory = trajectory
         self.gains = gains if gains is not None else PAPER_AVEE_GAINS
+        if not isinstance(self.gains, VibrationGains):
+            raise ParameterError("gains", gains, "a controllers.VibrationGains (K_eI, K_eD, K_eP)")
         self.task_rows = None if task_rows is None else list(task_rows)
         self.robot: Robot | None = None
 
