@@ -139,6 +139,15 @@ class TaskSpaceController(abc.ABC):
         self.ee_id = robot.ee_frame_id
         # Private copies of the passive elements: the controller's model of the suspension/tyres.
         self._passive = copy.deepcopy(robot.force_elements)
+        # Index arrays used every step (built once).
+        f = robot.flexible
+        self._act = np.r_[robot.base, robot.arm]
+        self._ix_ff = np.ix_(f, f)
+        self._ix_fa = np.ix_(f, self._act)
+        self._tril = np.tril_indices(robot.nv, -1)
+        self._arm_iq = np.array([robot.model.joints[robot.model.getJointId(robot.q_names[i])].idx_q
+                                 for i in robot.arm], dtype=int)
+        self._zeros_v = np.zeros(robot.nv)
         self.q_arm_ref = self._arm_coordinates(measurement.q)
         self.base_ref = self._base_coordinates(measurement.q)
         self._t_last: float | None = None
@@ -185,8 +194,8 @@ class TaskSpaceController(abc.ABC):
     # -- helpers --------------------------------------------------------------------------------
     def _kinematics(self, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         model, data = self.robot.model, self.data  # type: ignore[union-attr]
-        pin.forwardKinematics(model, data, q, v, np.zeros(model.nv))
-        pin.computeJointJacobians(model, data, q)
+        pin.forwardKinematics(model, data, q, v, self._zeros_v)
+        pin.computeJointJacobians(model, data)  # from the placements just computed
         pin.updateFramePlacements(model, data)
         jac = pin.getFrameJacobian(model, data, self.ee_id, RF)[:3][self.rows]
         drift = pin.getFrameClassicalAcceleration(model, data, self.ee_id, RF).linear[self.rows]
@@ -232,9 +241,7 @@ class TaskSpaceController(abc.ABC):
         return x - xd, x_dot - xd_dot, f_env - self.force(t)
 
     def _arm_coordinates(self, q: np.ndarray) -> np.ndarray:
-        robot = self.robot
-        idx = [robot.model.joints[robot.model.getJointId(robot.q_names[i])].idx_q for i in robot.arm]
-        return q[idx].copy()
+        return q[self._arm_iq]
 
     def _base_coordinates(self, q: np.ndarray) -> np.ndarray:
         """Base coordinates as the base path measures them: planar vehicle x; free flyer (x, y, yaw)."""
@@ -277,21 +284,20 @@ class TaskSpaceController(abc.ABC):
         tau_pass = np.zeros(robot.nv)
         for el in self._passive:  # kinematics of (q, v) are in data from _kinematics()
             el.compute(model, data, q, v, t, tau_pass)
-        mass = pin.crba(model, data, q)
-        mass = np.triu(mass) + np.triu(mass, 1).T
+        mass = pin.crba(model, data, q)  # upper triangle filled; mirror it in place
+        mass[self._tril] = mass.T[self._tril]
         h = pin.nonLinearEffects(model, data, q, v)
         b_f = (tau_pass + tau_ext - h)[f]
-        m_ff = mass[np.ix_(f, f)]
-        gen = np.linalg.solve(m_ff, np.column_stack([mass[np.ix_(f, np.r_[base, arm])], b_f]))
+        gen = np.linalg.solve(mass[self._ix_ff], np.column_stack([mass[self._ix_fa], b_f]))
         coupling, a_f0 = gen[:, :-1], gen[:, -1]  # a_f = a_f0 − coupling · a_actuated
         j_f = jac[:, f] * self._jf_mask[:, None]
         nb = base.size
-        j_star = jac[:, np.r_[base, arm]] - j_f @ coupling
+        j_star = jac[:, self._act] - j_f @ coupling
         a = np.zeros(robot.nv)
         a[base] = self._base_accelerations(t, q, v)
         rhs = x_ddot_des - drift - j_f @ a_f0 - j_star[:, :nb] @ a[base]
         a[arm] = self._solve_arm(q, v, j_star[:, nb:], rhs)
-        a[f] = a_f0 - coupling @ a[np.r_[base, arm]]
+        a[f] = a_f0 - coupling @ a[self._act]
         tau = mass @ a + h - tau_pass - tau_ext
         return a, tau
 

@@ -14,6 +14,7 @@ One implementation used by every report (``fbmm run``, ``fbmm compare``, sweeps)
   (−n, positive = deeper than desired); ``ee_tangential_rms_error_m``: RMS of the tangential error
   norm over the contact phase (t ≥ onset).
 * ``peak_joint_torque_Nm``: largest |τ| over the arm joints (per joint in ``peak_joint_torques_Nm``).
+* ``gains``: the gains of the case, from the scenario's metadata (None outside scenarios).
 * spatial only: ``base_vibration_rms_after_contact_m`` — RMS over time (t ≥ onset) of the RMS over the
   four tyre points of their height deviation from the final heights; it combines heave, roll and pitch
   in metres at the points where the base rests (heave/roll/pitch RMS are reported as well);
@@ -100,6 +101,8 @@ def _spatial_metrics(result: Result, onset: float | None) -> dict[str, Any]:
     comp = [v for k, v in result.arrays.items() if k.startswith("force.") and k.endswith(".compression")]
     if onset is None or not comp:
         out["base_vibration_rms_after_contact_m"] = None
+        for name in ("heave", "roll", "pitch"):
+            out[f"base_{name}_rms_after_contact"] = None
         return out
     mask = t >= onset
     heights = -np.column_stack([c.reshape(-1) for c in comp])  # height change of each tyre point

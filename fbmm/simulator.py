@@ -198,7 +198,7 @@ def simulate(robot: Robot, q0: np.ndarray | None = None, v0: np.ndarray | None =
         t = k * dt
         pin.forwardKinematics(model, data, q, v)
         pin.updateFramePlacements(model, data)
-        pin.computeJointJacobians(model, data, q)
+        pin.computeJointJacobians(model, data)  # from the placements above: one kinematic pass per step
         tau_p[:] = 0.0
         for el in passive:
             el.compute(model, data, q, v, t, tau_p)
