@@ -33,7 +33,7 @@ class Composite:
     def __call__(self, t: float, measurement: Measurement) -> Command:
         """The summed command."""
         cmds = [p(t, measurement) for p in self.parts]
-        tau = np.sum([c.tau for c in cmds], axis=0)
+        tau: np.ndarray = np.sum([c.tau for c in cmds], axis=0)
         active: dict[str, np.ndarray] = {}
         info: dict[str, np.ndarray | float] = {}
         for i, c in enumerate(cmds):
@@ -42,8 +42,8 @@ class Composite:
                     raise ParameterError("parts", self.parts, f"controllers commanding distinct actuators "
                                          f"({name!r} is commanded twice)")
                 active[name] = val
-            for key, val in c.info.items():
-                info[f"{i}.{key}" if key in info else key] = val
+            for key, item in c.info.items():
+                info[f"{i}.{key}" if key in info else key] = item
         return Command(tau=tau, active=active, info=info)
 
     def __repr__(self) -> str:

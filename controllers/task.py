@@ -35,7 +35,7 @@ import numpy as np
 import pinocchio as pin
 
 from fbmm.controller import Command, Measurement
-from fbmm.errors import ParameterError
+from fbmm.errors import ParameterError, SimulationError
 from fbmm.robot import Robot
 from fbmm.trajectory import ConstantForce, ForceProfile, Trajectory
 from fbmm.validation import check_nonnegative, check_positive
@@ -98,6 +98,7 @@ class TaskSpaceController(abc.ABC):
         self.max_damping = check_nonnegative("max_damping", max_damping, "m")
         self.task_rows = list(task_rows) if task_rows is not None else None
         self.force_feedforward = bool(force_feedforward)
+        self._robot: Robot | None = None
         if dynamics not in ("rigid", "flexible"):
             raise ParameterError("dynamics", dynamics, "'rigid' or 'flexible'")
         self.dynamics = dynamics
@@ -108,7 +109,14 @@ class TaskSpaceController(abc.ABC):
         self.measured_rows = [int(r) for r in measured_rows]
         if any(r < 0 or r >= self.dim for r in self.measured_rows):
             raise ParameterError("measured_rows", measured_rows, f"task row indices in [0, {self.dim - 1}]")
-        self.robot: Robot | None = None
+
+
+    @property
+    def robot(self) -> Robot:
+        """The robot bound by :meth:`reset`."""
+        if self._robot is None:
+            raise SimulationError(f"{type(self).__name__}.reset(robot, measurement) must be called first")
+        return self._robot
 
     # -- the law --------------------------------------------------------------------------------
     @abc.abstractmethod
@@ -126,7 +134,7 @@ class TaskSpaceController(abc.ABC):
     # -- the protocol ---------------------------------------------------------------------------
     def reset(self, robot: Robot, measurement: Measurement) -> None:
         """Bind to ``robot`` and start from ``measurement``."""
-        self.robot = robot
+        self._robot = robot
         self.data = robot.model.createData()
         self.rows = self.task_rows if self.task_rows is not None else task_rows_for(robot)
         if len(self.rows) != self.dim:
@@ -159,7 +167,6 @@ class TaskSpaceController(abc.ABC):
 
     def __call__(self, t: float, measurement: Measurement) -> Command:
         """Torques for the desired EE acceleration of the law at time ``t`` [s]."""
-        assert self.robot is not None, "reset() must be called before the first command"
         robot = self.robot
         dt = 0.0 if self._t_last is None else t - self._t_last
         self._t_last = t
@@ -193,7 +200,7 @@ class TaskSpaceController(abc.ABC):
 
     # -- helpers --------------------------------------------------------------------------------
     def _kinematics(self, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        model, data = self.robot.model, self.data  # type: ignore[union-attr]
+        model, data = self.robot.model, self.data
         pin.forwardKinematics(model, data, q, v, self._zeros_v)
         pin.computeJointJacobians(model, data)  # from the placements just computed
         pin.updateFramePlacements(model, data)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import io
 import xml.etree.ElementTree as ET
+from collections.abc import Mapping
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -57,7 +58,7 @@ def builtin_xacro(name: str) -> Path:
     return URDF_DIR / f"{name}.urdf.xacro"
 
 
-def process_xacro(path: str | Path, args: dict[str, object] | None = None) -> str:
+def process_xacro(path: str | Path, args: Mapping[str, object] | None = None) -> str:
     """Run xacro on ``path`` with ``args`` as ``xacro:arg`` values and return the URDF text.
 
     The output is deterministic: xacro's banner (which names the input path) is replaced by one that
@@ -90,7 +91,7 @@ def _xacro_value(value: object) -> str:
     return repr(float(value)) if isinstance(value, int | float) else str(value)
 
 
-def read_description(path: str | Path, args: dict[str, object] | None = None) -> str:
+def read_description(path: str | Path, args: Mapping[str, object] | None = None) -> str:
     """URDF text of a ``.urdf`` or ``.urdf.xacro`` file (xacro args only for the latter)."""
     path = Path(path)
     if path.name.endswith(".xacro"):

@@ -76,7 +76,7 @@ class Result:
             path = path.with_suffix(".npz")
         path.parent.mkdir(parents=True, exist_ok=True)
         meta = {"schema": SCHEMA, **self.meta}
-        _atomic_write(path, lambda f: np.savez_compressed(f, **self.arrays))
+        _atomic_write(path, lambda f: np.savez_compressed(f, **self.arrays))  # type: ignore[arg-type]
         text = json.dumps(meta, indent=2, default=_json_default)
         _atomic_write(path.with_suffix(".json"), lambda f: f.write(text.encode()))
         return path

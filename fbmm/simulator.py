@@ -144,9 +144,12 @@ def simulate(robot: Robot, q0: np.ndarray | None = None, v0: np.ndarray | None =
     data = model.createData()
     passive: list[ForceElement] = [*robot.force_elements, *surfaces]
     actuators: dict[str, Actuator] = dict(robot.actuators)
+    avee_act: PointActuator | None = None
     if surfaces and avee:
-        actuators["avee"] = make_avee(surfaces[0], robot.ee_frame)
-        actuators["avee"].bind(robot)
+        avee_act = make_avee(surfaces[0], robot.ee_frame)
+        avee_act.bind(robot)
+        actuators["avee"] = avee_act
+    zero3 = np.zeros(3)
     _warn_if_unstable(robot, q, surfaces, dt)
     sensors = sensors or Sensors()
     accel_frames = [robot.ee_frame_id] + [robot.frame_id(f) for f in robot.suspension_frames]
@@ -207,8 +210,7 @@ def simulate(robot: Robot, q0: np.ndarray | None = None, v0: np.ndarray | None =
         sensors.update(point_vel)
         surface_force = surfaces[0].values["force"] if surfaces else np.zeros(3)
         if controller is not None and k % ctrl_every == 0:
-            avee_force = actuators["avee"].values["force"][0] * actuators["avee"].direction \
-                if "avee" in actuators else 0.0
+            avee_force = avee_act.values["force"][0] * avee_act.direction if avee_act is not None else zero3
             sensor_force = surface_force + last_friction + avee_force
             meas = sensors.measure(t, q, v, sensor_force, bool(surfaces and surfaces[0].in_contact), model)
             if k == 0:
@@ -251,19 +253,18 @@ def simulate(robot: Robot, q0: np.ndarray | None = None, v0: np.ndarray | None =
                 logs["contact_normal_force"][r] = s0.values["normal_force"][0]
                 logs["contact_friction"][r] = s0.values["friction"]
                 logs["contact_force"][r] = s0.values["force"]
-                avee_now = actuators["avee"].values["force"][0] * actuators["avee"].direction \
-                    if "avee" in actuators else 0.0
+                avee_now = avee_act.values["force"][0] * avee_act.direction if avee_act is not None else zero3
                 logs["ee_force_sensor"][r] = s0.values["force"] + avee_now
             for el in passive:
                 for ch, val in el.values.items():
                     logs[f"force.{el.name}.{ch}"][r] = val
             for name, act in actuators.items():
                 logs[f"active.{name}"][r] = act.values["force"]
-            for key, val in command.info.items():
+            for key, signal in command.info.items():
                 lk = f"info.{key}"
                 if lk not in logs:
-                    logs[lk] = np.zeros((n_rec, *np.shape(val)))
-                logs[lk][r] = val
+                    logs[lk] = np.zeros((n_rec, *np.shape(signal)))
+                logs[lk][r] = signal
             next_record += 1
             if observer is not None:
                 observer(t, q)

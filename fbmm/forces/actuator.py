@@ -6,6 +6,7 @@ from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 import numpy as np
+import numpy.typing as npt
 import pinocchio as pin
 
 from fbmm.errors import ModelError, ParameterError
@@ -82,7 +83,7 @@ class PointActuator(Actuator):
     unless ``direction`` is given.
     """
 
-    def __init__(self, frames: Sequence[str], direction: np.ndarray | None = None,
+    def __init__(self, frames: Sequence[str], direction: npt.ArrayLike | None = None,
                  gate: PlaneContact | None = None, name: str = "avee") -> None:
         super().__init__(name, len(frames))
         if direction is None and gate is None:

@@ -14,6 +14,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 import numpy as np
+import numpy.typing as npt
 import pinocchio as pin
 
 from fbmm.forces.base import ForceElement
@@ -41,7 +42,7 @@ class PlaneContact(ForceElement):
         name: element name.
     """
 
-    def __init__(self, point: np.ndarray, normal: np.ndarray, stiffness: float, damping: float = 0.0,
+    def __init__(self, point: npt.ArrayLike, normal: npt.ArrayLike, stiffness: float, damping: float = 0.0,
                  mu: float = 0.0, frame: str | None = None, slip_velocity: float = 1e-4,
                  name: str = "contact") -> None:
         super().__init__(name)

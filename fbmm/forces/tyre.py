@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 import numpy as np
+import numpy.typing as npt
 import pinocchio as pin
 
 from fbmm.forces.base import ForceElement
@@ -35,7 +36,7 @@ class Tyre(ForceElement):
         name: element name; an operational frame of that name is added to the model at the point.
     """
 
-    def __init__(self, link: str, point: np.ndarray, K1: float, K2: float, c: float, z0: float = 0.0,
+    def __init__(self, link: str, point: npt.ArrayLike, K1: float, K2: float, c: float, z0: float = 0.0,
                  unilateral: bool = False, name: str = "tyre") -> None:
         super().__init__(name)
         self.link = link
