@@ -156,6 +156,9 @@ class TaskSpaceController(abc.ABC):
         self._arm_iq = np.array([robot.model.joints[robot.model.getJointId(robot.q_names[i])].idx_q
                                  for i in robot.arm], dtype=int)
         self._zeros_v = np.zeros(robot.nv)
+        self._base_iq = np.array([] if robot.root == "free_flyer" else
+                                 [robot.model.joints[robot.model.getJointId(robot.q_names[i])].idx_q
+                                  for i in robot.base], dtype=int)
         self.q_arm_ref = self._arm_coordinates(measurement.q)
         self.base_ref = self._base_coordinates(measurement.q)
         self._t_last: float | None = None
@@ -184,8 +187,8 @@ class TaskSpaceController(abc.ABC):
                 x[r], x_dot[r], jac[r], drift[r] = xm[r], xm_dot[r], jac_m[r], drift_m[r]
                 jf_mask[r] = 1.0
         self._jf_mask = jf_mask
-        e, e_dot, e_f = self._errors(t, x, x_dot, measurement)
         xd, xd_dot, xd_ddot = self.trajectory(t)
+        e, e_dot, e_f = self._errors(t, x, x_dot, measurement, (xd, xd_dot))
         e_ddot = self._error_acceleration(t, dt, e, e_dot, e_f)
         x_ddot_des = xd_ddot + e_ddot
         jac_full = pin.getFrameJacobian(robot.model, self.data, self.ee_id, RF)[:3].copy()
@@ -241,9 +244,9 @@ class TaskSpaceController(abc.ABC):
                 q_s[iq] = self.q_eq[iq]
         return q_s, v_s
 
-    def _errors(self, t: float, x: np.ndarray, x_dot: np.ndarray,
-                m: Measurement) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        xd, xd_dot, _ = self.trajectory(t)
+    def _errors(self, t: float, x: np.ndarray, x_dot: np.ndarray, m: Measurement,
+                desired: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        xd, xd_dot = desired if desired is not None else self.trajectory(t)[:2]
         f_env = -m.ee_force[self.rows]  # force the EE applies on the surface
         return x - xd, x_dot - xd_dot, f_env - self.force(t)
 
@@ -256,8 +259,7 @@ class TaskSpaceController(abc.ABC):
         if robot.root == "free_flyer":
             yaw = pin.rpy.matrixToRpy(pin.Quaternion(q[3:7]).toRotationMatrix())[2]
             return np.array([q[0], q[1], yaw])
-        return np.array([q[robot.model.joints[robot.model.getJointId(robot.q_names[i])].idx_q]
-                         for i in robot.base])
+        return q[self._base_iq]
 
     def _base_accelerations(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         robot = self.robot

@@ -643,9 +643,13 @@ class Sum(Trajectory):
 
     def evaluate(self, t: float) -> TrajectoryPoint:
         """Desired state at ``t`` [s]: the parts' ``(p, v, a)`` summed."""
-        pts = [p.evaluate(t) for p in self._parts]
-        return (np.sum([x[0] for x in pts], axis=0), np.sum([x[1] for x in pts], axis=0),
-                np.sum([x[2] for x in pts], axis=0))
+        p, v, a = self._parts[0].evaluate(t)  # new arrays: safe to accumulate into
+        for part in self._parts[1:]:
+            dp, dv, da = part.evaluate(t)
+            p += dp
+            v += dv
+            a += da
+        return p, v, a
 
     def __repr__(self) -> str:
         return f"Sum([{', '.join(repr(p) for p in self._parts)}])"
