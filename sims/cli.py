@@ -238,6 +238,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--json", help="write the figures as JSON to this file")
     s.add_argument("--quick", action="store_true", help="tiny sizes")
     s.set_defaults(func=cmd_bench)
+    from sims.cli_studies import register
+    register(sub)
     return p
 
 

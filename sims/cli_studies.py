@@ -1,0 +1,104 @@
+"""The beyond-the-paper sub-commands of ``fbmm``: ``modes`` (closed-loop modal analysis) and ``sweep``.
+
+``register(subparsers)`` is called by ``sims.cli.build_parser``. The handlers raise the library's errors
+(:class:`fbmm.FbmmError`), which the CLI prints as one line with exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from typing import Any
+
+from fbmm.errors import ParameterError
+
+__all__ = ["register", "cmd_modes", "parse_scales"]
+
+
+def parse_scales(text: str) -> list[float]:
+    """``"0,0.5,1"`` or ``"lo:hi:n"`` (n evenly spaced points) → gain scales."""
+    import numpy as np
+
+    try:
+        if ":" in text:
+            lo, hi, n = text.split(":")
+            scales = [float(x) for x in np.linspace(float(lo), float(hi), int(n))]
+        else:
+            scales = [float(x) for x in text.split(",") if x.strip()]
+    except ValueError as exc:
+        raise ParameterError("--locus", text, "comma-separated scales or lo:hi:n") from exc
+    if not scales or any(not s >= 0 for s in scales):
+        raise ParameterError("--locus", text, "gain scales >= 0")
+    return scales
+
+
+def cmd_modes(args: argparse.Namespace) -> int:
+    """Handler of ``fbmm modes``: mode table, and optionally root locus / plot / smallest gain scale."""
+    from sims.modal import analyse, format_locus, plot_root_locus, root_locus, smallest_gain_scale
+    from sims.sweep_cli import parse_set
+
+    overrides = parse_set(args.set)
+    if args.duration is not None:
+        overrides["duration"] = args.duration
+    out: dict[str, Any] = {}
+    ma = analyse(args.scenario, args.vibration, args.controller, t_op=args.t_op, **overrides)
+    bm = ma.base_mode()
+    out["modes"] = [m.to_dict() for m in ma.modes if args.max_frequency is None or m.frequency_hz <= args.max_frequency]
+    out["base_mode"] = bm.to_dict()
+    out["residual"] = ma.residual
+    if not args.json:
+        print(ma.table(args.max_frequency))
+        print(f"base mode: f_n = {bm.frequency_hz:.3f} Hz, ringing {bm.damped_frequency_hz:.3f} Hz, "
+              f"zeta = {bm.damping_ratio:.3f}, decay rate {bm.decay_rate:.3f} 1/s "
+              f"(operating point drift {ma.residual:.2e})")
+    want_locus = args.locus is not None or args.plot is not None
+    if want_locus:
+        if args.vibration not in ("avcb", "avee"):
+            raise ParameterError("--vibration", args.vibration, "avcb or avee for a root locus (--locus/--plot)")
+        scales = parse_scales(args.locus or "0:10:11")
+        pts = root_locus(args.scenario, args.vibration, scales, controller=args.controller, t_op=args.t_op,
+                         **{k: v for k, v in overrides.items()})
+        out["root_locus"] = [p.to_dict() for p in pts]
+        if not args.json:
+            print(f"\nbase-mode root locus, {args.vibration} gains x scale (x paper):")
+            print(format_locus(pts))
+        if args.plot:
+            path = plot_root_locus(pts, args.plot, title=f"{args.scenario}: base mode vs {args.vibration} gain scale")
+            out["plot"] = str(path)
+            if not args.json:
+                print(f"wrote {path}")
+    if args.zeta_target is not None:
+        if args.vibration not in ("avcb", "avee"):
+            raise ParameterError("--vibration", args.vibration, "avcb or avee for --zeta-target")
+        s = smallest_gain_scale(args.scenario, args.vibration, args.zeta_target, controller=args.controller,
+                                t_op=args.t_op, **overrides)
+        out["smallest_gain_scale"] = {"zeta_target": args.zeta_target, "scale": s}
+        if not args.json:
+            print(f"smallest {args.vibration} gain scale reaching zeta = {args.zeta_target:g}: {s:.4f} x paper")
+    if args.json:
+        print(json.dumps(out, indent=2))
+    return 0
+
+
+def register(subparsers: Any) -> None:
+    """Add ``modes`` and ``sweep`` to the ``fbmm`` sub-parsers."""
+    from sims.scenario import CONTROLLERS, VIBRATIONS
+    from sims.sweep_cli import add_parser
+
+    s = subparsers.add_parser("modes", help="closed-loop modes (eigenvalues, damping) of a scenario in contact",
+                              description="Linearise the closed loop (simulator + controller + sensors) about the "
+                              "state reached at --t-op (default: the end of the scenario) by central differences "
+                              "of the exact one-step map, and print its modes.")
+    s.add_argument("scenario", help="scenario name (planar, spatial, ...)")
+    s.add_argument("--vibration", default="none", choices=VIBRATIONS)
+    s.add_argument("--controller", default="smic", choices=CONTROLLERS)
+    s.add_argument("--set", action="append", metavar="NAME=VALUE", help="override a scenario parameter; repeatable")
+    s.add_argument("--duration", type=float, help="scenario duration [s] (the default operating time)")
+    s.add_argument("--t-op", type=float, help="time of the operating point [s] (default: the duration)")
+    s.add_argument("--max-frequency", type=float, default=100.0, help="hide modes above this [Hz] (default 100)")
+    s.add_argument("--locus", metavar="SCALES", help="root locus over gain scales: 0,0.5,1 or lo:hi:n")
+    s.add_argument("--plot", metavar="PATH", help="plot the root locus (default scales 0:10:11) to a PNG")
+    s.add_argument("--zeta-target", type=float, help="smallest gain scale whose base mode reaches this zeta")
+    s.add_argument("--json", action="store_true", help="print one JSON object")
+    s.set_defaults(func=cmd_modes)
+    add_parser(subparsers)

@@ -1,0 +1,179 @@
+"""The sweep engine (fbmm.sweep) and ``fbmm sweep`` (sims.sweep_cli): ids, table, resume after SIGKILL, Dask.
+
+Short on purpose: tiny grids of 1 s planar runs whose approach is moved early (contact at ~0.5 s), so the
+metrics are those of a real contact transient.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import psutil
+import pytest
+
+import fbmm
+from fbmm.sweep import ResultsTable, flatten, grid, random_samples, read_results, run_id, run_sweep
+from sims.cli import main
+from sims.sweep_cli import build_cases, run_case, sweep
+
+ROOT = Path(__file__).resolve().parent.parent
+FAST = {"approach_start": 0.1, "approach_end": 0.6, "duration": 1.0}
+# Dask may warn (UserWarning from its own modules) while a cluster starts or closes; only that is let through.
+DASK_NOISE = pytest.mark.filterwarnings("ignore::UserWarning:distributed.*")
+
+
+def rows_by_id(path: Path) -> dict[str, dict[str, Any]]:
+    rows = read_results(path)
+    ids = [r["run_id"] for r in rows]
+    assert len(ids) == len(set(ids)), "duplicate run ids in the table"
+    return {r["run_id"]: {k: v for k, v in r.items() if k != "elapsed_s"} for r in rows}
+
+
+def test_run_id_is_stable_and_order_free() -> None:
+    a = {"scenario": "planar", "K_bD": 80.0, "mu": 0.3}
+    b = {"mu": 0.3, "K_bD": 80.0, "scenario": "planar"}
+    assert run_id(a) == run_id(b)
+    assert run_id(a) != run_id({**a, "K_bD": 80.1})
+    code = "from fbmm.sweep import run_id; print(run_id({'scenario': 'planar', 'K_bD': 80.0, 'mu': 0.3}))"
+    other = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                           env={**os.environ, "PYTHONHASHSEED": "12345"})
+    assert other.stdout.strip() == run_id(a)
+
+
+def test_cases_grid_samples_and_flatten() -> None:
+    g = grid({"a": [1, 2], "b": ["x", "y", "z"]}, {"c": 0})
+    assert len(g) == 6 and g[0] == {"c": 0, "a": 1, "b": "x"} and g[-1] == {"c": 0, "a": 2, "b": "z"}
+    s1 = random_samples({"k": (100.0, 10000.0, "log"), "mu": (0.0, 0.6)}, 50, seed=3)
+    assert s1 == random_samples({"k": (100.0, 10000.0, "log"), "mu": (0.0, 0.6)}, 50, seed=3)
+    assert s1 != random_samples({"k": (100.0, 10000.0, "log"), "mu": (0.0, 0.6)}, 50, seed=4)
+    k = np.array([c["k"] for c in s1])
+    assert np.all((k >= 100) & (k <= 10000)) and np.median(k) < 3000  # log-uniform: median near 1000
+    assert flatten({"a": {"b": 1, "c": [1.5, None]}, "d": np.float64(2.0)}) == \
+        {"a.b": 1, "a.c[0]": 1.5, "a.c[1]": None, "d": 2.0}
+    cases = build_cases("planar", "avcb", grid_axes={"K_bD": [40, 80]}, base={"duration": 1})
+    assert [c["K_bD"] for c in cases] == [40.0, 80.0] and all(isinstance(c["duration"], float) for c in cases)
+
+
+def _toy(params: dict[str, Any]) -> dict[str, Any]:
+    if params["x"] == 1:
+        raise fbmm.SimulationDiverged("blew up", time=0.1, step=100)
+    if params["x"] == 2:
+        raise ValueError("bad\nthing")
+    return {"y": params["x"] * 0.1, "nested": {"w": [params["x"], None]}}
+
+
+def test_statuses_header_widening_and_torn_rows(tmp_path: Path) -> None:
+    out = tmp_path / "toy"
+    summary = run_sweep(_toy, [{"x": 2}, {"x": 1}, {"x": 3}, {"x": 3}], out, progress=False)
+    assert summary.total == 3 and summary.ran == 3
+    assert summary.statuses == {"ok": 1, "error": 1, "diverged": 1}
+    rows = {r["param.x"]: r for r in read_results(out)}
+    assert rows[2]["status"] == "error" and rows[2]["error"] == "ValueError: bad thing"
+    assert rows[1]["status"] == "diverged" and "blew up" in rows[1]["error"]
+    assert rows[3]["status"] == "ok" and rows[3]["y"] == 3 * 0.1 and rows[3]["nested.w[0]"] == 3
+    assert rows[2]["y"] is None  # the header was widened after the error rows, which were kept
+    # A row torn by a kill in mid-write is cut off and its run redone; the finished rows stay.
+    with open(out / "results.csv", "a") as fh:
+        fh.write("deadbeef,ok,,0.1,4")
+    table = ResultsTable(out, ["x"])
+    assert len(table.done) == 3 and (out / "results.csv").read_text().endswith("\n")
+    again = run_sweep(_toy, [{"x": v} for v in (1, 2, 3, 4)], out, progress=False)
+    assert again.skipped == 3 and again.ran == 1
+    assert len(rows_by_id(out / "results.csv")) == 4
+
+
+def test_unknown_parameter_fails_before_any_run(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "bad"
+    with pytest.raises(fbmm.ParameterError, match="K_xx"):
+        sweep("planar", out, "avcb", grid_axes={"K_bD": [40.0], "K_xx": [1.0]}, progress=False)
+    assert not out.exists()
+    assert main(["sweep", "planar", "--grid", "K_bD=40,80", "--samples", "3", "--vary", "no_such=0:1",
+                 "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "no_such" in err and err.count("\n") == 1
+    assert main(["sweep", "planar", "--grid", "mu=0.1,-1", "--out", str(out)]) == 2  # a bad value, also up front
+    assert not out.exists()
+
+
+def test_resume_after_sigkill_loses_and_duplicates_nothing(tmp_path: Path) -> None:
+    out = tmp_path / "resume"
+    args = ["sweep", "planar", "--vibration", "avee", "--grid", "K_eD=2,4,6,8", "--grid", "K_eP=0.5,1,2",
+            "--set", "approach_start=0.1", "--set", "approach_end=0.3", "--duration", "0.5", "--out", str(out),
+            "--workers", "1", "--quiet"]
+    proc = subprocess.Popen([sys.executable, "-m", "sims.cli", *args], cwd=ROOT, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    table = out / "results.csv"
+    deadline = time.monotonic() + 60
+    try:
+        while time.monotonic() < deadline:
+            if table.exists() and table.read_text().count("\n") >= 3:  # header + 2 finished rows
+                break
+            assert proc.poll() is None, "the sweep finished before it could be killed"
+            time.sleep(0.005)
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait(10)
+    assert proc.returncode == -signal.SIGKILL
+    before = rows_by_id(table)
+    assert 2 <= len(before) < 12
+    assert main(args) == 0
+    after = rows_by_id(table)
+    assert len(after) == 12 and all(r["status"] == "ok" for r in after.values())
+    for rid, row in before.items():
+        assert after[rid] == row
+    # Everything is in: a third run does nothing.
+    assert main(args) == 0 and len(rows_by_id(table)) == 12
+
+
+def _listening_addresses() -> list[str]:
+    addrs = []
+    me = psutil.Process()
+    for proc in [me, *me.children(recursive=True)]:
+        try:
+            conns = proc.net_connections(kind="inet")
+        except psutil.NoSuchProcess:
+            continue
+        addrs += [c.laddr.ip for c in conns if c.status == psutil.CONN_LISTEN]
+    return addrs
+
+
+@DASK_NOISE
+def test_local_cluster_matches_in_process_and_listens_on_loopback(tmp_path: Path) -> None:
+    cases = build_cases("planar", "avcb", base=FAST, grid_axes={"K_bD": [40.0, 80.0], "K_bP": [8.0, 16.0]})
+    local = run_sweep(run_case, cases, tmp_path / "local", workers=1, progress=False)
+    seen: list[list[str]] = []
+
+    def check(row: dict[str, Any]) -> None:
+        if not seen:
+            seen.append(_listening_addresses())
+
+    dist = run_sweep(run_case, cases, tmp_path / "dask", workers=2, progress=False, on_row=check)
+    assert local.statuses == dist.statuses == {"ok": 4}
+    a, b = rows_by_id(tmp_path / "local" / "results.csv"), rows_by_id(tmp_path / "dask" / "results.csv")
+    assert a == b  # bitwise: floats are written as their shortest round-trip repr
+    assert a[next(iter(a))]["contact_onset_s"] is not None
+    addrs = seen[0]
+    assert len(addrs) >= 3  # the scheduler and two workers (and their nannies)
+    assert set(addrs) == {"127.0.0.1"}
+
+
+@DASK_NOISE
+def test_scheduler_address_uses_an_existing_cluster(tmp_path: Path) -> None:
+    from distributed import LocalCluster
+
+    cluster = LocalCluster(n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1",
+                           dashboard_address=None)
+    try:
+        cases = build_cases("planar", "none", base=FAST, grid_axes={"mu": [0.0, 0.3]})
+        summary = run_sweep(run_case, cases, tmp_path / "ext", scheduler=cluster.scheduler_address, progress=False)
+        assert summary.statuses == {"ok": 2} and summary.workers == 1
+        assert len(cluster.workers) == 1  # the cluster outlives the sweep's client
+    finally:
+        cluster.close()
