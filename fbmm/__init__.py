@@ -25,6 +25,7 @@ from fbmm.forces import (  # noqa: E402
     PointActuator,
     Tyre,
 )
+from fbmm.mount import mount  # noqa: E402
 from fbmm.result import Result, load_result  # noqa: E402
 from fbmm.robot import Robot, load_robot  # noqa: E402
 from fbmm.sensors import SensorNoise, Sensors  # noqa: E402
@@ -55,6 +56,7 @@ __all__ = [
     "Tyre",
     "load_result",
     "load_robot",
+    "mount",
     "simulate",
     "stability_estimate",
 ]

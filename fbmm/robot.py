@@ -406,6 +406,10 @@ def load_robot(name_or_path: str | Path, *, ee_frame: str = "ee", root: str | No
         ModelError: missing or malformed description.
     """
     key = str(name_or_path)
+    from fbmm.mount import ARMS, load_arm  # here, not at the top: fbmm.mount imports this module
+
+    if key in ARMS:  # a real arm on a flexible base ("ur5", "panda"); params are the base's
+        return load_arm(key, ee_frame=ee_frame, **params)
     if key in BUILTIN_PARAMS:
         values = validate_params(key, params)
         urdf = process_xacro(builtin_xacro(key), values)

@@ -1,0 +1,189 @@
+"""Real arms on a flexible base pressing on a wall: scenarios ``ur5-wall`` and ``panda-wall`` (issue 7).
+
+The arm (:func:`fbmm.mount.mount`: UR5 or Panda from example-robot-data on the default 40 kg tyre base)
+starts at its default pose with the tool in front of the base, approaches a vertical wall in front of it
+(normal −x), presses ``F_d`` = 10 N on it and, once the contact transient is over, traces a horizontal line
+along the wall (world +y) against Coulomb friction. The base's drive holds x, y and yaw; heave, roll and
+pitch ride on the tyres. Cases: SMIC alone (``none``), SMIC + AVEE (``avee``), SMIC + AVCB (``avcb``).
+
+The builder mirrors :func:`sims.scenario._build_spatial` and reuses its helpers (parameter validation,
+controller and sensor construction); every number is a row of :data:`ARM_WALL_PARAMS` with its source.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from fbmm import metrics as fm
+from fbmm.errors import ParameterError
+from fbmm.forces import PlaneContact
+from fbmm.mount import ARMS, FlexibleBase, TyreSuspension, check_joint_limits, load_arm
+from fbmm.result import Result
+from fbmm.trajectory import ForceRamp, Line, MinimumJerk, Piecewise
+from sims.scenario import (
+    Scenario,
+    ScenarioParam,
+    _assume,
+    _common_params,
+    _controller,
+    _robot_params,
+    _sensors,
+    load_scenario,
+    register_scenario,
+    run,
+)
+
+__all__ = ["ARM_WALL_PARAMS", "build_arm_wall", "ARM_WALL_SCENARIOS", "arm_metrics", "study"]
+
+_BASE = FlexibleBase()
+_TYRES = TyreSuspension()
+
+_ROBOT_PARAMS: dict[str, ScenarioParam] = {
+    "robot_mass": _assume(_BASE.mass, "kg", "fbmm.mount default base: a small indoor platform, twice the paper's "
+                          "20 kg so that the 17-21 kg arm does not dominate it"),
+    "robot_a": _assume(_BASE.a, "m", "fbmm.mount default footprint length (base x)"),
+    "robot_b": _assume(_BASE.b, "m", "fbmm.mount default footprint width (base y)"),
+    "robot_height": _assume(_BASE.height, "m", "fbmm.mount default box height; the arm sits on its top"),
+    "robot_clearance": _assume(_BASE.clearance, "m", "wheel radius: box bottom above the tyre contacts",
+                               "nonnegative"),
+    "robot_K1": ScenarioParam(_TYRES.K1, "N/m²", "nonnegative", "paper (tyre law K = K1·δ + K2)"),
+    "robot_K2": _assume(_TYRES.K2, "N/m", "per tyre: ≈ 7 mm static sink and a ≈ 5.7 Hz heave mode for 60 kg"),
+    "robot_c_t": _assume(_TYRES.c_t, "N·s/m", "per tyre: heave damping ratio ≈ 0.18, a lightly damped base",
+                         "nonnegative"),
+    "robot_unilateral": _assume(_TYRES.unilateral, "", "the paper's tyres never lift off", "bool"),
+}
+
+
+def _params(arm: str) -> dict[str, ScenarioParam]:
+    return {
+        "F_d": _assume(10.0, "N", "a light finishing / inspection force, well inside both arms' payload"),
+        "wall_stiffness": _assume(5000.0, "N/m", "a stiff-ish panel: 2 mm penetration at 10 N"),
+        "wall_damping": _assume(0.0, "N·s/m", "as the paper's surfaces: stiffness only", "nonnegative"),
+        "mu": _assume(0.3, "-", "dry friction of a tool tip on a painted panel (the spatial study's value)",
+                      "nonnegative"),
+        "duration": _assume(5.0, "s", "approach, contact transient, a 2.3 s slide and 0.4 s hold"),
+        "wall_gap": _assume(0.05, "m", f"the wall's contact point is this far in front of the {arm} tool at its "
+                            "start pose (fbmm.mount's default pose)"),
+        "approach_start": _assume(0.3, "s", "rest before the approach", "nonnegative"),
+        "approach_end": _assume(1.5, "s", "minimum-jerk approach to the wall (0.06 m/s peak); the desired force "
+                                "ramps from 0 to F_d over the same interval"),
+        "line_start": _assume(2.3, "s", "start sliding after the contact transient has been observed"),
+        "line_speed": _assume(0.1, "m/s", "horizontal slide along the wall (world +y)", "finite"),
+        "line_length": _assume(0.2, "m", "slide length, inside the arm's reach at the wall"),
+        "line_ramp": _assume(0.3, "s", "smooth speed ramps at the start and the end of the slide", "nonnegative"),
+        "dynamics_model": _assume("flexible", "", "whole-model inversion: with the slow ('rigid') model the runs are "
+                                  "stable too, but a ~6-7 Hz base/contact ripple remains after the slide stops "
+                                  "(heave 17 um rms, force +-0.02 N on ur5; 6 um, +-0.08 N on panda); the "
+                                  "flexible model removes it (docs/arms.md)", "choice"),
+        "task_feedback": _assume("measured", "", "the measured EE: stable on these arms (the arm's reaction on the "
+                                 "40 kg base is small, unlike the spatial robot's 3 m arm) and the impedance acts "
+                                 "on the true penetration, so the force is tracked", "choice"),
+        "measured_normal": _assume(True, "", "with task_feedback = slow, the normal row still uses the measured EE "
+                                   "(the impedance acts on the true penetration)", "bool"),
+        **_ROBOT_PARAMS,
+        **_common_params(),
+    }
+
+
+#: Parameter tables of the arm-on-wall scenarios, by scenario name.
+ARM_WALL_PARAMS: dict[str, dict[str, ScenarioParam]] = {f"{arm}-wall": _params(arm) for arm in ("ur5", "panda")}
+ARM_WALL_SCENARIOS = {f"{arm}-wall": arm for arm in ("ur5", "panda")}
+
+
+def build_arm_wall(arm: str, p: dict[str, Any], vibration: str, kind: str) -> Scenario:
+    """The scenario ``{arm}-wall`` from validated parameters ``p`` (see the module docstring)."""
+    if arm not in ARMS:
+        raise ParameterError("arm", arm, f"one of {sorted(ARMS)}")
+    robot = load_arm(arm, **_robot_params(p))
+    q0 = robot.q0.copy()  # the arm pose with the base at its static tyre equilibrium
+    p0 = robot.ee_position(q0)
+    if p["approach_end"] <= p["approach_start"]:
+        raise ParameterError("approach_end", p["approach_end"], f"> approach_start = {p['approach_start']:g} s")
+    if p["line_start"] < p["approach_end"]:
+        raise ParameterError("line_start", p["line_start"], f">= approach_end = {p['approach_end']:g} s")
+    line_end = p["line_start"] + p["line_length"] / abs(p["line_speed"]) + p["line_ramp"] \
+        if p["line_speed"] else p["line_start"] + 2.0 * p["line_ramp"] + 1.0
+    contact = p0 + np.array([p["wall_gap"], 0.0, 0.0])  # desired EE point on the wall
+    wall_x = contact[0] - p["F_d"] / p["wall_stiffness"]  # the EE at the contact point presses F_d
+    approach = MinimumJerk(p0, contact, p["approach_start"], p["approach_end"])
+    slide = Line(contact, [0.0, p["line_speed"], 0.0], p["line_start"], line_end, ramp=p["line_ramp"])
+    trajectory = Piecewise([(0.0, approach), (p["line_start"], slide)])
+    surface = PlaneContact([wall_x, 0.0, 0.0], [-1.0, 0.0, 0.0], p["wall_stiffness"], p["wall_damping"], p["mu"],
+                           name="wall")
+    # The force reference ramps up with the approach: a constant F_d would make the impedance law lunge the EE
+    # F_d/K_m (25 mm at the defaults) towards the wall at t = 0.
+    force = ForceRamp([0.0, 0.0, 0.0], [p["F_d"], 0.0, 0.0], p["approach_start"], p["approach_end"])
+    rows = [0, 1, 2]
+    ctrl = _controller(kind, vibration, p, trajectory, force, None, surface, 0, rows)
+    return Scenario(f"{arm}-wall", vibration, kind, p, robot, q0, np.zeros(robot.nv), surface, trajectory, force,
+                    None, ctrl, _sensors(p), rows, {"wall_x": float(wall_x), "arm": arm, "line_end": line_end,
+                                                     "arm_joints": [robot.q_names[i] for i in robot.arm]})
+
+
+def _register() -> None:
+    for name, arm in ARM_WALL_SCENARIOS.items():
+        register_scenario(name, ARM_WALL_PARAMS[name],
+                          lambda p, vibration, kind, arm=arm: build_arm_wall(arm, p, vibration, kind))
+
+
+def arm_metrics(result: Result) -> dict[str, Any]:
+    """Metrics for arms with their own joint names, beside :meth:`fbmm.Result.metrics`.
+
+    * ``peak_arm_torques_Nm``: largest |τ| per arm joint (``Result.metrics`` keys its joint torques on
+      ``theta*`` names, so it reports 0 for UR5/Panda joints);
+    * ``heave_rate_settling_s`` / ``pitch_rate_settling_s``: DESIGN §7 settling time of the base heave and
+      pitch *rates* after contact. The settling time of the heave itself also counts the slow,
+      quasi-static drift of the base (tens of µm while the arm's posture settles or slides), the rates
+      count the vibration only;
+    * ``heave_p2p_transient_um``: peak-to-peak heave [µm] over the first 0.5 s after contact;
+    * ``peak_contact_force_N``: largest normal contact force.
+    """
+    t = result.t
+    names = result.meta.get("arm_joints") or []
+    q_names = result.meta["q_names"]
+    tau = result.tau
+    out: dict[str, Any] = {"peak_arm_torques_Nm": {n: float(np.max(np.abs(tau[:, q_names.index(n)])))
+                                                   for n in names}}
+    onset = fm.contact_onset(t, result.contact_normal_force)
+    out["peak_contact_force_N"] = float(np.max(result.contact_normal_force))
+    v = result.v
+    out["heave_rate_settling_s"] = fm.settling_time(t, v[:, 2], onset)
+    out["pitch_rate_settling_s"] = fm.settling_time(t, v[:, 4], onset)
+    if onset is not None:
+        mask = (t >= onset) & (t <= onset + 0.5)
+        z = result.q[mask, 2]
+        out["heave_p2p_transient_um"] = float(1e6 * (z.max() - z.min()))
+    else:
+        out["heave_p2p_transient_um"] = None
+    return out
+
+
+_KEYS = ("contact_onset_s", "contact_force_steady_N", "contact_force_settling_time_s", "base_settling_time_s",
+         "peak_active_force_N", "active_window_s", "ee_tangential_rms_error_m", "base_vibration_rms_after_contact_m",
+         "peak_friction_force_N")
+
+
+def study(arms: Sequence[str] = ("ur5", "panda"), cases: Sequence[str] = ("none", "avee", "avcb"),
+          **overrides: Any) -> dict[str, dict[str, Any]]:
+    """Run every (arm, case) of the arm-on-wall scenarios; metrics per ``"arm/case"`` (docs/arms.md)."""
+    out: dict[str, dict[str, Any]] = {}
+    for arm in arms:
+        for case in cases:
+            scenario = load_scenario(f"{arm}-wall", case, **overrides)
+            result = run(scenario)
+            check_joint_limits(scenario.robot, result.q, t=result.t)
+            m = result.metrics()
+            out[f"{arm}/{case}"] = {**{k: m.get(k) for k in _KEYS}, **arm_metrics(result)}
+    return out
+
+
+def _register() -> None:
+    for name, arm in ARM_WALL_SCENARIOS.items():
+        register_scenario(name, ARM_WALL_PARAMS[name],
+                          lambda p, vibration, kind, arm=arm: build_arm_wall(arm, p, vibration, kind))
+
+
+_register()
