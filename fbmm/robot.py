@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 import pinocchio as pin
 from scipy import optimize
 
@@ -33,6 +34,10 @@ class ParamSpec:
 
 
 _P, _N = "positive", "nonnegative"
+
+#: Upper bound of every physical parameter: far above any mobile manipulator (a 1e9 kg mass, a 1e9 N/m spring)
+#: and far below where squares and products of parameters overflow a float.
+PARAM_MAX = 1e9
 
 #: Parameters of the built-in robots (xacro arguments), paper values as defaults.
 BUILTIN_PARAMS: dict[str, dict[str, ParamSpec]] = {
@@ -115,9 +120,9 @@ def validate_params(robot: str, params: Mapping[str, Any]) -> dict[str, float | 
         except (TypeError, ValueError):
             x = math.nan
         ok = math.isfinite(x) and not isinstance(value, bool) and (x > 0 if spec.kind == _P else x >= 0)
-        if not ok:
+        if not ok or x > PARAM_MAX:
             rng = "> 0" if spec.kind == _P else ">= 0"
-            raise ParameterError(key, value, f"a finite number {rng} [{spec.unit}]")
+            raise ParameterError(key, value, f"a finite number {rng} and <= {PARAM_MAX:g} [{spec.unit}]")
         out[key] = x
     return out
 
@@ -245,10 +250,11 @@ class Robot:
                 j = self.model.joints[jid]
                 if j.idx_v < first_flex and j.nv == 1 and "P" in j.shortname():
                     base.append(j.idx_v)
-        self.flexible = np.array(sorted(flexible), dtype=int)
-        self.base = np.array(sorted(base), dtype=int)
-        self.arm = np.array([i for i in range(nv) if i not in flexible and i not in base], dtype=int)
-        self.actuated = np.array(sorted([*base, *self.arm]), dtype=int)
+        self.flexible: npt.NDArray[np.intp] = np.array(sorted(flexible), dtype=np.intp)
+        self.base: npt.NDArray[np.intp] = np.array(sorted(base), dtype=np.intp)
+        self.arm: npt.NDArray[np.intp] = np.array([i for i in range(nv) if i not in flexible and i not in base],
+                                                  dtype=np.intp)
+        self.actuated: npt.NDArray[np.intp] = np.array(sorted([*base, *self.arm]), dtype=np.intp)
 
     # ----------------------------------------------------------------------------------------------
     @property

@@ -82,7 +82,8 @@ def run_metrics(result: Result, *, force_desired: float | None = None) -> dict[s
     else:
         out["ee_normal_steady_error_m"] = None
         out["ee_tangential_rms_error_m"] = None
-    arm = [i for i, nme in enumerate(names) if nme.startswith("theta")]
+    arm_names = meta.get("arm_coordinates") or [n for n in names if n.startswith("theta")]
+    arm = [names.index(n) for n in arm_names if n in names]
     tau = result.tau
     peaks = {names[i]: m.peak_abs(tau[:, i]) for i in arm}
     out["peak_joint_torques_Nm"] = peaks

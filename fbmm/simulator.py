@@ -185,6 +185,7 @@ def simulate(robot: Robot, q0: np.ndarray | None = None, v0: np.ndarray | None =
         "fbmm_version": __version__, "robot": robot.name, "robot_params": robot.params, "urdf": robot.urdf,
         "root": robot.root, "q_names": robot.q_names, "ee_frame": robot.ee_frame, "dt": dt,
         "duration": duration, "control_period": ctrl_every * dt, "record_every": record_every,
+        "arm_coordinates": [robot.q_names[i] for i in robot.arm],
         "controller": repr(controller) if controller is not None else None,
         "surfaces": [{"name": s.name, "point": s.point.tolist(), "normal": s.normal.tolist(),
                       "stiffness": s.stiffness, "damping": s.damping, "mu": s.mu} for s in surfaces],
@@ -197,103 +198,111 @@ def simulate(robot: Robot, q0: np.ndarray | None = None, v0: np.ndarray | None =
         arrays = {key: val[:k_rec] for key, val in logs.items()}
         return Result(arrays, {**base_meta, "status": status})
 
-    for k in range(n_steps + 1):
-        t = k * dt
-        pin.forwardKinematics(model, data, q, v)
-        pin.updateFramePlacements(model, data)
-        pin.computeJointJacobians(model, data)  # from the placements above: one kinematic pass per step
-        tau_p[:] = 0.0
-        for el in passive:
-            el.compute(model, data, q, v, t, tau_p)
-        for i, fid in enumerate(accel_frames):
-            point_vel[i] = pin.getFrameVelocity(model, data, fid, RF).linear
-        sensors.update(point_vel)
-        surface_force = surfaces[0].values["force"] if surfaces else np.zeros(3)
-        if controller is not None and k % ctrl_every == 0:
-            avee_force = avee_act.values["force"][0] * avee_act.direction if avee_act is not None else zero3
-            sensor_force = surface_force + last_friction + avee_force
-            meas = sensors.measure(t, q, v, sensor_force, bool(surfaces and surfaces[0].in_contact), model)
-            if k == 0:
-                controller.reset(robot, meas)
-            command = controller(t, meas)
-            for name in command.active:
-                if name not in actuators:
-                    raise SimulationError(f"controller commands actuator {name!r}, which this run does not "
-                                          f"have (actuators: {sorted(actuators)})")
-        # np.where, not mask * tau: entries of unactuated coordinates are ignored (Command's contract), even
-        # a NaN there (0 * NaN would be NaN).
-        applied = np.where(mask > 0.0, command.tau, 0.0)
-        tau_total = tau_p + applied
-        for name, act in actuators.items():
-            act.set_command(command.active.get(name))
-            act.compute(model, data, q, v, t, tau_total)
-        a = pin.aba(model, data, q, v, tau_total)
-        friction_on = [s for s in surfaces if s.in_contact and s.mu > 0.0]
-        last_friction = np.zeros(3)
-        if friction_on:
-            minv = pin.computeMinverse(model, data, q)
-            minv = np.triu(minv) + np.triu(minv, 1).T
-            for s in friction_on:
-                f = s.friction(v, a, minv, dt)
-                if f is not None:
-                    a = a + minv @ (s.jacobian.T @ f)
-                    if s is surfaces[0]:
-                        last_friction = f
-        if k == rec_idx[next_record]:
-            r = next_record
-            logs["t"][r] = t
-            logs["q"][r] = q
-            logs["v"][r] = v
-            logs["a"][r] = a
-            logs["tau"][r] = applied
-            logs["ee_position"][r] = data.oMf[ee_id].translation
-            logs["ee_velocity"][r] = pin.getFrameVelocity(model, data, ee_id, RF).linear
-            if surfaces:
-                s0 = surfaces[0]
-                logs["contact_normal_force"][r] = s0.values["normal_force"][0]
-                logs["contact_friction"][r] = s0.values["friction"]
-                logs["contact_force"][r] = s0.values["force"]
-                avee_now = avee_act.values["force"][0] * avee_act.direction if avee_act is not None else zero3
-                logs["ee_force_sensor"][r] = s0.values["force"] + avee_now
-            for el in passive:
-                for ch, val in el.values.items():
-                    logs[f"force.{el.name}.{ch}"][r] = val
-            for name, act in actuators.items():
-                logs[f"active.{name}"][r] = act.values["force"]
-            for key, signal in command.info.items():
-                lk = f"info.{key}"
-                if lk not in logs:
-                    logs[lk] = np.zeros((n_rec, *np.shape(signal)))
-                logs[lk][r] = signal
-            next_record += 1
-            if observer is not None:
-                observer(t, q)
-        if progress is not None and (k % progress_every == 0 or k == n_steps):
-            progress(k / n_steps)
-        if k == n_steps:
-            break
-        v = v + dt * a
-        q = pin.integrate(model, q, v * dt)
-        bad = _first_bad(q, v)
-        if bad is not None:
-            name = robot.q_names[bad] if bad < len(robot.q_names) else f"index {bad}"
-            raise SimulationDiverged(f"state became non-finite at t = {t + dt:.6g} s (step {k + 1}) "
-                                     f"in coordinate {name!r}", time=t + dt, step=k + 1, coordinate=name,
-                                     result=partial(next_record, "diverged"))
-        kinetic = pin.computeKineticEnergy(model, data, q, v)
-        if not kinetic <= max_kinetic_energy:
-            raise SimulationDiverged(
-                f"kinetic energy {kinetic:.3g} J exceeds max_kinetic_energy = {max_kinetic_energy:g} J at "
-                f"t = {t + dt:.6g} s (step {k + 1}); fastest coordinate "
-                f"{robot.q_names[int(np.argmax(np.abs(v)))]!r}", time=t + dt, step=k + 1,
-                coordinate=robot.q_names[int(np.argmax(np.abs(v)))], result=partial(next_record, "diverged"))
-        for s in surfaces:
-            depth = s.penetration(data.oMf[s.frame_id].translation)
-            if depth > max_penetration:
-                raise SimulationDiverged(
-                    f"penetration into {s.name!r} of {depth:.3g} m exceeds max_penetration = "
-                    f"{max_penetration:g} m at t = {t:.6g} s (step {k})", time=t, step=k, coordinate=s.name,
-                    result=partial(next_record, "diverged"))
+    k, t = 0, 0.0
+    try:
+        # Overflow or an invalid operation anywhere in a step (controller included) is a divergence, not a
+        # warning followed by NaNs.
+        with np.errstate(over="raise", invalid="raise", divide="raise"):
+            for k in range(n_steps + 1):
+                t = k * dt
+                pin.forwardKinematics(model, data, q, v)
+                pin.updateFramePlacements(model, data)
+                pin.computeJointJacobians(model, data)  # from the placements above: one kinematic pass per step
+                tau_p[:] = 0.0
+                for el in passive:
+                    el.compute(model, data, q, v, t, tau_p)
+                for i, fid in enumerate(accel_frames):
+                    point_vel[i] = pin.getFrameVelocity(model, data, fid, RF).linear
+                sensors.update(point_vel)
+                surface_force = surfaces[0].values["force"] if surfaces else np.zeros(3)
+                if controller is not None and k % ctrl_every == 0:
+                    avee_force = avee_act.values["force"][0] * avee_act.direction if avee_act is not None else zero3
+                    sensor_force = surface_force + last_friction + avee_force
+                    meas = sensors.measure(t, q, v, sensor_force, bool(surfaces and surfaces[0].in_contact), model)
+                    if k == 0:
+                        controller.reset(robot, meas)
+                    command = controller(t, meas)
+                    for name in command.active:
+                        if name not in actuators:
+                            raise SimulationError(f"controller commands actuator {name!r}, which this run does not "
+                                                  f"have (actuators: {sorted(actuators)})")
+                # np.where, not mask * tau: entries of unactuated coordinates are ignored (Command's contract), even
+                # a NaN there (0 * NaN would be NaN).
+                applied = np.where(mask > 0.0, command.tau, 0.0)
+                tau_total = tau_p + applied
+                for name, act in actuators.items():
+                    act.set_command(command.active.get(name))
+                    act.compute(model, data, q, v, t, tau_total)
+                a = pin.aba(model, data, q, v, tau_total)
+                friction_on = [s for s in surfaces if s.in_contact and s.mu > 0.0]
+                last_friction = np.zeros(3)
+                if friction_on:
+                    minv = pin.computeMinverse(model, data, q)
+                    minv = np.triu(minv) + np.triu(minv, 1).T
+                    for s in friction_on:
+                        f = s.friction(v, a, minv, dt)
+                        if f is not None:
+                            a = a + minv @ (s.jacobian.T @ f)
+                            if s is surfaces[0]:
+                                last_friction = f
+                if k == rec_idx[next_record]:
+                    r = next_record
+                    logs["t"][r] = t
+                    logs["q"][r] = q
+                    logs["v"][r] = v
+                    logs["a"][r] = a
+                    logs["tau"][r] = applied
+                    logs["ee_position"][r] = data.oMf[ee_id].translation
+                    logs["ee_velocity"][r] = pin.getFrameVelocity(model, data, ee_id, RF).linear
+                    if surfaces:
+                        s0 = surfaces[0]
+                        logs["contact_normal_force"][r] = s0.values["normal_force"][0]
+                        logs["contact_friction"][r] = s0.values["friction"]
+                        logs["contact_force"][r] = s0.values["force"]
+                        avee_now = avee_act.values["force"][0] * avee_act.direction if avee_act is not None else zero3
+                        logs["ee_force_sensor"][r] = s0.values["force"] + avee_now
+                    for el in passive:
+                        for ch, val in el.values.items():
+                            logs[f"force.{el.name}.{ch}"][r] = val
+                    for name, act in actuators.items():
+                        logs[f"active.{name}"][r] = act.values["force"]
+                    for key, signal in command.info.items():
+                        lk = f"info.{key}"
+                        if lk not in logs:
+                            logs[lk] = np.zeros((n_rec, *np.shape(signal)))
+                        logs[lk][r] = signal
+                    next_record += 1
+                    if observer is not None:
+                        observer(t, q)
+                if progress is not None and (k % progress_every == 0 or k == n_steps):
+                    progress(k / n_steps)
+                if k == n_steps:
+                    break
+                v = v + dt * a
+                q = pin.integrate(model, q, v * dt)
+                bad = _first_bad(q, v)
+                if bad is not None:
+                    name = robot.q_names[bad] if bad < len(robot.q_names) else f"index {bad}"
+                    raise SimulationDiverged(f"state became non-finite at t = {t + dt:.6g} s (step {k + 1}) "
+                                             f"in coordinate {name!r}", time=t + dt, step=k + 1, coordinate=name,
+                                             result=partial(next_record, "diverged"))
+                kinetic = pin.computeKineticEnergy(model, data, q, v)
+                if not kinetic <= max_kinetic_energy:
+                    raise SimulationDiverged(
+                        f"kinetic energy {kinetic:.3g} J exceeds max_kinetic_energy = {max_kinetic_energy:g} J at "
+                        f"t = {t + dt:.6g} s (step {k + 1}); fastest coordinate "
+                        f"{robot.q_names[int(np.argmax(np.abs(v)))]!r}", time=t + dt, step=k + 1,
+                        coordinate=robot.q_names[int(np.argmax(np.abs(v)))], result=partial(next_record, "diverged"))
+                for s in surfaces:
+                    depth = s.penetration(data.oMf[s.frame_id].translation)
+                    if depth > max_penetration:
+                        raise SimulationDiverged(
+                            f"penetration into {s.name!r} of {depth:.3g} m exceeds max_penetration = "
+                            f"{max_penetration:g} m at t = {t:.6g} s (step {k})", time=t, step=k, coordinate=s.name,
+                            result=partial(next_record, "diverged"))
+    except FloatingPointError as exc:
+        raise SimulationDiverged(f"floating-point {exc} at t = {t:.6g} s (step {k})", time=t, step=k,
+                                 coordinate=None, result=partial(next_record, "diverged")) from exc
     return Result(logs, {**base_meta, "status": "ok"})
 
 

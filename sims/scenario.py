@@ -20,7 +20,7 @@ from controllers import AVCB, AVEE, SMIC, Composite, Impedance, SMICGains, Vibra
 from fbmm.errors import ParameterError
 from fbmm.forces import PlaneContact
 from fbmm.result import Result
-from fbmm.robot import BUILTIN_PARAMS, Robot
+from fbmm.robot import BUILTIN_PARAMS, PARAM_MAX, Robot
 from fbmm.sensors import SensorNoise, Sensors
 from fbmm.trajectory import Circle, Constant, ConstantForce, Line, MinimumJerk, Piecewise, Stack, Trajectory
 
@@ -238,15 +238,14 @@ def _validate(name: str, overrides: dict[str, Any]) -> dict[str, Any]:
             x = float(value)
         except (TypeError, ValueError):
             x = math.nan
-        ok = math.isfinite(x) and not isinstance(value, bool)
+        ok = math.isfinite(x) and not isinstance(value, bool) and abs(x) <= PARAM_MAX
         valid = {"positive": "> 0", "nonnegative": ">= 0", "finite": "finite"}[spec.kind]
         if ok and spec.kind == "positive":
             ok = x > 0
         if ok and spec.kind == "nonnegative":
             ok = x >= 0
         if not ok:
-            raise ParameterError(key, value, f"a number {valid} [{spec.unit}]" if spec.kind != "finite"
-                                 else f"a finite number [{spec.unit}]")
+            raise ParameterError(key, value, f"a number {valid} and |x| <= {PARAM_MAX:g} [{spec.unit}]")
         out[key] = x
     return out
 

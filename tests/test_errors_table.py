@@ -41,6 +41,17 @@ class _NaNController:
         return fbmm.Command(tau=tau)
 
 
+class _HugeController:
+    """Commands torques whose products overflow: the step must report divergence, not warn."""
+
+    def reset(self, robot, measurement):
+        self.nv = robot.nv
+
+    def __call__(self, t, measurement):
+        tau = np.full(self.nv, 1e300)
+        return fbmm.Command(tau=tau * tau if t > 0.004 else np.zeros(self.nv))
+
+
 @pytest.mark.parametrize("row", _rows(), ids=lambda r: f"{r[0]}-{r[1]}")
 def test_row(row, tmp_path, monkeypatch, capsys):
     _, _, code, exc_name, text = row
@@ -57,7 +68,7 @@ def test_row(row, tmp_path, monkeypatch, capsys):
         "fbmm": fbmm, "sims": sims, "np": np, "SMIC": SMIC, "SMICGains": SMICGains, "Impedance": Impedance,
         "VibrationGains": VibrationGains, "AVEE": AVEE, "Composite": Composite, "MinimumJerk": MinimumJerk,
         "planar": fbmm.load_robot("planar"), "traj2": MinimumJerk([0.0, 0.0], [0.1, 0.1], 0.0, 1.0),
-        "nan_controller": _NaNController(), "cli": cli,
+        "nan_controller": _NaNController(), "huge_controller": _HugeController(), "cli": cli,
     }
     expected = CliError if exc_name == "CliError" else getattr(fbmm, exc_name)
     with pytest.raises(expected) as info:
