@@ -35,6 +35,7 @@ import pinocchio as pin
 from fbmm.description import read_description
 from fbmm.errors import ModelError, ParameterError
 from fbmm.robot import Robot, package_dirs
+from fbmm.validation import check_nonnegative, check_positive
 
 __all__ = ["ARMS", "ArmSpec", "FlexibleBase", "TyreSuspension", "mount", "load_arm", "check_joint_limits",
            "arm_joint_names", "robots_folder", "compose_urdf"]
@@ -177,15 +178,7 @@ class FlexibleBase:
 
 
 def _check(name: str, value: Any, unit: str, *, positive: bool) -> None:
-    valid = f"a finite number {'>' if positive else '>='} 0 [{unit}]"
-    if isinstance(value, bool):
-        raise ParameterError(name, value, valid)
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise ParameterError(name, value, valid) from None
-    if not math.isfinite(x) or (x <= 0 if positive else x < 0):
-        raise ParameterError(name, value, valid)
+    (check_positive if positive else check_nonnegative)(name, value, unit)
 
 
 def robots_folder() -> Path:

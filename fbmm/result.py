@@ -14,7 +14,7 @@ import numpy as np
 
 from fbmm.errors import ResultFileError
 
-__all__ = ["Result", "load_result", "SCHEMA"]
+__all__ = ["Result", "load_result", "SCHEMA", "json_default"]
 
 #: Schema of saved results; :func:`load_result` refuses other versions.
 SCHEMA = "fbmm-result/1"
@@ -77,7 +77,7 @@ class Result:
         path.parent.mkdir(parents=True, exist_ok=True)
         meta = {"schema": SCHEMA, **self.meta}
         _atomic_write(path, lambda f: np.savez_compressed(f, **self.arrays))  # type: ignore[arg-type]
-        text = json.dumps(meta, indent=2, default=_json_default)
+        text = json.dumps(meta, indent=2, default=json_default)
         _atomic_write(path.with_suffix(".json"), lambda f: f.write(text.encode()))
         return path
 
@@ -86,7 +86,8 @@ class Result:
         return f"Result({self.meta.get('robot', '?')!r}, {len(t)} samples, t = 0..{t[-1]:g} s)"
 
 
-def _json_default(obj: Any) -> Any:
+def json_default(obj: Any) -> Any:
+    """``json.dumps`` hook for numpy arrays and scalars and paths (used for every JSON fbmm writes)."""
     if isinstance(obj, np.ndarray):
         return obj.tolist()
     if isinstance(obj, np.generic):

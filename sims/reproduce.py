@@ -24,7 +24,7 @@ from typing import Any, cast
 import numpy as np
 
 from fbmm.errors import FbmmError, ParameterError, SimulationDiverged, SimulationError
-from fbmm.result import Result
+from fbmm.result import Result, json_default
 from sims.scenario import SCENARIO_PARAMS, VIBRATIONS, describe_params, load_scenario, run
 
 __all__ = [
@@ -539,18 +539,8 @@ def write_figures(name: str, results: Mapping[str, Result | None], fig_dir: str 
 
 
 # ---------------------------------------------------------------------------------------------- reproduce
-def _json_default(obj: Any) -> Any:
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, Path):
-        return str(obj)
-    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
-
-
 def _dump(obj: Any) -> str:
-    return json.dumps(obj, indent=2, default=_json_default) + "\n"
+    return json.dumps(obj, indent=2, default=json_default) + "\n"
 
 
 def _params_text(name: str, results: Mapping[str, Result | None], overrides: Mapping[str, Any]) -> str:
