@@ -34,7 +34,7 @@ def parse_scales(text: str) -> list[float]:
 
 def cmd_modes(args: argparse.Namespace) -> int:
     """Handler of ``fbmm modes``: mode table, and optionally root locus / plot / smallest gain scale."""
-    from sims.modal import analyse, format_locus, plot_root_locus, root_locus, smallest_gain_scale
+    from sims.modal import analyse, format_locus, plot_root_locus, root_locus, smallest_gain_scale, stability_limit
     from sims.sweep_cli import parse_set
 
     overrides = parse_set(args.set)
@@ -75,6 +75,15 @@ def cmd_modes(args: argparse.Namespace) -> int:
         out["smallest_gain_scale"] = {"zeta_target": args.zeta_target, "scale": s}
         if not args.json:
             print(f"smallest {args.vibration} gain scale reaching zeta = {args.zeta_target:g}: {s:.4f} x paper")
+    if args.stability_limit:
+        if args.vibration not in ("avcb", "avee"):
+            raise ParameterError("--vibration", args.vibration, "avcb or avee for --stability-limit")
+        lim = stability_limit(args.scenario, args.vibration, controller=args.controller, t_op=args.t_op,
+                              **overrides)
+        out["stability_limit"] = lim
+        if not args.json:
+            print(f"closed loop stable for {args.vibration} gain scales up to "
+                  + (f"{lim:.4f} x paper" if lim is not None else "10 x paper (no limit found)"))
     if args.json:
         print(json.dumps(out, indent=2))
     return 0
@@ -99,6 +108,8 @@ def register(subparsers: Any) -> None:
     s.add_argument("--locus", metavar="SCALES", help="root locus over gain scales: 0,0.5,1 or lo:hi:n")
     s.add_argument("--plot", metavar="PATH", help="plot the root locus (default scales 0:10:11) to a PNG")
     s.add_argument("--zeta-target", type=float, help="smallest gain scale whose base mode reaches this zeta")
+    s.add_argument("--stability-limit", action="store_true",
+                   help="smallest gain scale (up to 10x) at which the closed loop goes unstable")
     s.add_argument("--json", action="store_true", help="print one JSON object")
     s.set_defaults(func=cmd_modes)
     add_parser(subparsers)

@@ -54,13 +54,16 @@ from fbmm.trajectory import ForceProfile, Trajectory
 
 __all__ = ["Snapshot", "ClosedLoop", "ClosedLoopStepMap", "ModalAnalysis", "LocusPoint", "analyse",
            "scenario_modes", "modes_at", "base_mode", "root_locus", "smallest_gain_scale", "smallest_scale",
-           "plot_root_locus",
+           "stability_limit", "plot_root_locus",
            "validate_base_mode", "GAIN_NAMES", "PAPER_GAINS"]
 
 #: The gains scaled by :func:`root_locus`, per vibration controller.
 GAIN_NAMES = {"avcb": ("K_bI", "K_bD", "K_bP"), "avee": ("K_eI", "K_eD", "K_eP")}
 #: The paper's values of those gains.
 PAPER_GAINS = {"avcb": (8.0, 80.0, 8.0), "avee": (0.6, 7.0, 1.0)}
+
+#: Largest one-step drift ``|Φ(x0) − x0|_∞`` (vehicle travel excluded) of an operating point taken as settled.
+SETTLED_RESIDUAL = 1e-4
 
 #: Controller classes and the attributes that hold their internal (dynamic) states.
 STATE_ATTRIBUTES: dict[type, tuple[str, ...]] = {SMIC: ("Z", "s_int", "_z_dot", "s")}
@@ -475,6 +478,14 @@ class ModalAnalysis:
     scenario: Any
     residual: float
 
+    @property
+    def trajectory_acceleration(self) -> float:
+        """Norm of the desired EE acceleration at ``t_op`` [m/s²]: 0 at an equilibrium or a steady travel."""
+        traj = getattr(self.scenario, "trajectory", None)
+        if traj is None:
+            return 0.0
+        return float(np.linalg.norm(traj(self.t_op)[2]))
+
     def base_mode(self) -> Mode:
         """The mode with the largest base-heave participation (see :func:`base_mode`)."""
         return base_mode(self.modes)
@@ -484,7 +495,15 @@ class ModalAnalysis:
         sc = self.scenario
         title = (f"closed-loop modes of {sc.name}/{sc.vibration} ({sc.controller_kind}) about t = {self.t_op:g} s, "
                  f"control period {self.step_map.dt:g} s, {len(self.a_d)} states")
-        return format_modes(self.modes, max_frequency_hz=max_frequency_hz, title=title)
+        text = format_modes(self.modes, max_frequency_hz=max_frequency_hz, title=title)
+        if self.residual > SETTLED_RESIDUAL:
+            text += (f"\nnote: the operating point is not at rest (one-step drift {self.residual:.3g}): the run did "
+                     "not settle (an unstable loop in a limit cycle?); the modes are those of a point on its orbit")
+        if self.trajectory_acceleration > 1e-9:
+            text += (f"\nnote: the desired trajectory accelerates at t = {self.t_op:g} s "
+                     f"({self.trajectory_acceleration:.3g} m/s²): these are the modes of the frozen-time map, not of "
+                     "an equilibrium (pick a --t-op where the trajectory is at rest or travels steadily)")
+        return text
 
 
 def base_mode(mode_list: Sequence[Mode]) -> Mode:
@@ -524,10 +543,11 @@ def analyse(name: str, vibration: str = "none", controller: str = "smic", *, t_o
 class LocusPoint:
     """One point of a root locus: the gain scale, the base mode there, and how the operating point was found.
 
-    ``settled`` is True when the operating point is the end of a nonlinear run at this scale; False when that
-    run diverged (an unstable closed loop has no settled state to run to) and the operating point is the one
-    of the controller switched off (scale 0) with this scale's gains swapped in — exact up to the small change
-    of the equilibrium with the K_P term.
+    ``settled`` is True when the operating point is the end of a nonlinear run at this scale that came to rest
+    (one-step drift below :data:`SETTLED_RESIDUAL`); False when that run diverged or never settled (an unstable
+    closed loop has no state to run to) and the operating point is the one of the controller switched off
+    (scale 0) with this scale's gains swapped in — exact up to the small change of the equilibrium with the
+    K_P term.
     """
 
     scale: float
@@ -567,9 +587,12 @@ class _GainStudy:
     def at(self, scale: float) -> tuple[ModalAnalysis, bool]:
         sc = self.load(scale)
         try:
-            return scenario_modes(sc, t_op=self.t_op), True
+            ma = scenario_modes(sc, t_op=self.t_op)
+            if ma.residual <= SETTLED_RESIDUAL:
+                return ma, True
         except fbmm.SimulationDiverged:
             pass
+        # No settled state at this scale (divergence, or a limit cycle that never comes to rest).
         if self._ref is None:
             ref = self.load(0.0)
             loop = ClosedLoop.from_scenario(ref)
@@ -639,6 +662,29 @@ def smallest_gain_scale(scenario: str, vibration: str, zeta_target: float, *, co
     return smallest_scale(lambda s: study.at(s)[0].base_mode().damping_ratio, zeta_target, hi=hi, xtol=xtol)
 
 
+def stability_limit(scenario: str, vibration: str, *, controller: str = "smic", hi: float = 10.0,
+                    xtol: float = 1e-3, t_op: float | None = None, **overrides: Any) -> float | None:
+    """The smallest gain scale in [0, ``hi``] at which the closed loop loses stability (spectral radius 1).
+
+    ``brentq`` on ``max|μ| − 1`` (continuous in the gains) after a scan in steps of ``hi``/10; None when the loop
+    is stable up to ``hi``. Raises ParameterError if it is unstable already at scale 0.
+    """
+    study = _GainStudy(scenario, vibration, controller, t_op, overrides)
+
+    def margin(s: float) -> float:
+        ma = study.at(s)[0]
+        return max(abs(m.multiplier) for m in ma.modes) - 1.0
+
+    lo = 0.0
+    if margin(lo) >= 0:
+        raise ParameterError("scenario", scenario, "a closed loop that is stable with the controller off")
+    for s in np.linspace(0.0, hi, 11)[1:]:
+        if margin(float(s)) >= 0:
+            return float(optimize.brentq(margin, lo, float(s), xtol=xtol))
+        lo = float(s)
+    return None
+
+
 def plot_root_locus(points: Sequence[LocusPoint], path: str | Path, *, title: str = "") -> Path:
     """Plot the base-mode eigenvalues of a root locus in the complex plane (PNG)."""
     import matplotlib
@@ -654,6 +700,11 @@ def plot_root_locus(points: Sequence[LocusPoint], path: str | Path, *, title: st
     ax.plot(lam.real, lam.imag, "-", color="0.6", lw=1)
     h = ax.scatter(lam.real, lam.imag, c=sc, cmap="viridis", zorder=3)
     ax.scatter(lam.real, -lam.imag, c=sc, cmap="viridis", marker="x", zorder=3)
+    bad = np.array([not p.stable for p in points])
+    if bad.any():
+        ax.scatter(lam.real[bad], lam.imag[bad], s=140, facecolors="none", edgecolors="red", zorder=4,
+                   label="closed loop unstable (another mode)")
+        ax.legend(fontsize=8, loc="lower left")
     fig.colorbar(h, ax=ax, label="gain scale (x paper)")
     ax.axvline(0.0, color="k", lw=0.8)
     ax.set_xlabel("Re λ [1/s]")
@@ -666,6 +717,9 @@ def plot_root_locus(points: Sequence[LocusPoint], path: str | Path, *, title: st
     ax3 = ax2.twinx()
     ax3.plot(sc, [p.mode.frequency_hz for p in points], "s--", color="C1", label="f_n [Hz]")
     ax3.set_ylabel("natural frequency [Hz]", color="C1")
+    if bad.any():
+        ax2.axvspan(float(sc[bad].min()), float(sc.max()), color="red", alpha=0.08, label="closed loop unstable")
+        ax2.legend(fontsize=8, loc="best")
     ax2.grid(True, alpha=0.3)
     ax2.set_title("base mode vs gain scale")
     fig.tight_layout()
@@ -695,30 +749,32 @@ class ModeCheck:
 
 
 def validate_base_mode(ma: ModalAnalysis, *, amplitude: float = 1e-4, duration: float = 1.0,
-                       mode: Mode | None = None) -> ModeCheck:
-    """Excite the base mode in the nonlinear closed loop and fit a damped sinusoid to the base deflection.
+                       mode: Mode | None = None, coordinate: str | None = None) -> ModeCheck:
+    """Excite a mode in the nonlinear closed loop and fit a damped sinusoid to one coordinate.
 
-    The operating state is perturbed along the real part of the mode's eigenvector, scaled so the base
-    deflection starts ``amplitude`` [m] off; the fit is to the difference between the perturbed and the
-    unperturbed nonlinear runs (both exact ``fbmm.simulate`` runs from the snapshot).
+    The operating state is perturbed along the real part of the mode's eigenvector (default: the base mode),
+    scaled so the observed ``coordinate`` (a name of ``robot.q_names``; default the base heave: ``y`` planar,
+    ``z_b`` spatial) starts ``amplitude`` off; the fit is to the tangent-space difference
+    (``pin.difference``) between the perturbed and the unperturbed nonlinear runs (both exact ``fbmm.simulate``
+    runs from the snapshot).
     """
     md = mode or ma.base_mode()
     if not md.oscillatory:
-        raise SimulationError(f"the base mode is not oscillatory (zeta = {md.damping_ratio:.3f}); nothing rings")
+        raise SimulationError(f"the mode is not oscillatory (zeta = {md.damping_ratio:.3f}); nothing rings")
     smap = ma.step_map
-    iy = smap.names.index("dq:" + _heave_name(smap.loop.robot))
-    vec = md.vector
-    # Rotate the eigenvector so its base-deflection entry is real, then take the real part.
-    vec = vec * np.exp(-1j * np.angle(vec[iy]))
+    robot = smap.loop.robot
+    coord = coordinate or _heave_name(robot)
+    if coord not in robot.q_names:
+        raise ParameterError("coordinate", coord, f"one of {robot.q_names}")
+    iv = robot.q_names.index(coord)
+    iy = smap.names.index("dq:" + coord)
+    vec = md.vector * np.exp(-1j * np.angle(md.vector[iy]))  # its entry of the observed coordinate made real
     dx = np.real(vec) / np.real(vec[iy]) * amplitude
     x0 = smap.state()
-    snap_pert = smap.unpack(x0 + dx)
-    snap_nom = smap.unpack(x0)
-    r_p, _ = smap.loop.run(snap_pert, duration)
-    r_n, _ = smap.loop.run(snap_nom, duration)
-    iq = smap.loop.robot.model.joints[smap.loop.robot.model.getJointId(_heave_name(smap.loop.robot))].idx_q \
-        if smap.loop.robot.root == "fixed" else 2
-    y = r_p.q[:, iq] - r_n.q[:, iq]
+    r_p, _ = smap.loop.run(smap.unpack(x0 + dx), duration)
+    r_n, _ = smap.loop.run(smap.unpack(x0), duration)
+    model = robot.model
+    y = np.array([pin.difference(model, qn, qp)[iv] for qp, qn in zip(r_p.q, r_n.q, strict=True)])
     fit = fit_damped_sinusoid(r_p.t, y, guess=(md.decay_rate, abs(md.eigenvalue.imag)))
     return ModeCheck(md, fit, amplitude)
 

@@ -175,3 +175,14 @@ def test_cli_modes_prints_the_table(capsys: pytest.CaptureFixture[str]) -> None:
     assert "base heave" in out and "zeta" in out
     assert main(["modes", "planar", "--vibration", "avee", "--set", "nonsense=1"]) == 2
     assert "nonsense" in capsys.readouterr().err
+
+
+def test_spatial_heave_mode_matches_nonlinear_run() -> None:
+    """The spatial map (free-flyer base, tangent coordinates): heave mode against a nonlinear run, within 1 %."""
+    ma = analyse("spatial", "none", t_op=6.02, circle_start=30.0, duration=6.02)
+    heave = find_mode(ma.modes, "base heave", max_frequency_hz=100.0)
+    assert heave.label == "base heave" and heave.oscillatory and 3.0 < heave.frequency_hz < 8.0
+    assert {m.label for m in ma.modes} >= {"base heave", "roll", "pitch", "arm", "vehicle", "controller"}
+    check = validate_base_mode(ma, amplitude=1e-4, duration=1.0, mode=heave, coordinate="z_b")
+    assert check.decay_error < 1e-2
+    assert check.frequency_error < 1e-2

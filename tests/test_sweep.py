@@ -6,6 +6,7 @@ metrics are those of a real contact transient.
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -177,3 +178,18 @@ def test_scheduler_address_uses_an_existing_cluster(tmp_path: Path) -> None:
         assert len(cluster.workers) == 1  # the cluster outlives the sweep's client
     finally:
         cluster.close()
+
+
+@DASK_NOISE
+def test_bench_sweep_quick_writes_json(tmp_path: Path) -> None:
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("bench_sweep", ROOT / "benchmarks" / "bench_sweep.py")
+    assert spec is not None and spec.loader is not None
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    out = tmp_path / "bench.json"
+    assert bench.main(["--quick", "--cases", "2", "--duration", "0.3", "--json", str(out)]) == 0
+    report = json.loads(out.read_text())
+    assert {"benchmark", "quick", "cases", "one_worker", "two_workers", "speedup", "efficiency"} <= set(report)
+    assert report["one_worker"]["runs_per_s"] > 0 and report["two_workers"]["runs_per_s"] > 0
