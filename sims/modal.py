@@ -185,7 +185,7 @@ class _ResumableSensors(Sensors):
         if self._updates == self._n_final:
             self.captured = (None if self._prev is None else self._prev.copy(),
                              None if self._acc is None else self._acc.copy(),
-                             copy.deepcopy(self.rng.bit_generator.state))
+                             copy.deepcopy(dict(self.rng.bit_generator.state)))
         self._updates += 1
         super().update(point_velocities)
 

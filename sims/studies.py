@@ -27,7 +27,7 @@ import argparse
 import json
 import math
 import sys
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -239,9 +239,8 @@ def noise(out: str | Path = "results/studies", *, img: str | Path = "docs/img", 
             for metric in metrics:
                 means = []
                 for lev in levels:
-                    vals = [r.get(metric) for r in rows if r["param.vibration"] == vib and r.get(key) == lev
-                            and not r.get(other)]
-                    vals = [v for v in vals if v is not None]
+                    vals = [float(r[metric]) for r in rows if r["param.vibration"] == vib and r.get(key) == lev
+                            and not r.get(other) and r.get(metric) is not None]
                     means.append(float(np.mean(vals)) if vals else None)
                 table[vib][metric] = means
         summary[kind] = {"levels": list(levels), "table": table}
@@ -293,7 +292,7 @@ def robustness(out: str | Path = "results/studies", *, img: str | Path = "docs/i
         for val in spec[:2]:
             over = payload_overrides(float(val)) if name == "payload_kg" else {name: float(val)}
             for vib in VIBS:
-                load_scenario("planar", vib, **over, duration=duration)
+                load_scenario("planar", vib, "smic", **{**over, "duration": duration})
     cases = [{"scenario": "planar", "vibration": vib, "controller": "smic", "duration": float(duration), **d}
              for vib in VIBS for d in draws]
     run_sweep(robustness_case, cases, out / "robustness", workers=workers, progress=progress, label="robustness")
@@ -308,7 +307,7 @@ def robustness(out: str | Path = "results/studies", *, img: str | Path = "docs/i
         mine = [r for r in rows if r["param.vibration"] == vib]
         flags = [_robust_flags(r, f_d, duration) for r in mine]
         n = len(mine)
-        settle = [r.get("base_settling_time_s") for r, (st, _) in zip(mine, flags, strict=True) if st]
+        settle = [float(r["base_settling_time_s"]) for r, (st, _) in zip(mine, flags, strict=True) if st]
         summary[vib] = {
             "runs": n, "diverged": sum(r["status"] == "diverged" for r in mine),
             "error": sum(r["status"] == "error" for r in mine),
@@ -393,7 +392,8 @@ def markdown(name: str, s: Mapping[str, Any]) -> str:
     return "\n".join(lines)
 
 
-STUDIES = {"gain-maps": gain_maps, "noise": noise, "robustness": robustness}
+STUDIES: dict[str, Callable[..., dict[str, Any]]] = {"gain-maps": gain_maps, "noise": noise,
+                                                      "robustness": robustness}
 
 
 def main(argv: Sequence[str] | None = None) -> int:
