@@ -1,26 +1,59 @@
-"""Passive simulation step time of the built-in robots against Pinocchio's kernel floor.
+"""Step time of the built-in robots, passive and closed-loop, against Pinocchio's kernel floor; memory of a long run.
 
+passive step
+    one fbmm integrator step with no controller and no surface (kinematics, force elements, sensors, ABA,
+    logging), from the robot's default start.
+closed-loop step
+    one step of the sims scenario (``planar`` / ``spatial``) with ``vibration="avee"``: SMIC + AVEE, the
+    suspension (planar) or the four tyres (spatial), and the wall or roof contact with Coulomb friction
+    (``mu`` set explicitly for both scenarios, see ``CLOSED_LOOP``). The run lengths are chosen so that the
+    contact is made before the shorter run ends (the JSON gives the contact onset and the fraction of the
+    measured window spent in contact).
 step time
-    the cost of one fbmm integrator step (kinematics, force elements, sensors, ABA, logging), measured as the
-    difference of two passive runs of different length divided by the difference of their step counts, so
-    loading, allocation and result assembly cancel. Best of ``--repeats`` for each length.
+    measured as the difference of two runs of different length divided by the difference of their step
+    counts, so loading, allocation, controller reset and result assembly cancel. Best of ``--repeats`` for
+    each length.
 kernel floor
-    ``forwardKinematics`` + ``updateFramePlacements`` + ``computeJointJacobians`` + ``aba`` back to back on the
-    same model and data: the Pinocchio calls a step cannot avoid, with no Python around them but the loop.
+    the Pinocchio calls one closed-loop step cannot avoid, back to back on the same model and data with no
+    Python around them but the loop (``FLOOR_CALLS``: kinematics with ``v`` and ``a``, frame placements,
+    joint Jacobians and their time variation, ``crba``, ``nonLinearEffects``, ``aba``). The passive floor
+    (``PASSIVE_FLOOR_CALLS``) is the subset a passive step needs.
+real-time factor
+    simulated seconds per wall second at ``--dt`` (``dt / step time``).
+memory
+    one closed-loop ``spatial`` run (10 DOF) of ``--memory-duration`` seconds (60 s; 2 s with ``--quick``)
+    under ``tracemalloc`` (peak of the traced Python and NumPy allocations) while a thread samples the
+    process RSS with psutil every 20 ms (peak RSS minus RSS before the run). tracemalloc slows the run
+    several times, so its wall time is reported but is not a speed figure.
 
 Usage::
 
-    python benchmarks/bench_step.py [--quick] [--json PATH] [--repeats N] [--dt DT]
+    python benchmarks/bench_step.py [--quick] [--json PATH] [--repeats N] [--dt DT] [--memory-duration S]
+                                    [--profile PATH]
+
+Every time is measured twice, as wall time (``time.perf_counter``) and as the process CPU time
+(``time.process_time``, which leaves out the time the process waits for a core on a shared machine); keys
+ending in ``cpu`` are the CPU-time figures.
+
+JSON keys: ``benchmark, quick, dt, repeats, floor, passive, closed_loop, robots, memory, versions, machine,
+source``. ``robots[name]``: ``nq, nv, floor, passive_floor`` (each ``us, cpu_us`` per iteration) and
+``passive, closed_loop``, each with ``step_us, step_cpu_us, rtf, rtf_cpu, over_floor, over_floor_cpu,
+runs_s, runs_cpu_s, steps`` (passive also ``over_passive_floor[_cpu]``; closed loop also ``durations_s,
+contact_onset_s, contact_fraction_in_window, status``). ``memory``: ``tracemalloc_peak_MiB,
+rss_growth_peak_MiB, rss_before_MiB, rss_peak_MiB, result_arrays_MiB, duration_s, steps, samples, ...``.
 """
 
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import platform
 import sys
+import threading
 import time
-from collections.abc import Sequence
+import tracemalloc
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -31,81 +64,309 @@ import fbmm
 
 ROBOTS = ("planar", "spatial")
 
+#: The Pinocchio calls of the kernel floor (one closed-loop step), in order.
+FLOOR_CALLS = ["forwardKinematics(q, v, a)", "updateFramePlacements", "computeJointJacobians",
+               "computeJointJacobiansTimeVariation", "crba", "nonLinearEffects", "aba"]
+#: The subset a passive step needs.
+PASSIVE_FLOOR_CALLS = ["forwardKinematics(q, v)", "updateFramePlacements", "computeJointJacobians", "aba"]
 
-def time_run(robot: fbmm.Robot, duration: float, dt: float, repeats: int) -> float:
-    """Best wall time [s] of a passive run of ``duration`` from the robot's default start."""
-    best = float("inf")
+#: Closed-loop cases: scenario, the two run lengths [s] (contact made before the shorter ends), overrides.
+CLOSED_LOOP: dict[str, dict[str, Any]] = {
+    "planar": {"durations_s": (2.0, 3.0), "quick_durations_s": (0.05, 0.1), "vibration": "avee",
+               "overrides": {"mu": 0.3}},
+    "spatial": {"durations_s": (3.0, 4.0), "quick_durations_s": (0.05, 0.1), "vibration": "avee",
+                "overrides": {"mu": 0.3}},
+}
+
+
+def best_time(fn: Callable[[], Any], repeats: int) -> tuple[float, float, Any]:
+    """Best wall time and best process CPU time [s] of ``fn()`` over ``repeats`` calls, and its last value."""
+    wall = cpu = float("inf")
+    out = None
     for _ in range(repeats):
-        t0 = time.perf_counter()
-        fbmm.simulate(robot, duration=duration, dt=dt)
-        best = min(best, time.perf_counter() - t0)
-    return best
+        c0, t0 = time.process_time(), time.perf_counter()
+        out = fn()
+        wall, cpu = min(wall, time.perf_counter() - t0), min(cpu, time.process_time() - c0)
+    return wall, cpu, out
 
 
-def kernel_floor(robot: fbmm.Robot, iterations: int, repeats: int) -> float:
-    """Best time per iteration [s] of FK + frame placements + joint Jacobians + ABA."""
+def per_step(runs: Sequence[tuple[float, float]], steps: Sequence[int], dt: float) -> dict[str, Any]:
+    """Step time from two runs' ``(wall, cpu)`` times and step counts; RTF = ``dt / step``."""
+    (w0, c0), (w1, c1) = runs
+    wall, cpu = (w1 - w0) / (steps[1] - steps[0]), (c1 - c0) / (steps[1] - steps[0])
+    return {"step_us": wall * 1e6, "step_cpu_us": cpu * 1e6,
+            "rtf": dt / wall if wall > 0 else None, "rtf_cpu": dt / cpu if cpu > 0 else None,
+            "runs_s": [w0, w1], "runs_cpu_s": [c0, c1], "steps": list(steps)}
+
+
+def passive_step(robot: fbmm.Robot, durations: tuple[float, float], dt: float, repeats: int) -> dict[str, Any]:
+    """Per-step time of a passive run as the difference of two run lengths (after a short warm-up)."""
+    fbmm.simulate(robot, duration=10 * dt, dt=dt)  # warm-up (imports, caches)
+    n = [int(round(d / dt)) for d in durations]
+    runs = [best_time(lambda d=d: fbmm.simulate(robot, duration=d, dt=dt), repeats)[:2] for d in durations]
+    return per_step(runs, n, dt)
+
+
+def kernel_floor(robot: fbmm.Robot, iterations: int, repeats: int, passive: bool = False) -> dict[str, float]:
+    """Best time per iteration [µs, wall and CPU] of :data:`FLOOR_CALLS` (``passive``: the passive subset)."""
     model = robot.model
     data = model.createData()
     rng = np.random.default_rng(0)
     q = pin.integrate(model, robot.q0, rng.uniform(-0.1, 0.1, model.nv))
     v = rng.normal(0.0, 0.1, model.nv)
+    a = rng.normal(0.0, 0.1, model.nv)
     tau = np.zeros(model.nv)
-    best = float("inf")
-    for _ in range(repeats):
-        t0 = time.perf_counter()
+
+    def passive_loop() -> None:
         for _ in range(iterations):
             pin.forwardKinematics(model, data, q, v)
             pin.updateFramePlacements(model, data)
             pin.computeJointJacobians(model, data, q)
             pin.aba(model, data, q, v, tau)
-        best = min(best, (time.perf_counter() - t0) / iterations)
-    return best
+
+    def closed_loop() -> None:
+        for _ in range(iterations):
+            pin.forwardKinematics(model, data, q, v, a)
+            pin.updateFramePlacements(model, data)
+            pin.computeJointJacobians(model, data, q)
+            pin.computeJointJacobiansTimeVariation(model, data, q, v)
+            pin.crba(model, data, q)
+            pin.nonLinearEffects(model, data, q, v)
+            pin.aba(model, data, q, v, tau)
+
+    wall, cpu, _ = best_time(passive_loop if passive else closed_loop, repeats)
+    return {"us": wall / iterations * 1e6, "cpu_us": cpu / iterations * 1e6}
 
 
-def run(quick: bool = False, repeats: int | None = None, dt: float = 1e-3) -> dict[str, Any]:
+def closed_loop_step(name: str, durations: tuple[float, float], repeats: int, dt: float) -> dict[str, Any]:
+    """Per-step time of the closed-loop scenario ``name`` (difference of two run lengths, after a warm-up)."""
+    from sims.scenario import load_scenario, run
+
+    case = CLOSED_LOOP[name]
+    run(load_scenario(name, case["vibration"], duration=10 * dt, dt=dt, control_period=dt, **case["overrides"]))
+    runs, n, results = [], [], []
+    for duration in durations:
+        scenario = load_scenario(name, case["vibration"], duration=duration, dt=dt, control_period=dt,
+                                 **case["overrides"])
+        wall, cpu, result = best_time(lambda s=scenario: run(s), repeats)
+        runs.append((wall, cpu))
+        n.append(int(round(duration / dt)))
+        results.append(result)
+    long = results[1]
+    fn = np.asarray(long.contact_normal_force)
+    t = np.asarray(long.t)
+    touching = np.flatnonzero(fn > 0.0)
+    window = t > durations[0]
+    return {**per_step(runs, n, dt), "durations_s": list(durations),
+            "contact_onset_s": float(t[touching[0]]) if touching.size else None,
+            "contact_fraction_in_window": float(np.mean(fn[window] > 0.0)) if window.any() else 0.0,
+            "status": long.meta["status"]}
+
+
+class _RssSampler(threading.Thread):
+    """Samples the process RSS every ``period`` seconds until stopped; keeps the peak."""
+
+    def __init__(self, period: float = 0.02) -> None:
+        super().__init__(daemon=True)
+        import psutil
+
+        self.proc = psutil.Process()
+        self.period = period
+        self.peak = self.proc.memory_info().rss
+        self._stop_event = threading.Event()
+
+    def run(self) -> None:
+        while not self._stop_event.wait(self.period):
+            self.peak = max(self.peak, self.proc.memory_info().rss)
+
+    def stop(self) -> int:
+        self._stop_event.set()
+        self.join()
+        self.peak = max(self.peak, self.proc.memory_info().rss)
+        return self.peak
+
+
+def memory_run(duration: float, dt: float) -> dict[str, Any]:
+    """Peak memory of one closed-loop spatial run of ``duration`` seconds (tracemalloc and RSS)."""
+    from sims.scenario import load_scenario, run
+
+    case = CLOSED_LOOP["spatial"]
+    scenario = load_scenario("spatial", case["vibration"], duration=duration, dt=dt, control_period=dt,
+                             **case["overrides"])
+    gc.collect()
+    sampler = _RssSampler()
+    rss_before = sampler.peak
+    sampler.start()
+    tracemalloc.start()
+    t0 = time.perf_counter()
+    try:
+        result = run(scenario)
+        wall = time.perf_counter() - t0
+        _, traced_peak = tracemalloc.get_traced_memory()
+        overhead = tracemalloc.get_tracemalloc_memory()
+    finally:
+        tracemalloc.stop()
+        rss_peak = sampler.stop()
+    rss_after = sampler.proc.memory_info().rss
+    mib = 1024.0**2
+    return {
+        "scenario": "spatial", "vibration": case["vibration"], "overrides": case["overrides"],
+        "duration_s": duration, "dt": dt, "steps": int(round(duration / dt)), "samples": len(result),
+        "status": result.meta["status"],
+        "tracemalloc_peak_MiB": traced_peak / mib, "tracemalloc_overhead_MiB": overhead / mib,
+        "rss_before_MiB": rss_before / mib, "rss_peak_MiB": rss_peak / mib,
+        "rss_growth_peak_MiB": (rss_peak - rss_before) / mib, "rss_growth_after_MiB": (rss_after - rss_before) / mib,
+        "result_arrays_MiB": sum(a.nbytes for a in result.arrays.values()) / mib,
+        "result_bytes_per_step": sum(a.nbytes for a in result.arrays.values()) / max(1, len(result)),
+        "wall_s_under_tracemalloc": wall,
+    }
+
+
+def profile_closed_loop(path: Path, duration: float = 4.0, dt: float = 1e-3) -> str:
+    """Write a pyinstrument profile (text) of one closed-loop spatial run to ``path``; returns the text."""
+    from pyinstrument import Profiler
+
+    from sims.scenario import load_scenario, run
+
+    case = CLOSED_LOOP["spatial"]
+    scenario = load_scenario("spatial", case["vibration"], duration=duration, dt=dt, **case["overrides"])
+    run(scenario)  # warm-up
+    profiler = Profiler(interval=0.0005)
+    profiler.start()
+    run(scenario)
+    profiler.stop()
+    text = profiler.output_text(unicode=True, color=False, show_all=False)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(text)
+    return text
+
+
+def run(quick: bool = False, repeats: int | None = None, dt: float = 1e-3,
+        memory_duration: float | None = None) -> dict[str, Any]:
     """Measure every robot; returns the JSON-ready report."""
-    short, long = (0.05, 0.15) if quick else (2.0, 6.0)
+    passive_durations = (0.05, 0.15) if quick else (2.0, 6.0)
     repeats = repeats or (1 if quick else 3)
     iterations = 200 if quick else 20000
-    n_short, n_long = int(round(short / dt)), int(round(long / dt))
+    memory_duration = memory_duration or (2.0 if quick else 60.0)
     robots: dict[str, Any] = {}
     for name in ROBOTS:
         robot = fbmm.load_robot(name)
-        fbmm.simulate(robot, duration=10 * dt, dt=dt)  # warm-up (imports, caches)
-        t_short = time_run(robot, short, dt, repeats)
-        t_long = time_run(robot, long, dt, repeats)
-        step = (t_long - t_short) / (n_long - n_short)
+        passive = passive_step(robot, passive_durations, dt, repeats)
         floor = kernel_floor(robot, iterations, repeats)
-        robots[name] = {
-            "nq": robot.nq, "nv": robot.nv,
-            "short_run_s": t_short, "long_run_s": t_long,
-            "step_us": step * 1e6, "floor_us": floor * 1e6,
-            "step_over_floor": step / floor if floor > 0 else None,
-        }
+        passive_floor = kernel_floor(robot, iterations, repeats, passive=True)
+        durations = CLOSED_LOOP[name]["quick_durations_s" if quick else "durations_s"]
+        closed = closed_loop_step(name, durations, repeats, dt)
+        for entry in (passive, closed):
+            entry["over_floor"] = entry["step_us"] / floor["us"]
+            entry["over_floor_cpu"] = entry["step_cpu_us"] / floor["cpu_us"]
+        passive["over_passive_floor"] = passive["step_us"] / passive_floor["us"]
+        passive["over_passive_floor_cpu"] = passive["step_cpu_us"] / passive_floor["cpu_us"]
+        robots[name] = {"nq": robot.nq, "nv": robot.nv, "floor": floor, "passive_floor": passive_floor,
+                        "passive": passive, "closed_loop": closed}
+    memory = memory_run(memory_duration, dt)
     return {
         "benchmark": "bench_step",
         "quick": quick,
         "dt": dt,
-        "durations_s": [short, long],
-        "steps": [n_short, n_long],
         "repeats": repeats,
-        "floor_iterations": iterations,
+        "floor": {"calls": FLOOR_CALLS, "passive_calls": PASSIVE_FLOOR_CALLS, "iterations": iterations},
+        "passive": {"durations_s": list(passive_durations),
+                    "steps": [int(round(d / dt)) for d in passive_durations],
+                    "start": "robot.q0, v = 0, no controller, no surface"},
+        "closed_loop": {name: {"scenario": name, "vibration": c["vibration"], "overrides": c["overrides"],
+                               "durations_s": list(c["quick_durations_s" if quick else "durations_s"]),
+                               "controller": "SMIC + AVEE (sims.scenario)"} for name, c in CLOSED_LOOP.items()},
         "robots": robots,
-        "versions": {"python": platform.python_version(), "pinocchio": pin.__version__,
-                     "numpy": np.__version__, "fbmm": fbmm.__version__},
-        "machine": platform.machine(),
+        "memory": memory,
+        "versions": versions(),
+        "machine": machine(),
+        "source": source(),
     }
 
 
+def versions() -> dict[str, str]:
+    """Versions of Python and the libraries measured."""
+    out = {"python": platform.python_version(), "pinocchio": pin.__version__, "numpy": np.__version__,
+           "fbmm": fbmm.__version__}
+    try:
+        import mujoco
+
+        out["mujoco"] = mujoco.__version__
+    except ImportError:  # pragma: no cover - the bench extra
+        pass
+    return out
+
+
+def machine() -> dict[str, Any]:
+    """CPU count and model (``/proc/cpuinfo``), architecture."""
+    import os
+
+    cpu = platform.processor() or ""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:  # pragma: no cover - not Linux
+        pass
+    return {"arch": platform.machine(), "nproc": os.cpu_count(), "cpu": cpu, "system": platform.system()}
+
+
+def _fmt(x: float | None, spec: str) -> str:
+    return "-" if x is None else format(x, spec)
+
+
 def format_table(report: dict[str, Any]) -> str:
-    """The report as a plain-text table."""
-    lines = [f"passive step time, dt = {report['dt']:g} s, runs of {report['durations_s'][0]:g} s and "
-             f"{report['durations_s'][1]:g} s, best of {report['repeats']}",
-             f"{'robot':<10}{'nv':>4}{'step [µs]':>12}{'floor [µs]':>12}{'step/floor':>12}"]
-    for name, r in report["robots"].items():
-        ratio = f"{r['step_over_floor']:.1f}" if r["step_over_floor"] is not None else "-"
-        lines.append(f"{name:<10}{r['nv']:>4}{r['step_us']:>12.1f}{r['floor_us']:>12.2f}{ratio:>12}")
+    """The report as a plain-text table (wall time; CPU time in the second block)."""
+    dt = report["dt"]
+    pd = report["passive"]["durations_s"]
+    lines = [f"step time at dt = {dt:g} s (difference of two run lengths, best of {report['repeats']}); "
+             f"passive runs {pd[0]:g}/{pd[1]:g} s; closed loop "
+             + ", ".join(f"{k} {c['durations_s'][0]:g}/{c['durations_s'][1]:g} s"
+                         for k, c in report["closed_loop"].items())]
+    for label, suffix in (("wall", ""), ("CPU", "_cpu")):
+        unit = "us" if not suffix else "cpu_us"
+        lines += [f"[{label} time]",
+                  f"{'robot':<9}{'nv':>3}{'floor':>9}{'p.floor':>9}{'passive':>10}{'closed':>10}"
+                  f"{'pas/flr':>9}{'cl/flr':>9}{'RTF pas':>9}{'RTF cl':>8}{'contact':>9}",
+                  f"{'':<9}{'':>3}{'[µs]':>9}{'[µs]':>9}{'[µs]':>10}{'[µs]':>10}{'':>9}{'':>9}{'[-]':>9}"
+                  f"{'[-]':>8}{'window':>9}"]
+        for name, r in report["robots"].items():
+            p, c = r["passive"], r["closed_loop"]
+            lines.append(f"{name:<9}{r['nv']:>3}{r['floor'][unit]:>9.2f}{r['passive_floor'][unit]:>9.2f}"
+                         f"{p['step' + suffix + '_us']:>10.1f}{c['step' + suffix + '_us']:>10.1f}"
+                         f"{p['over_floor' + suffix]:>9.1f}{c['over_floor' + suffix]:>9.1f}"
+                         f"{_fmt(p['rtf' + suffix], '.1f'):>9}{_fmt(c['rtf' + suffix], '.2f'):>8}"
+                         f"{c['contact_fraction_in_window']:>9.2f}")
+    lines.append("floor = " + " + ".join(report["floor"]["calls"]) + "; p.floor = "
+                 + " + ".join(report["floor"]["passive_calls"]))
+    m = report["memory"]
+    lines.append(f"memory, {m['duration_s']:g} s closed-loop spatial run ({m['steps']} steps, {m['samples']} "
+                 f"samples): tracemalloc peak {m['tracemalloc_peak_MiB']:.1f} MiB, RSS growth (peak) "
+                 f"{m['rss_growth_peak_MiB']:.1f} MiB, result arrays {m['result_arrays_MiB']:.1f} MiB "
+                 f"({m['wall_s_under_tracemalloc']:.1f} s wall under tracemalloc)")
     return "\n".join(lines)
+
+
+def source() -> dict[str, Any]:
+    """The git commit measured and the uncommitted files of the measured packages (if any)."""
+    import subprocess
+
+    root = Path(__file__).resolve().parent.parent
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True,
+                                check=True, timeout=10).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--", "fbmm", "controllers", "sims"], cwd=root,
+                               capture_output=True, text=True, check=True, timeout=10).stdout.splitlines()
+    except (OSError, subprocess.SubprocessError):
+        return {"commit": None, "uncommitted": None}
+    return {"commit": commit, "uncommitted": [line[3:] for line in dirty if line.strip()]}
+
+
+def write_json(report: dict[str, Any], path: Path) -> None:
+    """Write ``report`` to ``path`` (parents created)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(report, indent=2) + "\n")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -115,14 +376,23 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--json", type=Path, metavar="PATH", help="write the report as JSON")
     parser.add_argument("--repeats", type=int, default=None, help="best of N runs (default 3, quick 1)")
     parser.add_argument("--dt", type=float, default=1e-3, help="integration step [s] (default 1e-3)")
+    parser.add_argument("--memory-duration", type=float, default=None,
+                        help="length of the memory run [s] (default 60, quick 2)")
+    parser.add_argument("--profile", type=Path, metavar="PATH",
+                        help="only write a pyinstrument profile of a 4 s closed-loop spatial run to PATH")
     args = parser.parse_args(argv)
     if args.repeats is not None and args.repeats < 1:
         parser.error("--repeats must be >= 1")
-    report = run(quick=args.quick, repeats=args.repeats, dt=args.dt)
+    if args.memory_duration is not None and args.memory_duration <= 0:
+        parser.error("--memory-duration must be > 0")
+    if args.profile is not None:
+        print(profile_closed_loop(args.profile, dt=args.dt))
+        print(f"wrote {args.profile}")
+        return 0
+    report = run(quick=args.quick, repeats=args.repeats, dt=args.dt, memory_duration=args.memory_duration)
     print(format_table(report))
     if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(report, indent=2) + "\n")
+        write_json(report, args.json)
         print(f"wrote {args.json}")
     return 0
 

@@ -174,16 +174,33 @@ def cmd_replay(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_bench(args: argparse.Namespace) -> int:
-    """Step-time benchmarks (see benchmarks/)."""
-    root = Path(__file__).resolve().parent.parent / "benchmarks"
-    sys.path.insert(0, str(root))
-    import bench_step  # type: ignore[import-not-found]
+#: The benchmark scripts ``fbmm bench`` runs (``benchmarks/<name>.py``), in order.
+BENCHMARKS = ("bench_step", "bench_mujoco", "bench_scaling")
 
-    argv = ["--quick"] if args.quick else []
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    """Run every benchmark script's ``main`` in this process; ``--json``: one file with a key per script."""
+    import importlib
+    import tempfile
+
+    root = Path(__file__).resolve().parent.parent / "benchmarks"
+    if str(root) not in sys.path:
+        sys.path.insert(0, str(root))
+    merged: dict[str, Any] = {}
+    code = 0
+    with tempfile.TemporaryDirectory() as tmp:
+        for name in BENCHMARKS:
+            out = Path(tmp) / f"{name}.json"
+            code = max(code, int(importlib.import_module(name).main(
+                [*(["--quick"] if args.quick else []), "--json", str(out)]) or 0))
+            if out.is_file():
+                merged[name] = json.loads(out.read_text())
     if args.json:
-        argv += ["--json", args.json]
-    return int(bench_step.main(argv) or 0)
+        path = Path(args.json)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(merged, indent=2) + "\n")
+        print(f"wrote {path} ({', '.join(merged)})")
+    return code
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,44 +1,140 @@
-"""Smoke test of benchmarks/bench_step.py: it runs and writes the documented JSON keys (no timing checks)."""
+"""Smoke tests of benchmarks/bench_*.py and ``fbmm bench``: they run and write the documented JSON keys.
+
+No timing assertions (the figures are machine- and load-dependent); the MuJoCo model checks are asserted,
+since they are properties of the model, not of the machine.
+"""
 
 from __future__ import annotations
 
 import importlib.util
 import json
+import sys
 from pathlib import Path
 from types import ModuleType
 
 import pytest
 
-BENCH = Path(__file__).resolve().parent.parent / "benchmarks" / "bench_step.py"
+BENCHMARKS = Path(__file__).resolve().parent.parent / "benchmarks"
 
 
-def load_bench() -> ModuleType:
-    spec = importlib.util.spec_from_file_location("bench_step", BENCH)
+def load_bench(name: str = "bench_step") -> ModuleType:
+    spec = importlib.util.spec_from_file_location(name, BENCHMARKS / f"{name}.py")
     assert spec is not None and spec.loader is not None
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
 
 
+def common_keys(report: dict, name: str) -> None:
+    assert report["benchmark"] == name
+    assert report["quick"] is True
+    assert {"python", "pinocchio", "numpy", "fbmm", "mujoco"} <= set(report["versions"])
+    assert {"arch", "nproc", "cpu"} <= set(report["machine"])
+    assert {"commit", "uncommitted"} <= set(report["source"])
+
+
 def test_bench_step_quick_writes_json(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "sub" / "bench.json"
-    assert load_bench().main(["--quick", "--json", str(out)]) == 0
+    # --memory-duration keeps the tracemalloc run (several times slower than a plain run) short in the tests.
+    assert load_bench().main(["--quick", "--memory-duration", "0.2", "--json", str(out)]) == 0
     report = json.loads(out.read_text())
-    assert {"benchmark", "quick", "dt", "durations_s", "steps", "repeats", "floor_iterations", "robots",
-            "versions"} <= set(report)
-    assert report["quick"] is True
+    assert {"benchmark", "quick", "dt", "repeats", "floor", "passive", "closed_loop", "robots", "memory",
+            "versions", "machine", "source"} <= set(report)
+    common_keys(report, "bench_step")
+    assert report["floor"]["calls"][0].startswith("forwardKinematics")
+    assert {"crba", "nonLinearEffects", "aba", "computeJointJacobiansTimeVariation"} <= set(report["floor"]["calls"])
     assert set(report["robots"]) == {"planar", "spatial"}
+    assert report["closed_loop"]["spatial"]["overrides"]["mu"] > 0
     for name, nv in (("planar", 4), ("spatial", 10)):
         r = report["robots"][name]
-        assert {"nq", "nv", "step_us", "floor_us", "step_over_floor", "short_run_s", "long_run_s"} <= set(r)
         assert r["nv"] == nv
-        assert isinstance(r["step_us"], float) and isinstance(r["floor_us"], float)
-        assert r["floor_us"] > 0
-    assert {"python", "pinocchio", "numpy", "fbmm"} <= set(report["versions"])
+        for floor in (r["floor"], r["passive_floor"]):
+            assert floor["us"] > 0 and floor["cpu_us"] > 0
+        for kind in ("passive", "closed_loop"):
+            entry = r[kind]
+            assert {"step_us", "step_cpu_us", "rtf", "rtf_cpu", "over_floor", "over_floor_cpu", "runs_s",
+                    "runs_cpu_s", "steps"} <= set(entry)
+            assert isinstance(entry["step_us"], float)
+        assert {"over_passive_floor", "over_passive_floor_cpu"} <= set(r["passive"])
+        assert {"contact_onset_s", "contact_fraction_in_window", "durations_s"} <= set(r["closed_loop"])
+        assert r["closed_loop"]["status"] == "ok"
+    m = report["memory"]
+    assert {"tracemalloc_peak_MiB", "rss_growth_peak_MiB", "rss_before_MiB", "rss_peak_MiB", "result_arrays_MiB",
+            "duration_s", "steps", "samples"} <= set(m)
+    assert m["duration_s"] == 0.2 and m["tracemalloc_peak_MiB"] > 0 and m["status"] == "ok"
     table = capsys.readouterr().out
-    assert "planar" in table and "spatial" in table and "floor" in table
+    assert "planar" in table and "spatial" in table and "floor" in table and "memory" in table
 
 
-def test_bench_step_rejects_bad_repeats() -> None:
-    with pytest.raises(SystemExit):
-        load_bench().main(["--quick", "--repeats", "0"])
+def test_bench_step_rejects_bad_arguments() -> None:
+    for argv in (["--quick", "--repeats", "0"], ["--quick", "--memory-duration", "0"]):
+        with pytest.raises(SystemExit):
+            load_bench().main(argv)
+
+
+def test_bench_mujoco_quick_writes_json(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "mujoco.json"
+    assert load_bench("bench_mujoco").main(["--quick", "--json", str(out)]) == 0
+    report = json.loads(out.read_text())
+    assert {"benchmark", "quick", "dt", "steps", "repeats", "model_notes", "robots"} <= set(report)
+    common_keys(report, "bench_mujoco")
+    for name, nv in (("planar", 4), ("spatial", 10)):
+        r = report["robots"][name]
+        assert r["nv"] == nv and r["mj_nv"] == nv
+        assert {"mj_step_us", "mj_step_cpu_us", "mj_step_nstep_us", "mj_step_nstep_cpu_us", "fbmm_passive_step_us",
+                "fbmm_passive_step_cpu_us", "fbmm_over_mj_step", "fbmm_over_mj_step_cpu", "fbmm_over_mj_step_nstep",
+                "fbmm_over_mj_step_nstep_cpu", "checks"} <= set(r)
+        assert r["mj_step_us"] > 0
+        c = r["checks"]
+        assert c["mass_equal"] and c["static_within_1pc"]
+        assert c["mass_matrix_max_rel_diff"] < 1e-9
+    # Same model, same semi-implicit Euler: the planar trajectories agree to rounding.
+    assert report["robots"]["planar"]["checks"]["track_max_abs_diff"] < 1e-9
+    assert "mj_step" in capsys.readouterr().out
+
+
+def test_bench_scaling_quick_writes_json(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "scaling.json"
+    module = load_bench("bench_scaling")
+    assert module.main(["--quick", "--json", str(out)]) == 0
+    report = json.loads(out.read_text())
+    assert {"benchmark", "dt", "repeats", "durations_s", "link", "controller", "sizes", "series", "fits",
+            "closed_loop_status"} <= set(report)
+    common_keys(report, "bench_scaling")
+    names = {"passive_us", "closed_loop_us", "passive_floor_us", "floor_us"}
+    assert names | {n.replace("_us", "_cpu_us") for n in names} == set(report["series"]) == set(report["fits"])
+    for values in report["series"].values():
+        assert len(values) == len(report["sizes"])
+    for f in report["fits"].values():
+        assert {"a_us", "b_us_per_link", "r_squared", "rms_residual_us", "max_rel_residual", "quad_c_us_per_link2",
+                "quad_rms_residual_us", "quad_minus_linear_at_n_max"} <= set(f)
+    assert set(report["closed_loop_status"]) == {"ok"}
+    robot = module.chain_robot(4)
+    assert robot.nv == 6 and list(robot.flexible) == [1] and robot.total_mass == pytest.approx(7.5 + 4 * 0.5)
+    assert "fit a + b·N" in capsys.readouterr().out
+
+
+def test_fbmm_bench_merges_one_key_per_script(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """``fbmm bench --json`` calls each script's main with --quick and nests its JSON under its name."""
+    from sims import cli
+
+    calls = []
+
+    def fake(name: str) -> ModuleType:
+        module = ModuleType(name)
+
+        def main(argv: list[str]) -> int:
+            calls.append((name, list(argv)))
+            Path(argv[argv.index("--json") + 1]).write_text(json.dumps({"benchmark": name}))
+            return 0
+
+        module.main = main  # type: ignore[attr-defined]
+        return module
+
+    for name in cli.BENCHMARKS:
+        monkeypatch.setitem(sys.modules, name, fake(name))
+    out = tmp_path / "all.json"
+    assert cli.main(["bench", "--quick", "--json", str(out)]) == 0
+    assert [c[0] for c in calls] == ["bench_step", "bench_mujoco", "bench_scaling"]
+    assert all(c[1][0] == "--quick" for c in calls)
+    assert json.loads(out.read_text()) == {name: {"benchmark": name} for name in cli.BENCHMARKS}
