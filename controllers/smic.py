@@ -71,7 +71,8 @@ class SMIC(TaskSpaceController):
         s = self.surface(e, e_dot, self.Z)
         self.s = s
         self._z_dot = g.A @ self.Z + g.K1 @ e + g.K2 @ e_dot + g.K3 @ e_f
-        s_dot_des = -g.k * np.clip(s / g.phi, -1.0, 1.0) - g.alpha * s - g.beta * self.s_int  # sat(s/φ), eq. 10
+        sat = np.minimum(np.maximum(s / g.phi, -1.0), 1.0)  # sat(s/φ), eq. 10
+        s_dot_des = -g.k * sat - g.alpha * s - g.beta * self.s_int
         return s_dot_des - g.F1 @ e_dot - g.F2 @ self._z_dot
 
     def _law_info(self) -> dict[str, Any]:

@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
+from fbmm import linalg
 from fbmm.controller import Command, Measurement
 from fbmm.errors import ParameterError, SimulationError
 from fbmm.robot import Robot
@@ -297,7 +298,7 @@ class TaskSpaceController(abc.ABC):
         mass[self._tril] = mass.T[self._tril]
         h = pin.nonLinearEffects(model, data, q, v)
         b_f = (tau_pass + tau_ext - h)[f]
-        gen = np.linalg.solve(mass[self._ix_ff], np.column_stack([mass[self._ix_fa], b_f]))
+        gen = linalg.solve(mass[self._ix_ff], np.column_stack([mass[self._ix_fa], b_f]))
         coupling, a_f0 = gen[:, :-1], gen[:, -1]  # a_f = a_f0 − coupling · a_actuated
         j_f = jac[:, f] * self._jf_mask[:, None]
         nb = base.size
@@ -313,11 +314,11 @@ class TaskSpaceController(abc.ABC):
     def _solve_arm(self, q: np.ndarray, v: np.ndarray, j_arm: np.ndarray, rhs: np.ndarray) -> np.ndarray:
         """Damped pseudo-inverse solve of ``J_arm a_arm = rhs`` plus the null-space posture PD."""
         robot = self.robot
-        u, sv, vt = np.linalg.svd(j_arm, full_matrices=False)
+        u, sv, vt = linalg.svd(j_arm)
         eps = self.singular_threshold
         smin = sv[-1]
         lam2 = 0.0 if smin >= eps else (1.0 - (smin / eps) ** 2) * self.max_damping**2
-        inv = vt.T @ np.diag(sv / (sv**2 + lam2)) @ u.T
+        inv = (vt.T * (sv / (sv**2 + lam2))) @ u.T
         a_arm = inv @ rhs
         if j_arm.shape[1] > j_arm.shape[0]:
             kp, kd = self.posture_gains

@@ -174,8 +174,18 @@ class Trajectory(abc.ABC):
         """
 
     def __call__(self, t: float) -> TrajectoryPoint:
-        """Same as :meth:`evaluate`."""
-        return self.evaluate(t)
+        """Same as :meth:`evaluate`, remembering the last time asked.
+
+        Several controllers of one step (SMIC, AVEE) ask for the same ``t``; the trajectory is immutable, so
+        the second call returns copies of the first result instead of evaluating again.
+        """
+        memo = self.__dict__.get("_memo")
+        if memo is not None and memo[0] == t:
+            p, v, a = memo[1]
+            return p.copy(), v.copy(), a.copy()
+        p, v, a = self.evaluate(t)
+        self._memo = (t, (p.copy(), v.copy(), a.copy()))
+        return p, v, a
 
     def sample(self, t: npt.ArrayLike) -> TrajectoryPoint:
         """Evaluate at many times (for plots and references).

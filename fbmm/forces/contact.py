@@ -18,6 +18,7 @@ import numpy.typing as npt
 import pinocchio as pin
 
 from fbmm.forces.base import ForceElement
+from fbmm.linalg import pinv_symmetric
 from fbmm.validation import check_finite_vector, check_nonnegative, check_positive, check_unit_vector
 
 if TYPE_CHECKING:
@@ -107,7 +108,7 @@ class PlaneContact(ForceElement):
         jac_t = self.tangents @ self.jacobian  # (2, nv)
         slip_next = jac_t @ (v + dt * a_free)  # tangential velocity without friction after the step
         g = jac_t @ minv @ jac_t.T  # tangential inverse inertia (may be singular: planar models)
-        f_stick = -np.linalg.pinv(g, rcond=1e-10, hermitian=True) @ slip_next / dt
+        f_stick = -pinv_symmetric(g, rcond=1e-10) @ slip_next / dt
         limit = self.mu * self.values["normal_force"][0]
         mag = float(np.linalg.norm(f_stick))
         if mag <= limit:
