@@ -148,6 +148,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     if args.duration is not None:
         overrides["duration"] = args.duration
     comparison = compare(args.scenario, progress=_Progress(args.scenario), **overrides)
+    assert isinstance(comparison, dict)  # return_results=False
     if args.json:
         print(json.dumps(comparison, indent=2))
     else:
@@ -175,7 +176,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 
 #: The benchmark scripts ``fbmm bench`` runs (``benchmarks/<name>.py``), in order.
-BENCHMARKS = ("bench_step", "bench_mujoco", "bench_scaling")
+BENCHMARKS = ("bench_step", "bench_mujoco", "bench_scaling", "bench_sweep")
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
