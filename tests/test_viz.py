@@ -111,6 +111,20 @@ def box_replay(two_box, tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
+def planar_run_replay(tmp_path_factory):
+    """The replay that `fbmm run planar --vibration avee --out DIR --replay` writes."""
+    from fbmm.result import load_result
+    from fbmm.viz.result_replay import robot_from_result
+    from sims.cli import main
+
+    out = tmp_path_factory.mktemp("run")
+    assert main(["run", "planar", "--vibration", "avee", "--duration", "2.0", "--out", str(out), "--replay"]) == 0
+    result = load_result(out / "run.npz")
+    robot = robot_from_result(result)
+    return out / "replay.html", robot.model, robot.visual_model, result.t
+
+
+@pytest.fixture(scope="module")
 def ur5_replay(ur5, tmp_path_factory):
     model, visual = ur5
     t = np.linspace(0.0, 4.0, 401)
@@ -400,7 +414,7 @@ return {
 
 
 @pytest.mark.browser
-@pytest.mark.parametrize("replay", ["box_replay", "ur5_replay"])
+@pytest.mark.parametrize("replay", ["box_replay", "ur5_replay", "planar_run_replay"])
 def test_replay_plays_in_headless_chromium_from_file(replay, request):
     reason = browser_missing()
     if reason is not None:
@@ -412,7 +426,7 @@ def test_replay_plays_in_headless_chromium_from_file(replay, request):
         assert driver.execute_script("return typeof window.viewer === 'object' && window.viewer !== null")
         meshes = set(driver.execute_script(SCENE_MESHES_JS))
         expected = {geometry_node("robot", g.name) for g in visual.geometryObjects}
-        expected.add("surfaces/roof" if replay == "box_replay" else "surfaces/wall")
+        expected.add("surfaces/wall" if replay == "ur5_replay" else "surfaces/roof")
         assert expected <= meshes, sorted(expected - meshes)
         first = driver.execute_script(INSPECT_JS)
         assert first["actions"] >= len(visual.geometryObjects)
