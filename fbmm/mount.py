@@ -468,8 +468,8 @@ def mount(arm: str | Path, base: FlexibleBase | None = None, *, ee_frame: str | 
 
 def _deepest_leaf(urdf: str) -> str:
     root = ET.fromstring(urdf.encode())
-    parent = {j.find("child").get("link"): j.find("parent").get("link")  # type: ignore[union-attr]
-              for j in root.findall("joint")}
+    parent: dict[str, str] = {str(j.find("child").get("link")): str(j.find("parent").get("link"))  # type: ignore[union-attr]
+                              for j in root.findall("joint")}
     depth: dict[str, int] = {}
 
     def d(link: str) -> int:

@@ -12,6 +12,7 @@ controller and sensor construction); every number is a row of :data:`ARM_WALL_PA
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from typing import Any
 
@@ -123,12 +124,6 @@ def build_arm_wall(arm: str, p: dict[str, Any], vibration: str, kind: str) -> Sc
                                                      "arm_joints": [robot.q_names[i] for i in robot.arm]})
 
 
-def _register() -> None:
-    for name, arm in ARM_WALL_SCENARIOS.items():
-        register_scenario(name, ARM_WALL_PARAMS[name],
-                          lambda p, vibration, kind, arm=arm: build_arm_wall(arm, p, vibration, kind))
-
-
 def arm_metrics(result: Result) -> dict[str, Any]:
     """Metrics for arms with their own joint names, beside :meth:`fbmm.Result.metrics`.
 
@@ -182,8 +177,7 @@ def study(arms: Sequence[str] = ("ur5", "panda"), cases: Sequence[str] = ("none"
 
 def _register() -> None:
     for name, arm in ARM_WALL_SCENARIOS.items():
-        register_scenario(name, ARM_WALL_PARAMS[name],
-                          lambda p, vibration, kind, arm=arm: build_arm_wall(arm, p, vibration, kind))
+        register_scenario(name, ARM_WALL_PARAMS[name], functools.partial(build_arm_wall, arm))
 
 
 _register()

@@ -22,7 +22,17 @@ from fbmm.forces import PlaneContact
 from fbmm.result import Result
 from fbmm.robot import BUILTIN_PARAMS, PARAM_MAX, Robot
 from fbmm.sensors import SensorNoise, Sensors
-from fbmm.trajectory import Circle, Constant, ConstantForce, Line, MinimumJerk, Piecewise, Stack, Trajectory
+from fbmm.trajectory import (
+    Circle,
+    Constant,
+    ConstantForce,
+    ForceProfile,
+    Line,
+    MinimumJerk,
+    Piecewise,
+    Stack,
+    Trajectory,
+)
 
 __all__ = ["Scenario", "ScenarioParam", "SCENARIO_PARAMS", "VIBRATIONS", "CONTROLLERS", "load_scenario", "run",
            "scenario_names", "register_scenario"]
@@ -151,7 +161,7 @@ class Scenario:
     v0: np.ndarray
     surface: PlaneContact
     trajectory: Trajectory
-    force: ConstantForce
+    force: ForceProfile
     base_path: Trajectory | None
     controller: Any
     sensors: Sensors
@@ -257,7 +267,7 @@ def _smic_gains(p: dict[str, Any], dim: int, normal_row: int) -> SMICGains:
                      k=p["k_s"], alpha=p["alpha"], beta=p["beta"], phi=p["phi"])
 
 
-def _controller(kind: str, vibration: str, p: dict[str, Any], trajectory: Trajectory, force: ConstantForce,
+def _controller(kind: str, vibration: str, p: dict[str, Any], trajectory: Trajectory, force: ForceProfile,
                 base_path: Trajectory | None, surface: PlaneContact, normal_row: int, rows: list[int]) -> Any:
     gains = _smic_gains(p, trajectory.dim, normal_row)
     opts = {"base_path": base_path, "task_rows": rows, "dynamics": p["dynamics_model"],
