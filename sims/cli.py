@@ -18,17 +18,11 @@ __all__ = ["main", "build_parser"]
 
 
 def _parse_value(text: str) -> Any:
+    """A ``--set`` value: booleans (any case), ints, floats, else the text (the sweep table's cell rules)."""
+    from fbmm.sweep import parse_cell
+
     low = text.lower()
-    if low in ("true", "false"):
-        return low == "true"
-    try:
-        return int(text)
-    except ValueError:
-        pass
-    try:
-        return float(text)
-    except ValueError:
-        return text
+    return parse_cell(low if low in ("true", "false") else text) if text else text
 
 
 def _overrides(items: Sequence[str] | None) -> dict[str, Any]:

@@ -135,6 +135,6 @@ def test_fbmm_bench_merges_one_key_per_script(tmp_path: Path, monkeypatch: pytes
         monkeypatch.setitem(sys.modules, name, fake(name))
     out = tmp_path / "all.json"
     assert cli.main(["bench", "--quick", "--json", str(out)]) == 0
-    assert [c[0] for c in calls] == ["bench_step", "bench_mujoco", "bench_scaling"]
+    assert [c[0] for c in calls] == ["bench_step", "bench_mujoco", "bench_scaling", "bench_sweep"]
     assert all(c[1][0] == "--quick" for c in calls)
     assert json.loads(out.read_text()) == {name: {"benchmark": name} for name in cli.BENCHMARKS}
