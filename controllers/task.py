@@ -47,8 +47,12 @@ RF = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
 
 def task_rows_for(robot: Robot) -> list[int]:
-    """World rows of the EE position task: (x, z) for a planar robot in the x–z plane, else (x, y, z)."""
-    return [0, 2] if robot.root == "fixed" and robot.name == "planar" else [0, 1, 2]
+    """World rows of the EE position task: ``robot.task_rows``.
+
+    (x, z) for a robot whose EE cannot move along world y (the planar model, or any x–z planar URDF), else
+    (x, y, z).
+    """
+    return list(robot.task_rows)
 
 
 class TaskSpaceController(abc.ABC):

@@ -183,6 +183,7 @@ class Robot:
         self.data = self.model.createData()
         self.q0 = pin.neutral(self.model) if q0 is None else np.array(q0, dtype=float)
         self.v0 = np.zeros(self.model.nv)
+        self.task_rows = self._ee_task_rows()
 
     # ----------------------------------------------------------------------------------------------
     def _coordinate_names(self) -> list[str]:
@@ -255,6 +256,25 @@ class Robot:
         self.arm: npt.NDArray[np.intp] = np.array([i for i in range(nv) if i not in flexible and i not in base],
                                                   dtype=np.intp)
         self.actuated: npt.NDArray[np.intp] = np.array(sorted([*base, *self.arm]), dtype=np.intp)
+
+    def _ee_task_rows(self) -> list[int]:
+        """World axes the EE can move along.
+
+        (x, z) when no joint moves it along world y (a planar x–z robot, checked on the Jacobian at the neutral
+        and at random configurations), else (x, y, z).
+        """
+        if self.root != "fixed":
+            return [0, 1, 2]
+        rng = np.random.default_rng(0)
+        lo = np.where(np.isfinite(self.model.lowerPositionLimit), self.model.lowerPositionLimit, -1.0)
+        hi = np.where(np.isfinite(self.model.upperPositionLimit), self.model.upperPositionLimit, 1.0)
+        data = self.model.createData()
+        for q in [pin.neutral(self.model), *(rng.uniform(np.maximum(lo, -3), np.minimum(hi, 3)) for _ in range(3))]:
+            jac = pin.computeFrameJacobian(self.model, data, q, self.ee_frame_id,
+                                           pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+            if np.max(np.abs(jac[1])) > 1e-12:
+                return [0, 1, 2]
+        return [0, 2]
 
     # ----------------------------------------------------------------------------------------------
     @property

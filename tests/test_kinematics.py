@@ -101,3 +101,14 @@ def test_planar_ee_jacobian_closed_form() -> None:
                         [0.0, 1.0, L1 * c1 + L2 * c12, L2 * c12]])
         jac = frame_jacobian(model, data, q, robot.ee_frame_id)[:3]
         np.testing.assert_allclose(jac, ref, rtol=0, atol=1e-12)
+
+
+def test_task_rows_follow_the_kinematics_not_the_name():
+    """The EE task is (x, z) exactly when no joint can move the EE along world y."""
+    planar = fbmm.load_robot("planar")
+    assert planar.task_rows == [0, 2]
+    assert fbmm.load_robot("spatial").task_rows == [0, 1, 2]
+    renamed = fbmm.Robot("some_other_name", planar.urdf)
+    assert renamed.task_rows == [0, 2]
+    tilted = planar.urdf.replace('<axis xyz="0 -1 0"/>', '<axis xyz="0 -1 0.2"/>', 1)
+    assert fbmm.Robot("tilted", tilted).task_rows == [0, 1, 2]
