@@ -198,10 +198,24 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return code
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser of ``fbmm``."""
+def add_scenario_arguments(s: argparse.ArgumentParser, *, case: bool = True) -> None:
+    """Add the options every scenario command shares.
+
+    NAME, ``--set``, ``--duration``, and the case's ``--vibration`` and ``--controller`` when ``case``.
+    """
     from sims.scenario import CONTROLLERS, VIBRATIONS
 
+    s.add_argument("scenario", help="scenario name (planar, spatial, ...)")
+    if case:
+        s.add_argument("--vibration", default="none", choices=VIBRATIONS)
+        s.add_argument("--controller", default="smic", choices=CONTROLLERS)
+    s.add_argument("--set", action="append", metavar="NAME=VALUE",
+                   help="override a scenario parameter (see fbmm info --scenario NAME); repeatable")
+    s.add_argument("--duration", type=float, help="simulated time [s]")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``fbmm``."""
     p = argparse.ArgumentParser(prog="fbmm", description="Flexible-base mobile manipulators: SMIC, AVCB, AVEE "
                                 "on Pinocchio. Errors print one line and exit 2 (--debug for a traceback).")
     p.add_argument("--debug", action="store_true", help="show tracebacks")
@@ -213,16 +227,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--set", action="append", metavar="NAME=VALUE", help="robot (xacro) parameter")
     s.set_defaults(func=cmd_info)
 
-    def scenario_args(s: argparse.ArgumentParser) -> None:
-        s.add_argument("scenario", help="scenario name (planar, spatial, ...)")
-        s.add_argument("--set", action="append", metavar="NAME=VALUE",
-                       help="override a scenario parameter (see fbmm info --scenario NAME); repeatable")
-        s.add_argument("--duration", type=float, help="simulated time [s]")
-
     s = sub.add_parser("run", help="run one case of a scenario")
-    scenario_args(s)
-    s.add_argument("--vibration", default="none", choices=VIBRATIONS)
-    s.add_argument("--controller", default="smic", choices=CONTROLLERS)
+    add_scenario_arguments(s)
     s.add_argument("--out", required=True, help="output folder")
     s.add_argument("--plot", action="store_true", help="write the standard figures")
     s.add_argument("--replay", action="store_true", help="write DIR/replay.html (standalone meshcat replay)")
@@ -231,7 +237,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_run)
 
     s = sub.add_parser("compare", help="run every case of a scenario and compare with the paper")
-    scenario_args(s)
+    add_scenario_arguments(s, case=False)
     s.add_argument("--json", action="store_true", help="print one JSON object")
     s.set_defaults(func=cmd_compare)
 

@@ -91,18 +91,14 @@ def cmd_modes(args: argparse.Namespace) -> int:
 
 def register(subparsers: Any) -> None:
     """Add ``modes`` and ``sweep`` to the ``fbmm`` sub-parsers."""
-    from sims.scenario import CONTROLLERS, VIBRATIONS
+    from sims.cli import add_scenario_arguments
     from sims.sweep_cli import add_parser
 
     s = subparsers.add_parser("modes", help="closed-loop modes (eigenvalues, damping) of a scenario in contact",
                               description="Linearise the closed loop (simulator + controller + sensors) about the "
                               "state reached at --t-op (default: the end of the scenario) by central differences "
                               "of the exact one-step map, and print its modes.")
-    s.add_argument("scenario", help="scenario name (planar, spatial, ...)")
-    s.add_argument("--vibration", default="none", choices=VIBRATIONS)
-    s.add_argument("--controller", default="smic", choices=CONTROLLERS)
-    s.add_argument("--set", action="append", metavar="NAME=VALUE", help="override a scenario parameter; repeatable")
-    s.add_argument("--duration", type=float, help="scenario duration [s] (the default operating time)")
+    add_scenario_arguments(s)  # --duration: the default operating time
     s.add_argument("--t-op", type=float, help="time of the operating point [s] (default: the duration)")
     s.add_argument("--max-frequency", type=float, default=100.0, help="hide modes above this [Hz] (default 100)")
     s.add_argument("--locus", metavar="SCALES", help="root locus over gain scales: 0,0.5,1 or lo:hi:n")

@@ -196,22 +196,18 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
 def add_parser(sub: Any) -> None:
     """Add ``fbmm sweep`` to the CLI's sub-parsers."""
-    from sims.scenario import CONTROLLERS, VIBRATIONS
+    from sims.cli import add_scenario_arguments
 
     s = sub.add_parser("sweep", help="gain grids / Monte-Carlo samples of a scenario (resumable, Dask)",
                        description="Run a grid (--grid, repeatable) and/or random samples (--samples N --vary, "
                        "repeatable) of scenario parameters; each run's metrics go to DIR/results.csv as it "
                        "finishes. Rerunning the same command skips the runs already in the table.")
-    s.add_argument("scenario", help="scenario name (planar, spatial, ...)")
-    s.add_argument("--vibration", default="none", choices=VIBRATIONS)
-    s.add_argument("--controller", default="smic", choices=CONTROLLERS)
+    add_scenario_arguments(s)  # --set: fixed parameters; --duration: of every run
     s.add_argument("--grid", action="append", metavar="PARAM=v1,v2,...", help="grid axis; repeatable")
     s.add_argument("--samples", type=int, help="number of random samples of the --vary ranges")
     s.add_argument("--vary", action="append", metavar="PARAM=lo:hi[:log]",
                    help="random range (uniform, or log-uniform with :log); repeatable")
     s.add_argument("--seed", type=int, default=0, help="seed of the random samples (default 0)")
-    s.add_argument("--set", action="append", metavar="NAME=VALUE", help="fixed scenario parameter; repeatable")
-    s.add_argument("--duration", type=float, help="simulated time of every run [s]")
     s.add_argument("--out", required=True, help="sweep folder (results.csv inside)")
     s.add_argument("--workers", type=int, default=1,
                    help="1: in this process; N: a local Dask cluster of N processes (127.0.0.1)")
