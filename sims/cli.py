@@ -10,6 +10,7 @@ import argparse
 import json
 import sys
 import traceback
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -267,6 +268,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     parser = build_parser()
     args = parser.parse_args(argv)
+    if not args.debug:  # warnings as one line, like errors
+        warnings.formatwarning = lambda message, category, *_, **__: f"fbmm: warning: {message}\n"
     try:
         return int(args.func(args) or 0)
     except FbmmError as exc:

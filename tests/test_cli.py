@@ -63,3 +63,24 @@ def test_run_writes_results_and_replay(tmp_path, capsys):
 def test_replay_of_missing_file_is_an_error(tmp_path, capsys):
     assert main(["replay", str(tmp_path / "none.npz"), "--html", str(tmp_path / "x.html")]) == 2
     assert "does not exist" in capsys.readouterr().err
+
+
+def test_diverged_run_keeps_its_partial_result(tmp_path):
+    from fbmm.result import load_result
+
+    out = tmp_path / "div"
+    proc = subprocess.run([sys.executable, "-m", "sims.cli", "run", "planar", "--set", "dt=0.08", "--set",
+                           "control_period=0.08", "--out", str(out)], capture_output=True, text=True)
+    assert proc.returncode == 2
+    assert "Traceback" not in proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert lines[0].startswith("fbmm: warning: dt = 0.08 s is above the stability estimate")
+    assert lines[-1].startswith("fbmm: error: kinetic energy") or "diverged" in lines[-1]
+    partial = load_result(out / "run.npz")
+    assert partial.meta["status"] == "diverged" and 1 < len(partial) < 51
+
+
+def test_debug_shows_the_traceback(capsys):
+    assert main(["--debug", "info", "planar", "--set", "m1=-1"]) == 2
+    err = capsys.readouterr().err
+    assert "Traceback" in err and "ParameterError" in err
