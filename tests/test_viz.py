@@ -442,3 +442,26 @@ def test_replay_plays_in_headless_chromium_from_file(replay, request):
     if shot and replay == "box_replay":
         out = screenshot_replay(path, shot, size=(800, 600))
         assert out.stat().st_size > 1000
+
+
+def test_fbmm_run_view_draws_live_and_stops_its_server(tmp_path, capsys, monkeypatch):
+    """`fbmm run --view`: a loopback server while the run lasts, frames drawn, no server left afterwards."""
+    from fbmm.viz.live import LiveView
+    from sims.cli import main
+
+    drawn = []
+    original = LiveView.observe
+
+    def spy(self, t, q):
+        before = self._last
+        original(self, t, q)
+        if self._last != before:
+            drawn.append(t)
+            assert [c.laddr.ip for c in psutil.Process(self.server.pid).net_connections(kind="inet")
+                    if c.status == psutil.CONN_LISTEN] == ["127.0.0.1", "127.0.0.1"]
+
+    monkeypatch.setattr(LiveView, "observe", spy)
+    assert main(["run", "planar", "--duration", "0.5", "--view", "--out", str(tmp_path)]) == 0
+    assert "live view at http://127.0.0.1:" in capsys.readouterr().out
+    assert 10 <= len(drawn) <= 20  # rate-limited to 30 frames per simulated second
+    assert live_servers() == []
