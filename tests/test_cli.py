@@ -84,3 +84,13 @@ def test_debug_shows_the_traceback(capsys):
     assert main(["--debug", "info", "planar", "--set", "m1=-1"]) == 2
     err = capsys.readouterr().err
     assert "Traceback" in err and "ParameterError" in err
+
+
+def test_run_plot_writes_the_standard_figures(tmp_path):
+    out = tmp_path / "fig"
+    assert main(["run", "planar", "--vibration", "avcb", "--duration", "1.8", "--out", str(out), "--plot"]) == 0
+    pngs = sorted(p.name for p in out.glob("*.png"))
+    assert {"ee_position.png", "contact_force.png", "base_vibration.png", "active_force.png",
+            "joint_torques.png"} <= set(pngs)
+    for name in pngs:
+        assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
