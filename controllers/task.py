@@ -161,6 +161,9 @@ class TaskSpaceController(abc.ABC):
         self._arm_iq = np.array([robot.model.joints[robot.model.getJointId(robot.q_names[i])].idx_q
                                  for i in robot.arm], dtype=int)
         self._zeros_v = np.zeros(robot.nv)
+        self._flex_iq = np.array([] if robot.root == "free_flyer" else
+                                 [robot.model.joints[robot.model.getJointId(robot.q_names[i])].idx_q
+                                  for i in robot.flexible], dtype=int)
         self._base_iq = np.array([] if robot.root == "free_flyer" else
                                  [robot.model.joints[robot.model.getJointId(robot.q_names[i])].idx_q
                                   for i in robot.base], dtype=int)
@@ -219,35 +222,30 @@ class TaskSpaceController(abc.ABC):
         return x, x_dot, jac, drift
 
     def _with_flexible_of(self, q: np.ndarray, q_flex: np.ndarray) -> np.ndarray:
-        """``q`` with its flexible coordinates (free flyer: heave, roll, pitch) taken from ``q_flex``."""
-        saved = self.q_eq
-        self.q_eq = q_flex
-        try:
-            return self._task_state(q, np.zeros(self.robot.nv))[0]
-        finally:
-            self.q_eq = saved
+        """``q`` with its flexible coordinates taken from ``q_flex``.
+
+        Free flyer: the measured planar pose (x, y, yaw) is kept, heave, roll and pitch come from ``q_flex``.
+        """
+        robot = self.robot
+        q_s = q.copy()
+        if robot.root == "free_flyer":
+            rot_flex = pin.Quaternion(q_flex[3:7]).toRotationMatrix()
+            yaw = pin.rpy.matrixToRpy(pin.Quaternion(q[3:7]).toRotationMatrix())[2]
+            yaw_flex = pin.rpy.matrixToRpy(rot_flex)[2]
+            rot = pin.rpy.rpyToMatrix(0.0, 0.0, yaw - yaw_flex) @ rot_flex
+            q_s[2] = q_flex[2]
+            q_s[3:7] = pin.Quaternion(rot).coeffs()
+        else:
+            q_s[self._flex_iq] = q_flex[self._flex_iq]
+        return q_s
 
     def _task_state(self, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The state the EE task is evaluated at: measured, or with the flexible coordinates at equilibrium."""
         if self.task_feedback == "measured":
             return q, v
-        robot = self.robot
-        q_s, v_s = q.copy(), v.copy()
-        v_s[robot.flexible] = 0.0
-        if robot.root == "free_flyer":
-            # Keep the measured planar pose (x, y, yaw); heave, roll and pitch from the equilibrium.
-            rot_eq = pin.Quaternion(self.q_eq[3:7]).toRotationMatrix()
-            yaw = pin.rpy.matrixToRpy(pin.Quaternion(q[3:7]).toRotationMatrix())[2]
-            yaw_eq = pin.rpy.matrixToRpy(rot_eq)[2]
-            rot = pin.rpy.rpyToMatrix(0.0, 0.0, yaw - yaw_eq) @ rot_eq
-            q_s[2] = self.q_eq[2]
-            q_s[3:7] = pin.Quaternion(rot).coeffs()
-        else:
-            for i in robot.flexible:
-                jid = robot.model.getJointId(robot.q_names[i])
-                iq = robot.model.joints[jid].idx_q
-                q_s[iq] = self.q_eq[iq]
-        return q_s, v_s
+        v_s = v.copy()
+        v_s[self.robot.flexible] = 0.0
+        return self._with_flexible_of(q, self.q_eq), v_s
 
     def _errors(self, t: float, x: np.ndarray, x_dot: np.ndarray, m: Measurement,
                 desired: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
