@@ -21,6 +21,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..errors import ParameterError
+from ..validation import check_finite_vector, check_unit_vector
 from .server import import_meshcat
 
 __all__ = [
@@ -77,13 +78,7 @@ def as_color(color: int | str, name: str = "color") -> int:
 
 
 def _vec3(value: ArrayLike, name: str) -> NDArray[np.float64]:
-    try:
-        arr = np.asarray(value, dtype=float).reshape(-1)
-    except (TypeError, ValueError):
-        raise ParameterError(name, value, "a 3-vector of finite floats") from None
-    if arr.shape != (3,) or not np.all(np.isfinite(arr)):
-        raise ParameterError(name, value, "a 3-vector of finite floats")
-    return arr
+    return check_finite_vector(name, value, 3)
 
 
 def _rotation_y_to(direction: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -295,11 +290,7 @@ def add_plane(vis: Any, name: str, point: ArrayLike, normal: ArrayLike,
     mg = import_meshcat().geometry
 
     p = _vec3(point, "point")
-    n = _vec3(normal, "normal")
-    norm = float(np.linalg.norm(n))
-    if norm < 1e-12:
-        raise ParameterError("normal", normal, "a non-zero 3-vector")
-    n = n / norm
+    n = check_unit_vector("normal", normal)
     sizes = np.atleast_1d(np.asarray(size, dtype=float))
     if sizes.shape == (1,):
         sizes = np.repeat(sizes, 2)
