@@ -15,6 +15,7 @@ import numpy as np
 import pinocchio as pin
 
 from fbmm.controller import Measurement
+from fbmm.errors import ParameterError
 from fbmm.validation import check_nonnegative, check_positive
 
 __all__ = ["SensorNoise", "Sensors"]
@@ -55,6 +56,8 @@ class Sensors:
 
     def __init__(self, noise: SensorNoise | None = None, seed: int = 0, accel_cutoff: float = 50.0) -> None:
         self.noise = noise or SensorNoise()
+        if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+            raise ParameterError("seed", seed, "an integer >= 0 (numpy's generator seeds)")
         self.seed = int(seed)
         self.accel_cutoff = check_positive("accel_cutoff", accel_cutoff, "Hz")
         self.rng = np.random.default_rng(self.seed)

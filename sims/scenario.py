@@ -240,8 +240,8 @@ def _validate(name: str, overrides: dict[str, Any]) -> dict[str, Any]:
             out[key] = value
             continue
         if spec.kind == "int":
-            if isinstance(value, bool) or not isinstance(value, int | np.integer):
-                raise ParameterError(key, value, "an integer")
+            if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 0:
+                raise ParameterError(key, value, "an integer >= 0")
             out[key] = int(value)
             continue
         try:
