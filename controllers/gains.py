@@ -134,9 +134,11 @@ def as_matrix(name: str, value: npt.ArrayLike, dim: int, *, kind: MatrixKind) ->
         raise ParameterError(name, value, valid + f" (got shape {arr.shape})")
     if kind in ("pd", "psd"):
         scale = max(1.0, float(np.max(np.abs(mat))))
-        if not np.allclose(mat, mat.T, rtol=0.0, atol=_SYMMETRY_RTOL * scale):
+        with np.errstate(over="ignore", invalid="ignore"):  # near float max a difference overflows to inf
+            symmetric = np.allclose(mat, mat.T, rtol=0.0, atol=_SYMMETRY_RTOL * scale)
+        if not symmetric:
             raise ParameterError(name, value, valid + " (it is not symmetric)")
-        mat = 0.5 * (mat + mat.T)
+        mat = 0.5 * mat + 0.5 * mat.T  # not 0.5 * (mat + mat.T): the sum can overflow
         if kind == "pd":
             try:
                 np.linalg.cholesky(mat)
