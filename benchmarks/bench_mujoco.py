@@ -33,10 +33,13 @@ planar suspension deflection equals ``-m g / k`` within 1 % and the spatial mean
 
 Timing: µs per ``mj_step`` called from a Python loop and per step of ``mj_step(m, d, nstep)`` (MuJoCo's
 own loop), best of ``--repeats`` over ``--steps`` steps (>= 10000), and fbmm's passive step measured in
-the same process the same way as ``bench_step.py`` (difference of two run lengths, best of ``--repeats`` each),
-and their ratio. The two fbmm runs are 1 s and ``1 s + steps·dt`` long, so the difference times as many steps as
-each ``mj_step`` measurement (20 000 by default): with 1 s against 3 s, as before, a few milliseconds of
-difference carried the machine's jitter (spatial ratios of 0.77–1.13 in five runs within a minute).
+the same process two ways: ``fbmm.simulate`` (a run that records every channel at every step, timed as in
+``bench_step.py``: the difference of two run lengths, best of ``--repeats`` each), and ``Simulator.step(state,
+n)`` (fbmm's own loop without a recorder, as ``mj_step(m, d, nstep)`` keeps no trajectory: the like-for-like
+figure for MuJoCo's loop; the difference of the same two step counts), and their ratios. The two fbmm runs
+are 1 s and ``1 s + steps·dt`` long, so the difference times as many steps as each ``mj_step`` measurement
+(20 000 by default): with 1 s against 3 s, as before, a few milliseconds of difference carried the machine's
+jitter (spatial ratios of 0.77–1.13 in five runs within a minute).
 
 Usage::
 
@@ -44,8 +47,9 @@ Usage::
 
 JSON keys: ``benchmark, quick, dt, steps, repeats, model_notes, robots, versions, machine, source``;
 ``robots[name]`` has ``nq, nv, mj_nq, mj_nv, mj_step_us, mj_step_nstep_us, fbmm_passive_step_us,
-fbmm_over_mj_step, fbmm_over_mj_step_nstep`` (each also as ``..._cpu...``: process CPU time) and ``checks``
-(``mass_equal, mass_matrix_max_rel_diff, static_rel_error, static_within_1pc, track_max_abs_diff, ...``).
+fbmm_over_mj_step, fbmm_over_mj_step_nstep, fbmm_step_us, fbmm_step_over_mj_step_nstep`` (each also as
+``..._cpu...``: process CPU time) and ``checks`` (``mass_equal, mass_matrix_max_rel_diff, static_rel_error,
+static_within_1pc, track_max_abs_diff, ...``).
 """
 
 from __future__ import annotations
@@ -329,6 +333,7 @@ def run(quick: bool = False, repeats: int | None = None, steps: int | None = Non
         qpos0 = qpos_from_pinocchio(model, robot, robot.q0)
         mj = time_mj_step(model, qpos0, steps, repeats)
         passive = bs.passive_step(robot, passive_durations, dt, repeats)
+        stepped = bs.unrecorded_step(robot, tuple(int(round(d / dt)) for d in passive_durations), dt, repeats)
         robots[name] = {
             "nq": robot.nq, "nv": robot.nv, "mj_nq": int(model.nq), "mj_nv": int(model.nv), **mj,
             "fbmm_passive_step_us": passive["step_us"], "fbmm_passive_step_cpu_us": passive["step_cpu_us"],
@@ -336,6 +341,9 @@ def run(quick: bool = False, repeats: int | None = None, steps: int | None = Non
             "fbmm_over_mj_step_cpu": passive["step_cpu_us"] / mj["mj_step_cpu_us"],
             "fbmm_over_mj_step_nstep": passive["step_us"] / mj["mj_step_nstep_us"],
             "fbmm_over_mj_step_nstep_cpu": passive["step_cpu_us"] / mj["mj_step_nstep_cpu_us"],
+            "fbmm_step_us": stepped["step_us"], "fbmm_step_cpu_us": stepped["step_cpu_us"],
+            "fbmm_step_over_mj_step_nstep": stepped["step_us"] / mj["mj_step_nstep_us"],
+            "fbmm_step_over_mj_step_nstep_cpu": stepped["step_cpu_us"] / mj["mj_step_nstep_cpu_us"],
             "fbmm_passive_runs_s": passive["runs_s"], "fbmm_passive_durations_s": list(passive_durations),
             "checks": checks(name, urdf, robot, model, dt),
         }
@@ -347,15 +355,18 @@ def run(quick: bool = False, repeats: int | None = None, steps: int | None = Non
 def format_table(report: dict[str, Any]) -> str:
     """The report as a plain-text table (wall time, CPU time in brackets)."""
     lines = [f"passive step, dt = {report['dt']:g} s: MuJoCo mj_step (best of {report['repeats']} x "
-             f"{report['steps']} steps) vs fbmm (difference of two run lengths); wall time [CPU time]",
-             f"{'robot':<9}{'nv':>3}{'mj_step':>16}{'nstep':>16}{'fbmm':>16}{'fbmm/mj':>14}{'fbmm/nstep':>14}",
-             f"{'':<9}{'':>3}{'[µs]':>16}{'[µs]':>16}{'[µs]':>16}"]
+             f"{report['steps']} steps) vs fbmm (difference of two step counts); wall time [CPU time]",
+             f"{'robot':<9}{'nv':>3}{'mj_step':>16}{'nstep':>16}{'fbmm run':>16}{'fbmm step':>16}{'run/mj':>14}"
+             f"{'run/nstep':>14}{'step/nstep':>14}",
+             f"{'':<9}{'':>3}{'[µs]':>16}{'[µs]':>16}{'[µs]':>16}{'[µs]':>16}"]
     for name, r in report["robots"].items():
         lines.append(f"{name:<9}{r['nv']:>3}{r['mj_step_us']:>8.2f} [{r['mj_step_cpu_us']:>5.2f}]"
                      f"{r['mj_step_nstep_us']:>8.2f} [{r['mj_step_nstep_cpu_us']:>5.2f}]"
-                     f"{r['fbmm_passive_step_us']:>8.1f} [{r['fbmm_passive_step_cpu_us']:>5.1f}]"
-                     f"{r['fbmm_over_mj_step']:>7.1f} [{r['fbmm_over_mj_step_cpu']:>4.1f}]"
-                     f"{r['fbmm_over_mj_step_nstep']:>7.1f} [{r['fbmm_over_mj_step_nstep_cpu']:>4.1f}]")
+                     f"{r['fbmm_passive_step_us']:>8.2f} [{r['fbmm_passive_step_cpu_us']:>5.2f}]"
+                     f"{r['fbmm_step_us']:>8.2f} [{r['fbmm_step_cpu_us']:>5.2f}]"
+                     f"{r['fbmm_over_mj_step']:>7.2f} [{r['fbmm_over_mj_step_cpu']:>4.2f}]"
+                     f"{r['fbmm_over_mj_step_nstep']:>7.2f} [{r['fbmm_over_mj_step_nstep_cpu']:>4.2f}]"
+                     f"{r['fbmm_step_over_mj_step_nstep']:>7.2f} [{r['fbmm_step_over_mj_step_nstep_cpu']:>4.2f}]")
     lines.append(f"{'checks':<12}{'mass MuJoCo/Pin [kg]':>22}{'M(q0) rel diff':>16}{'static':>12}{'expected':>12}"
                  f"{'rel err':>10}{'track max':>11}")
     for name, r in report["robots"].items():
@@ -365,7 +376,10 @@ def format_table(report: dict[str, Any]) -> str:
         lines.append(f"{name:<12}{c['mass_mujoco_kg']:>12.3f} / {c['mass_pinocchio_kg']:<7.3f}"
                      f"{c['mass_matrix_max_rel_diff']:>16.1e}{got:>12.5f}{exp:>12.5f}"
                      f"{100 * c['static_rel_error']:>9.3f}%{c['track_max_abs_diff']:>11.1e}")
-    lines.append("mj_step: called from a Python loop; nstep: mj_step(m, d, nstep) (MuJoCo's loop). static: planar "
+    lines.append("mj_step: called from a Python loop; nstep: mj_step(m, d, nstep) (MuJoCo's loop, no trajectory "
+                 "kept); fbmm run: fbmm.simulate, every channel recorded at every step; fbmm step: "
+                 "Simulator.step(state, n), fbmm's own loop with no recorder (the like-for-like of nstep)")
+    lines.append("static: planar "
                  "suspension deflection vs -m g / k, spatial mean tyre compression vs M g / (4 K2) [m]; track: max "
                  f"|q_MuJoCo - q_fbmm| over {TRACK_S:g} s of the passive run")
     return "\n".join(lines)

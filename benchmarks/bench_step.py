@@ -109,6 +109,31 @@ def passive_step(robot: fbmm.Robot, durations: tuple[float, float], dt: float, r
     return per_step(runs, n, dt)
 
 
+def unrecorded_step(robot: fbmm.Robot, counts: tuple[int, int], dt: float, repeats: int) -> dict[str, Any]:
+    """Per-step time of ``Simulator.step(state, n)``, passive: the difference of two step counts.
+
+    ``step`` advances the state without a recorder (no trajectory is kept), as ``mj_step(m, d, nstep)`` does,
+    so this is the like-for-like figure for MuJoCo's own loop; :func:`passive_step` times ``fbmm.simulate``,
+    which also records every channel at every step. Each timing starts from a fresh ``sim.reset()``.
+    """
+    sim = fbmm.Simulator(robot, dt=dt)
+    sim.step(sim.reset(), 10)  # warm-up (imports, caches)
+
+    def stepped(n: int) -> Callable[[], Any]:
+        def go() -> Any:
+            state = sim.reset()
+            c0, t0 = time.process_time(), time.perf_counter()
+            sim.step(state, n)
+            return time.perf_counter() - t0, time.process_time() - c0
+        return go
+
+    runs = []
+    for n in counts:
+        times = [stepped(n)() for _ in range(repeats)]
+        runs.append((min(w for w, _ in times), min(c for _, c in times)))
+    return per_step(runs, list(counts), dt)
+
+
 def kernel_floor(robot: fbmm.Robot, iterations: int, repeats: int, passive: bool = False) -> dict[str, float]:
     """Best time per iteration [µs, wall and CPU] of :data:`FLOOR_CALLS` (``passive``: the passive subset)."""
     model = robot.model

@@ -83,7 +83,8 @@ def test_bench_mujoco_quick_writes_json(tmp_path: Path, capsys: pytest.CaptureFi
         assert r["nv"] == nv and r["mj_nv"] == nv
         assert {"mj_step_us", "mj_step_cpu_us", "mj_step_nstep_us", "mj_step_nstep_cpu_us", "fbmm_passive_step_us",
                 "fbmm_passive_step_cpu_us", "fbmm_over_mj_step", "fbmm_over_mj_step_cpu", "fbmm_over_mj_step_nstep",
-                "fbmm_over_mj_step_nstep_cpu", "checks"} <= set(r)
+                "fbmm_over_mj_step_nstep_cpu", "fbmm_step_us", "fbmm_step_cpu_us", "fbmm_step_over_mj_step_nstep",
+                "fbmm_step_over_mj_step_nstep_cpu", "checks"} <= set(r)
         assert r["mj_step_us"] > 0
         c = r["checks"]
         assert c["mass_equal"] and c["static_within_1pc"]
