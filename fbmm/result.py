@@ -46,6 +46,18 @@ class Result:
         self.meta = dict(meta)
         self._robot = robot  # the robot of the run that made this result (not saved; see robot())
 
+    def __getstate__(self) -> dict[str, Any]:
+        # Pickled as it is saved: the arrays and the metadata. The robot object stays behind (it holds native
+        # caches that do not pickle); robot() rebuilds it from meta['urdf'] on the other side.
+        return {"arrays": self.arrays, "meta": self.meta}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.arrays = state["arrays"]
+        for arr in self.arrays.values():
+            arr.setflags(write=False)
+        self.meta = state["meta"]
+        self._robot = None
+
     def __getattr__(self, name: str) -> np.ndarray:
         arrays = self.__dict__.get("arrays", {})
         if name in arrays:
