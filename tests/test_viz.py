@@ -310,6 +310,79 @@ def test_ur5_replay_carries_meshes(ur5_replay):
     assert len(meshes) == 7
 
 
+def test_the_in_process_scene_writes_the_servers_page(ur5, tmp_path, monkeypatch):
+    """StaticScene (the default) runs meshcat's own server handler in this process: the same page, byte for byte.
+
+    meshcat names every geometry and material with uuid1(); both exports count from zero so that they can be
+    compared. Every command is packed by fbmm's packb (C msgpack) as umsgpack, meshcat's packer, packs it.
+    """
+    import itertools
+    import uuid
+
+    import meshcat.geometry
+    import umsgpack
+
+    import fbmm.viz.server as server_module
+    from fbmm.viz.static_scene import StaticScene
+
+    model, visual = ur5
+    t = np.linspace(0.0, 2.0, 201)
+    q = np.zeros((t.size, model.nq))
+    q[:, 0] = np.sin(t)
+    force = np.zeros((t.size, 3))
+    force[100:, 0] = 5.0
+    origins = np.zeros((t.size, 3))
+    packed = []
+
+    def checked(data):
+        out = pack(data)
+        packed.append(out == umsgpack.packb(data))
+        return out
+
+    pack = server_module.packb
+    monkeypatch.setattr(server_module, "packb", checked)
+    monkeypatch.setattr("fbmm.viz.static_scene.packb", checked)
+    pages = []
+    for how in ("server", "static", "static-shared"):
+        counter = itertools.count()
+        monkeypatch.setattr(meshcat.geometry.uuid, "uuid1", lambda c=counter: uuid.UUID(int=next(c)))
+        kw = dict(surfaces=[{"name": "wall", "point": (0.6, 0.0, 0.4), "normal": (-1.0, 0.0, 0.0)}],
+                  arrows={"push": (origins, force, 0x22AA22)}, title="same page")
+        path = tmp_path / f"{how}.html"
+        if how == "server":
+            with start_meshcat_server() as srv:
+                write_replay(path, model, visual, t, q, server=srv, **kw)
+        elif how == "static":
+            write_replay(path, model, visual, t, q, **kw)
+        else:
+            with StaticScene() as scene:  # a scene used before is cleared by the next export
+                write_replay(tmp_path / "first.html", model, visual, t[:50], q[:50], server=scene)
+                counter = itertools.count()
+                monkeypatch.setattr(meshcat.geometry.uuid, "uuid1", lambda c=counter: uuid.UUID(int=next(c)))
+                write_replay(path, model, visual, t, q, server=scene, **kw)
+        pages.append(path.read_bytes())
+    assert pages[0] == pages[1] == pages[2]
+    assert len(packed) > 20 and all(packed)
+
+
+def test_the_static_scene_refuses_what_the_handler_refuses(two_box):
+    from fbmm.viz import MeshcatServerError
+    from fbmm.viz.static_scene import StaticScene
+
+    scene = StaticScene()
+    vis = scene.visualizer()
+
+    class Odd:
+        def lower(self):
+            return {"type": "no_such_command", "path": "/meshcat/x"}
+
+    with pytest.raises(MeshcatServerError, match="refused a no_such_command"):
+        vis.window.send(Odd())
+    scene.close()
+    with pytest.raises(MeshcatServerError, match="closed"):
+        scene.visualizer()
+
+
 def test_replay_overwrites_atomically(two_box, tmp_path):
     model, visual = two_box
     t = np.linspace(0.0, 1.0, 11)

@@ -1,9 +1,11 @@
 """Standalone HTML replays: a meshcat animation of a recorded motion in one file that plays from ``file://``.
 
 :func:`write_replay` takes plain arrays (time, configurations, optional force arrows and end-effector path)
-and Pinocchio models, builds the scene and a meshcat ``Animation`` in a private loopback meshcat server,
-asks the server for the static HTML (the viewer's JavaScript, every mesh and the animation inlined as
-``data:`` URLs) and writes it atomically. The file needs no server, no network and no other file.
+and Pinocchio models, builds the scene and a meshcat ``Animation`` in meshcat's scene tree (by default in
+this process, :class:`fbmm.viz.static_scene.StaticScene`, or on a running
+:class:`fbmm.viz.server.MeshcatServer`), asks it for the static HTML (the viewer's JavaScript, every mesh and the
+animation inlined as ``data:`` URLs) and writes it atomically. The file needs no server, no network and no other
+file.
 
 Animation layout (what the browser test inspects): one clip per animated scene node — each robot geometry
 ``robot/visuals/<geometry>`` (``.position``, ``.quaternion``), each arrow ``arrows/<name>`` (``.position``,
@@ -39,7 +41,8 @@ from .scene import (
     geometry_node,
     load_robot,
 )
-from .server import MeshcatServer, import_meshcat, start_meshcat_server
+from .server import MeshcatServer, import_meshcat
+from .static_scene import StaticScene
 
 __all__ = ["DEFAULT_ARROW_SCALE", "LOOP_ONCE", "LOOP_REPEAT", "frame_indices", "write_replay", "animate_robot"]
 
@@ -210,7 +213,8 @@ def write_replay(path: str | os.PathLike[str], model: Any, visual_model: Any, t:
                  loop: bool = True, title: str | None = None, arrow_scale: float = DEFAULT_ARROW_SCALE,
                  arrow_radius: float = ARROW_RADIUS,
                  camera: tuple[ArrayLike, ArrayLike] | None = None,
-                 progress: Callable[[float], None] | None = None, server: MeshcatServer | None = None) -> Path:
+                 progress: Callable[[float], None] | None = None,
+                 server: MeshcatServer | StaticScene | None = None) -> Path:
     """Write a standalone HTML replay of a recorded motion.
 
     Args:
@@ -234,20 +238,18 @@ def write_replay(path: str | os.PathLike[str], model: Any, visual_model: Any, t:
         arrow_radius: Arrow shaft radius [m].
         camera: ``(position, target)`` in world coordinates [m]; default: looking at the scene's bounding box from
             −y (the paper's planar model lives in the x–z plane).
-        progress: Called with the fraction (0..1) of the export done: the private server's start, each animation frame,
-            the
+        progress: Called with the fraction (0..1) of the export done: the scene's set-up, each animation frame, the
             page's assembly.
-        server: A running :class:`fbmm.viz.server.MeshcatServer` to build the page on (its scene is cleared first, and
-            it is
-            left running), to export several replays with one server; default: a private server for this replay,
-            stopped when it is written.
+        server: Where to build the page: a :class:`fbmm.viz.static_scene.StaticScene` or a running
+            :class:`fbmm.viz.server.MeshcatServer` (its scene is cleared first and it is left running), to export
+            several replays with one; default: a new ``StaticScene`` (no server process; the same page).
 
     Returns:
         pathlib.Path: The absolute path written.
 
     Raises:
         ParameterError: On malformed inputs (the error names the parameter).
-        fbmm.viz.MeshcatServerError: If the private meshcat server cannot be started.
+        fbmm.viz.MeshcatServerError: If the scene refuses a command (or ``server`` is not running).
     """
     meshcat = import_meshcat()
     ma = meshcat.animation
@@ -291,7 +293,7 @@ def write_replay(path: str | os.PathLike[str], model: Any, visual_model: Any, t:
             progress(fraction)
 
     report(0.0)
-    with contextlib.nullcontext(server) if server is not None else start_meshcat_server() as srv:
+    with contextlib.nullcontext(server) if server is not None else StaticScene() as srv:
         vis = srv.visualizer()
         vis.window.send(meshcat.commands.Delete(meshcat.path.Path(())))  # an empty scene (a shared server)
         report(0.2)

@@ -12,6 +12,7 @@ import pinocchio as pin
 from fbmm.result import Result
 from fbmm.viz.replay import write_replay
 from fbmm.viz.server import MeshcatServer
+from fbmm.viz.static_scene import StaticScene
 
 __all__ = ["replay_from_result", "robot_from_result"]
 
@@ -22,12 +23,13 @@ def robot_from_result(result: Result) -> Any:
 
 
 def replay_from_result(result: Result, path: str | Path, *, fps: float = 30.0,
-                       progress: Callable[[float], None] | None = None, server: MeshcatServer | None = None) -> Path:
+                       progress: Callable[[float], None] | None = None,
+                       server: MeshcatServer | StaticScene | None = None) -> Path:
     """Write a standalone HTML replay of ``result``: robot, surfaces, EE path and force arrows.
 
     Arrows: the surface force on the EE (green), the AVEE force (red) and the AVCB forces at the base
     suspension points (blue), each with a length that follows the force (0.05 m/N). ``progress`` gets the
-    fraction of the export done, and ``server`` is a running server to build it on (both
+    fraction of the export done, and ``server`` is the scene to build it on (both
     :func:`fbmm.viz.replay.write_replay`).
     """
     robot = robot_from_result(result)

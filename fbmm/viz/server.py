@@ -24,14 +24,37 @@ import threading
 import warnings
 from pathlib import Path
 from types import TracebackType
-from typing import IO, Any
+from typing import IO, Any, cast
 
 from ..errors import FbmmError, ParameterError
 from ._meshcat_server import BROWSERS_COMMAND
 
-__all__ = ["MeshcatServer", "MeshcatServerError", "import_meshcat", "start_meshcat_server"]
+__all__ = ["MeshcatServer", "MeshcatServerError", "import_meshcat", "packb", "start_meshcat_server"]
 
 _PACKAGE_ROOT = str(Path(__file__).resolve().parents[2])
+
+
+def packb(data: Any) -> bytes:
+    """The msgpack bytes of a lowered meshcat command (``command.lower()``), as the viewer reads them.
+
+    meshcat packs with ``umsgpack``, pure Python: a replay's animation (thousands of transforms) took ~0.3 s to
+    pack. The C ``msgpack`` package (a dependency of the extra "viz") gives the same bytes in a few milliseconds
+    (same encodings for every type meshcat lowers to, ``umsgpack.Ext`` as ``msgpack.ExtType``; tested on every
+    command of a replay); without it, umsgpack.
+    """
+    import umsgpack  # meshcat's packer (the extra "viz"): the type of its typed-array extensions
+
+    try:
+        import msgpack  # the C packer (the extra "viz")
+    except ImportError:
+        return cast(bytes, umsgpack.packb(data))
+
+    def ext(obj: Any) -> Any:
+        if isinstance(obj, umsgpack.Ext):
+            return msgpack.ExtType(obj.type, obj.data)
+        raise TypeError(f"meshcat command: cannot pack {type(obj).__name__}")
+
+    return cast(bytes, msgpack.packb(data, default=ext, use_bin_type=True))
 
 
 def import_meshcat() -> Any:
@@ -205,6 +228,13 @@ class MeshcatServer:
                 super().connect_zmq()
                 self.zmq_socket.setsockopt(zmq.RCVTIMEO, rcvtimeo)
                 self.zmq_socket.setsockopt(zmq.LINGER, 0)
+
+            # meshcat's send, packing with packb (the C msgpack when installed) instead of pure-Python umsgpack.
+            def send(self, command: Any) -> None:
+                data = command.lower()
+                self.zmq_socket.send_multipart([data["type"].encode("utf-8"), data["path"].encode("utf-8"),
+                                                packb(data)])
+                self.zmq_socket.recv()
 
         with contextlib.redirect_stdout(io.StringIO()):  # meshcat prints "You can open the visualizer..."
             window = _Window(self.zmq_url, start_server=False, server_args=[])
