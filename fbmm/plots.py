@@ -366,6 +366,78 @@ def plot_ee_path_3d(results: Result | Mapping[str, Result], ax: Axes | None = No
 
 
 # ---------------------------------------------------------------------------------------------- layouts
+_PT = 1.0 / 72.0  # inch per point
+
+
+def _text_size(renderer: Any, text: Any) -> tuple[float, float]:
+    """Width and height [in] of a Text artist's string as the renderer will draw it (no layout pass)."""
+    s = text.get_text()
+    if not s or not text.get_visible():
+        return 0.0, 0.0
+    w, h, _ = renderer.get_text_width_height_descent(s, text.get_fontproperties(), ismath="$" in s)
+    return w / renderer.dpi, h / renderer.dpi
+
+
+def _axis_extent(renderer: Any, axis: Any) -> float:
+    """The room [in] an axis' tick labels need across it (widest y label, tallest x label), pads included."""
+    labels = [t for t in axis.get_ticklabels() if t.get_visible()]
+    if not labels:
+        return 0.0
+    sizes = [_text_size(renderer, t) for t in labels]
+    major = axis.get_major_ticks()
+    tick = (major[0].get_tick_padding() + major[0].get_pad()) * _PT if major else 0.1
+    span = max(w for w, _ in sizes) if axis.axis_name == "y" else max(h for _, h in sizes)
+    return span + tick
+
+
+def _label_extent(renderer: Any, axis: Any) -> float:
+    label = axis.get_label()
+    _, h = _text_size(renderer, label)
+    return h + axis.labelpad * _PT if h else 0.0
+
+
+def _grid_layout(fig: Figure, axes: np.ndarray, suptitle: Any | None) -> None:
+    """Place a grid of 2-D panels with margins measured from their tick labels, labels and titles, in one pass.
+
+    What ``layout="constrained"`` gives these grids (every label inside the figure, columns apart by what the
+    next column's y labels need), for a third of the cost: constrained layout measures every artist of every
+    panel twice and ``savefig`` draws the figure once more before it; here only the strings that set a margin
+    are measured, once, and the figure is drawn once. Margins are the largest over the panels of a row/column.
+    """
+    renderer = fig.canvas.get_renderer()  # type: ignore[attr-defined]
+    width, height = fig.get_size_inches()
+    n_r, n_c = axes.shape
+    gap = 4 * _PT
+    left_need = [max(_axis_extent(renderer, a.yaxis) + _label_extent(renderer, a.yaxis) for a in axes[:, c])
+                 for c in range(n_c)]
+    title_h = [max((_text_size(renderer, a.title)[1] + 6 * _PT) if a.get_title() else 0.0 for a in axes[r, :])
+               for r in range(n_r)]
+    offset_h = [max(_text_size(renderer, a.yaxis.get_offset_text())[1] for a in axes[r, :]) for r in range(n_r)]
+    top = max(title_h[0], offset_h[0]) + gap
+    if suptitle is not None:
+        top += _text_size(renderer, suptitle)[1] + 2 * gap
+    # x tick labels overhang the right edge of the last column by half the last label's width
+    last = [t for t in axes[0, -1].xaxis.get_ticklabels() if t.get_visible()]
+    right = max(_text_size(renderer, last[-1])[0] / 2 if last else 0.0, gap) + gap
+    left = left_need[0] + gap
+    wgap = max(left_need[1:], default=0.0) + 2 * gap
+    # between rows: the upper row's x labels (none when the column shares x) and the lower row's title
+    below = [max(_axis_extent(renderer, a.xaxis) + _label_extent(renderer, a.xaxis) for a in axes[r, :])
+             for r in range(n_r)]
+    inner_rows = [max(title_h[r], offset_h[r]) + below[r - 1] for r in range(1, n_r)]
+    hgap = max(inner_rows, default=0.0) + 2 * gap
+    bottom = below[-1] + 2 * gap
+    aw = (width - left - right - (n_c - 1) * wgap) / n_c
+    ah = (height - top - bottom - (n_r - 1) * hgap) / n_r
+    if aw <= 0 or ah <= 0:  # labels larger than the figure: leave matplotlib's default placement
+        return
+    fig.subplots_adjust(left=left / width, right=1 - right / width, bottom=bottom / height, top=1 - top / height,
+                        wspace=wgap / aw, hspace=hgap / ah)
+    if suptitle is not None:
+        suptitle.set_y(1 - gap / height)
+        suptitle.set_va("top")
+
+
 def comparison_figure(plot: Callable[..., Figure], columns: Sequence[tuple[str, Result | None]], *,
                       reference: Result | None = None, rows: Sequence[Mapping[str, Any]] | None = None,
                       suptitle: str | None = None, panel_size: tuple[float, float] = (4.2, 2.8),
@@ -389,8 +461,7 @@ def comparison_figure(plot: Callable[..., Figure], columns: Sequence[tuple[str, 
     """
     row_kw = list(rows) if rows else [{}]
     n_r, n_c = len(row_kw), len(columns)
-    fig = Figure(figsize=(panel_size[0] * n_c, panel_size[1] * n_r + (0.3 if suptitle else 0.0)),
-                 layout="constrained")
+    fig = Figure(figsize=(panel_size[0] * n_c, panel_size[1] * n_r + (0.3 if suptitle else 0.0)))
     FigureCanvasAgg(fig)
     axes = np.atleast_2d(fig.subplots(n_r, n_c, squeeze=False, sharex="col"))
     for c, (col_title, res) in enumerate(columns):
@@ -405,8 +476,8 @@ def comparison_figure(plot: Callable[..., Figure], columns: Sequence[tuple[str, 
             plot(res, ax, reference=ref, title=title, **{**kwargs, **kw})
             if r < n_r - 1:
                 ax.set_xlabel("")
-    if suptitle:
-        fig.suptitle(suptitle, fontsize=10)
+    sup = fig.suptitle(suptitle, fontsize=10) if suptitle else None
+    _grid_layout(fig, axes, sup)
     return fig
 
 

@@ -60,6 +60,31 @@ def test_the_3d_path_has_equal_axes(spatial_run: object) -> None:
     np.testing.assert_allclose(box / box[0], spans / spans[0], rtol=1e-6)
 
 
+@pytest.mark.parametrize("rows", [None, [{"component": c} for c in ("heave", "roll", "pitch")]])
+def test_a_comparison_grid_keeps_every_label_inside_and_apart(planar_run: object, spatial_run: object,
+                                                               rows: list[dict[str, str]] | None) -> None:
+    """The measured grid layout: every panel's ticks, labels and title lie inside the figure, no two panels'
+    extents overlap, and the suptitle is above them all; extents as matplotlib draws them (``get_tightbbox``)."""
+    run = planar_run if rows is None else spatial_run
+    plot = plots.plot_contact_force if rows is None else plots.plot_base_vibration
+    fig = plots.comparison_figure(plot, [("left", run), ("right", run)], reference=run, rows=rows,  # type: ignore[arg-type]
+                                  suptitle="a long enough suptitle [N]")
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()  # type: ignore[attr-defined]
+    page = fig.bbox
+    boxes = [ax.get_tightbbox(renderer) for ax in fig.axes]
+    for b in boxes:
+        assert page.x0 - 0.5 <= b.x0 and b.x1 <= page.x1 + 0.5 and page.y0 - 0.5 <= b.y0 and b.y1 <= page.y1 + 0.5
+    for i, a in enumerate(boxes):
+        for b in boxes[i + 1:]:
+            overlap_w = min(a.x1, b.x1) - max(a.x0, b.x0)
+            overlap_h = min(a.y1, b.y1) - max(a.y0, b.y0)
+            assert overlap_w <= 0.5 or overlap_h <= 0.5
+    sup = fig._suptitle.get_window_extent(renderer)  # type: ignore[union-attr]
+    assert sup.y1 <= page.y1 + 0.5 and sup.y0 >= max(b.y1 for b in boxes) - 0.5
+    assert fig.get_layout_engine() is None  # drawn once, no layout pass
+
+
 def _point(scale: float, lam: complex, stable: bool = True) -> LocusPoint:
     mu = cmath.exp(lam * 1e-3)
     mode = Mode(multiplier=mu, eigenvalue=lam, frequency_hz=abs(lam) / (2 * math.pi),
