@@ -14,11 +14,13 @@ time, settles earlier, with about 10x smaller gains) and the tracking of the des
 
 from __future__ import annotations
 
+import functools
 import html
 import json
 import math
 import time
 from collections.abc import Callable, Mapping, Sequence
+from concurrent.futures import Future
 from pathlib import Path
 from typing import Any, cast
 
@@ -30,7 +32,8 @@ from fbmm.errors import FbmmError, ParameterError, SimulationDiverged, Simulatio
 from fbmm.files import atomic_write
 from fbmm.result import Result, json_default
 from fbmm.viz.result_replay import replay_from_result
-from fbmm.viz.server import MeshcatServer, MeshcatServerError, start_meshcat_server
+from fbmm.viz.server import MeshcatServerError
+from sims.background import Background
 from sims.scenario import (
     SCENARIO_PARAMS,
     VIBRATIONS,
@@ -498,6 +501,80 @@ def _usable(res: Result | None) -> Result | None:
     return res if res is not None and len(res) >= 2 else None
 
 
+#: The planar figures (paper Figs 2-13): file stem, ``fbmm.plots`` function, title, keyword arguments.
+_PLANAR_FIGURES: tuple[tuple[str, str, str, dict[str, Any]], ...] = (
+    ("ee_position", "plot_ee_position", "EE vertical position (paper Figs 2-3)", {}),
+    ("contact_force", "plot_contact_force", "contact force on the roof (paper Figs 4-5)", {}),
+    ("base_vibration", "plot_base_vibration", "vibration of the base (paper Figs 6-7)", {}),
+    ("active_force", "plot_active_force", "active control force (paper Figs 8-9)", {}),
+    ("torque_link1", "plot_joint_torques", "control torque of link 1 (paper Figs 10-11)", {"joints": ["theta1"]}),
+    ("torque_link2", "plot_joint_torques", "control torque of link 2 (paper Figs 12-13)", {"joints": ["theta2"]}),
+)
+#: The runs each study's figures draw.
+_FIGURE_CASES: dict[str, tuple[str, ...]] = {"planar": ("none", "avcb", "avee"), "spatial": ("none", "avee")}
+
+
+def _figure_stems(name: str, res: Mapping[str, Result | None]) -> list[str]:
+    """The figures study ``name`` has (``res``: its usable runs), as the file stems after ``"<study>_"``."""
+    if name == "planar":
+        return [f[0] for f in _PLANAR_FIGURES] if res.get("avcb") or res.get("avee") else []
+    if name == "spatial":
+        none, avee = res.get("none"), res.get("avee")
+        if none is None and avee is None:
+            return []
+        return ["base_vibration", "contact_force", "ee_path_3d"]
+    return []
+
+
+def _make_figure(name: str, stem: str, res: Mapping[str, Result | None]) -> Any:
+    """Build figure ``stem`` of study ``name`` from its usable runs (a matplotlib Figure)."""
+    from fbmm import plots  # matplotlib (extra "plot"): imported only when figures are written
+
+    if name == "planar":
+        cols = [("Case 1: SMIC/AVCB", res.get("avcb")), ("Case 2: SMIC/AVEE", res.get("avee"))]
+        _, fn, title, kw = next(f for f in _PLANAR_FIGURES if f[0] == stem)
+        return plots.comparison_figure(getattr(plots, fn), cols, reference=res.get("none"), suptitle=title, **kw)
+    none, avee = res.get("none"), res.get("avee")
+    cols = [("(a) without AVEE (SMIC only)", none), ("(b) with AVEE (SMIC/AVEE)", avee)]
+    if stem == "base_vibration":
+        return plots.comparison_figure(plots.plot_base_vibration, cols, reference=none,
+                                       rows=[{"component": c} for c in ("heave", "roll", "pitch")],
+                                       suptitle="vibration of the base after contact (paper Fig. 15)")
+    if stem == "contact_force":
+        return plots.comparison_figure(plots.plot_contact_force, cols, reference=none,
+                                       suptitle="contact force (paper Fig. 16)")
+    main = cast(Result, avee or none)  # _figure_stems gives no figure when both are missing
+    return plots.plot_ee_path_3d({plots.CASE_LABELS["avee" if avee else "none"]: main},
+                                 title="3-D motion of the EE (paper Fig. 17)")
+
+
+def _render_figure(name: str, stem: str, res: Mapping[str, Result | None], fig_dir: Path, dpi: float) -> Path:
+    """Build and write one figure; a module-level function, so that a worker process can run it."""
+    from fbmm import plots  # matplotlib (extra "plot"): imported only when figures are written
+
+    return cast(Path, plots.save_figure(_make_figure(name, stem, res), fig_dir / f"{name}_{stem}.png", dpi=dpi))
+
+
+def _warm_plots() -> None:
+    """Import matplotlib and lay out one small figure with text (font cache), in a figure worker as it starts."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg  # matplotlib (extra "plot"), as fbmm.plots
+    from matplotlib.figure import Figure
+
+    from fbmm import plots  # noqa: F401 - matplotlib (extra "plot"), imported in the worker before any task
+
+    fig = Figure(figsize=(1.0, 1.0), layout="constrained")
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    ax.set_title("warm-up")
+    ax.set_xlabel("t [s]")
+    fig.canvas.draw()
+
+
+def _study_figures(name: str, results: Mapping[str, Result | None]) -> tuple[list[str], dict[str, Result | None]]:
+    usable = {k: _usable(results.get(k)) for k in _FIGURE_CASES.get(name, ())}
+    return _figure_stems(name, usable), usable
+
+
 def write_figures(name: str, results: Mapping[str, Result | None], fig_dir: str | Path, *,
                   dpi: float = 90) -> list[Path]:
     """Write the paper-equivalent comparison figures of one study.
@@ -514,47 +591,8 @@ def write_figures(name: str, results: Mapping[str, Result | None], fig_dir: str 
             ``planar_torque_link2``. Spatial (Figs 15-17, without AVEE left, with AVEE right):
             ``spatial_base_vibration``, ``spatial_contact_force``, ``spatial_ee_path_3d``. Other names: [].
     """
-    from fbmm import plots  # matplotlib (extra "plot"): imported only when figures are written
-
-    fig_dir = Path(fig_dir)
-    res = {k: _usable(v) for k, v in results.items()}
-    paths: list[Path] = []
-    if name == "planar":
-        cols = [("Case 1: SMIC/AVCB", res.get("avcb")), ("Case 2: SMIC/AVEE", res.get("avee"))]
-        ref = res.get("none")
-        specs: list[tuple[str, Callable[..., Any], str, dict[str, Any]]] = [
-            ("ee_position", plots.plot_ee_position, "EE vertical position (paper Figs 2-3)", {}),
-            ("contact_force", plots.plot_contact_force, "contact force on the roof (paper Figs 4-5)", {}),
-            ("base_vibration", plots.plot_base_vibration, "vibration of the base (paper Figs 6-7)", {}),
-            ("active_force", plots.plot_active_force, "active control force (paper Figs 8-9)", {}),
-            ("torque_link1", plots.plot_joint_torques, "control torque of link 1 (paper Figs 10-11)",
-             {"joints": ["theta1"]}),
-            ("torque_link2", plots.plot_joint_torques, "control torque of link 2 (paper Figs 12-13)",
-             {"joints": ["theta2"]}),
-        ]
-        if not any(r is not None for _, r in cols):
-            return paths
-        for fname, fn, title, kw in specs:
-            fig = plots.comparison_figure(fn, cols, reference=ref, suptitle=title, **kw)
-            paths.append(plots.save_figure(fig, fig_dir / f"planar_{fname}.png", dpi=dpi))
-    elif name == "spatial":
-        none, avee = res.get("none"), res.get("avee")
-        cols = [("(a) without AVEE (SMIC only)", none), ("(b) with AVEE (SMIC/AVEE)", avee)]
-        if none is None and avee is None:
-            return paths
-        fig = plots.comparison_figure(plots.plot_base_vibration, cols, reference=none,
-                                      rows=[{"component": c} for c in ("heave", "roll", "pitch")],
-                                      suptitle="vibration of the base after contact (paper Fig. 15)")
-        paths.append(plots.save_figure(fig, fig_dir / "spatial_base_vibration.png", dpi=dpi))
-        fig = plots.comparison_figure(plots.plot_contact_force, cols, reference=none,
-                                      suptitle="contact force (paper Fig. 16)")
-        paths.append(plots.save_figure(fig, fig_dir / "spatial_contact_force.png", dpi=dpi))
-        main = avee or none
-        if main is not None:
-            fig = plots.plot_ee_path_3d({plots.CASE_LABELS["avee" if avee else "none"]: main},
-                                        title="3-D motion of the EE (paper Fig. 17)")
-            paths.append(plots.save_figure(fig, fig_dir / "spatial_ee_path_3d.png", dpi=dpi))
-    return paths
+    stems, usable = _study_figures(name, results)
+    return [_render_figure(name, stem, usable, Path(fig_dir), dpi) for stem in stems]
 
 
 # ---------------------------------------------------------------------------------------------- reproduce
@@ -689,44 +727,25 @@ def _index(out: Path, studies: Mapping[str, dict[str, Any]], figures: Mapping[st
     return "\n".join(parts)
 
 
-def _write_replays(out: Path, name: str, results: Mapping[str, Result | None], progress: Progress | None,
-                   server: MeshcatServer | None) -> dict[str, Path | str]:
-    """The replays of :data:`REPLAYS` for study ``name``: ``{"study/case": path, or why there is none}``."""
-    written: dict[str, Path | str] = {}
-    for study, case in REPLAYS:
-        if study != name:
-            continue
-        key = f"{study}/{case}"
-        res = _usable(results.get(case))
-        if res is None:
-            written[key] = "the run has no samples"
-            continue
-        cb = (lambda f, k=key: progress(f"{k} replay", f)) if progress is not None else None
-        try:
-            if server is None:
-                raise MeshcatServerError("no meshcat server")
-            written[key] = replay_from_result(res, out / study / case / "replay.html", progress=cb, server=server)
-        except (ImportError, MeshcatServerError) as exc:  # the replay needs meshcat (extra "viz")
-            written[key] = f"meshcat is not available: {exc}"
-    return written
+def _replays_of(out: Path, name: str, results: Mapping[str, Result | None]) -> list[tuple[str, Result | None, Path]]:
+    """The replays of :data:`REPLAYS` for study ``name``: ``(key "study/case", its run or None, file)``."""
+    return [(f"{study}/{case}", _usable(results.get(case)), out / study / case / "replay.html")
+            for study, case in REPLAYS if study == name]
 
 
-def _replay_server(replays: bool) -> MeshcatServer | None:
-    """One meshcat server for every replay, started now so that its start-up overlaps the runs.
-
-    None when there are no replays to write, or meshcat cannot be started.
-    """
-    if not replays:
-        return None
+def _write_replay(res: Result | None, path: Path) -> Path | str:
+    """One replay file (a module-level function, so that a worker process can run it), or why there is none."""
+    if res is None:
+        return "the run has no samples"
     try:
-        return start_meshcat_server(wait=False)
-    except (ImportError, MeshcatServerError):
-        return None
+        return replay_from_result(res, path)  # a meshcat scene in this process (fbmm.viz.static_scene)
+    except (ImportError, MeshcatServerError) as exc:  # the replay needs meshcat (extra "viz")
+        return f"meshcat is not available: {exc}"
 
 
 def reproduce(out_dir: str | Path, *, quick: bool = False, progress: Progress | None = None,
               studies: Sequence[str] = ("planar", "spatial"), replays: bool = True,
-              timings: dict[str, float] | None = None) -> Path:
+              timings: dict[str, float] | None = None, workers: int | None = None) -> Path:
     """Run both studies, every case; write runs, metrics, figures, replays, reports and ``index.html``.
 
     Args:
@@ -736,9 +755,13 @@ def reproduce(out_dir: str | Path, *, quick: bool = False, progress: Progress | 
         studies: The studies to run, from ``"planar"`` and ``"spatial"``.
         replays: Also write the replays of :data:`REPLAYS` (``<study>/avee/replay.html``; needs meshcat, the extra
             "viz").
-        timings: Filled with the wall time [s] of each phase: ``"<study>/runs_and_metrics"``, ``"<study>/save"``,
-            ``"<study>/figures"``, ``"<study>/replays"`` and ``"report"`` (``benchmarks/bench_reproduce.py`` reports
-            them).
+        timings: Filled with the wall time [s] of each phase of this process: ``"<study>/runs_and_metrics"``,
+            ``"<study>/started"`` (handing the study's replays and figures to the workers, or making them here),
+            ``"<study>/save"``, ``"figures_and_replays"`` (waiting for the last of them after the last study) and
+            ``"report"`` (``benchmarks/bench_reproduce.py`` reports them).
+        workers: Processes making the figures and replays beside this one (:class:`sims.background.Background`):
+            default the available CPUs; 0 makes them here, after each study's runs. Where forking is not safe (not
+            Linux, or a process running threads) they are made here whatever this says.
 
     Returns:
         Path: The written ``out_dir/report.md``.
@@ -771,7 +794,12 @@ def reproduce(out_dir: str | Path, *, quick: bool = False, progress: Progress | 
         times[label] = now - clock
         clock = now
 
-    server = _replay_server(replays)
+    # The figures and replays are made in worker processes (sims.background: forked, so made first) while this
+    # process runs the next study; where forking is not safe they are made here, the same files.
+    fig_dir = out / "figures"
+    background = Background(workers=workers, initializer=_warm_plots)
+    replay_jobs: list[tuple[str, Callable[[], Path | str], Future[Path | str]]] = []
+    pending: dict[str, tuple[list[str], dict[str, Result | None], list[Future[Path]]]] = {}
     try:
         for name in studies:
             overrides: dict[str, Any] = {"duration": QUICK_DURATIONS[name]} if quick else {}
@@ -779,23 +807,37 @@ def reproduce(out_dir: str | Path, *, quick: bool = False, progress: Progress | 
             cmp_, results = _compare_with_results(name, cb, overrides)
             cmp_["claims"] = claims(cmp_)
             phase(f"{name}/runs_and_metrics")
+            for case in results:
+                (out / name / case).mkdir(parents=True, exist_ok=True)  # before a worker writes a replay there
+            # the replays first: each is the longest single task
+            for key, res, path in (_replays_of(out, name, results) if replays else []):
+                if progress is not None:
+                    progress(f"{key} replay", 0.0)
+                replay_jobs.append((key, functools.partial(_write_replay, res, path),
+                                    background.submit(_write_replay, res, path)))
+            stems, usable = _study_figures(name, results)
+            pending[name] = (stems, usable, [background.submit(_render_figure, name, stem, usable, fig_dir, 90.0)
+                                             for stem in stems])
+            phase(f"{name}/started")
             for case, res in results.items():
                 case_dir = out / name / case
-                case_dir.mkdir(parents=True, exist_ok=True)
                 if res is not None:
                     res.save(case_dir / "run.npz")
                 (case_dir / "metrics.json").write_text(_dump(cmp_["cases"][case]))
             phase(f"{name}/save")
-            figures[name] = write_figures(name, results, out / "figures")
-            phase(f"{name}/figures")
-            if replays:
-                replay_files.update(_write_replays(out, name, results, progress, server))
-                phase(f"{name}/replays")
             params[name] = _params_text(name, results, overrides)
             comparisons[name] = cmp_
+        for name, (stems, usable, futures) in pending.items():
+            # a worker that died (killed, out of memory) leaves its figure to this process
+            retry = [functools.partial(_render_figure, name, stem, usable, fig_dir, 90.0) for stem in stems]
+            figures[name] = Background.results(futures, retry)
+        for key, again, future in replay_jobs:
+            replay_files[key] = Background.results([future], [again])[0]
+            if progress is not None:
+                progress(f"{key} replay", 1.0)
+        phase("figures_and_replays")
     finally:
-        if server is not None:
-            server.close()
+        background.close()
     doc = {"schema": "fbmm-reproduce/1", "quick": quick, "command": command, "studies": comparisons}
     (out / "comparison.json").write_text(_dump(doc))
     report = out / "report.md"

@@ -202,8 +202,8 @@ def test_bench_reproduce_quick_writes_json(tmp_path: Path) -> None:
     report = json.loads(out.read_text())
     assert report["benchmark"] == "reproduce" and report["quick"] is True
     assert len(report["current"]["runs_s"]) == 1 and report["baseline"] is None
-    assert {"planar/runs_and_metrics", "planar/save", "planar/figures", "spatial/figures", "report"} <= set(
-        report["phases_s"])
+    assert {"planar/runs_and_metrics", "planar/started", "planar/save", "spatial/started", "figures_and_replays",
+            "report"} <= set(report["phases_s"])
 
 
 def test_baseline_runs_the_other_tree_not_this_one(tmp_path: Path) -> None:

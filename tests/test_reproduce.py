@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import copy
 import json
+import subprocess
+import sys
+import textwrap
 from pathlib import Path
 
 import numpy as np
@@ -51,6 +54,38 @@ def test_reproduce_writes_figures(out: Path) -> None:
         data = (out / "figures" / f"{name}.png").read_bytes()
         assert data[:8] == PNG
         assert 5_000 < len(data) < 400_000  # small PNGs
+
+
+def test_the_figures_drawn_in_a_worker_are_the_ones_drawn_here(out: Path, tmp_path: Path) -> None:
+    """reproduce() hands its figures to forked workers (sims.background): the PNGs a worker draws are the same
+    bytes as write_figures() draws in this process from the saved runs, and as reproduce() wrote. The workers
+    are forked in a fresh interpreter, as by the CLI (this test process may run threads, which forbid forking)."""
+    script = textwrap.dedent(f"""
+        import sys
+        from pathlib import Path
+        from fbmm.result import load_result
+        from sims import reproduce as rp
+        from sims.background import Background
+        out, there = Path({str(out)!r}), Path({str(tmp_path / "there")!r})
+        with Background(workers=1) as bg:
+            assert bg.workers == 1, bg.why_inline
+            for study in ("planar", "spatial"):
+                results = {{c: load_result(out / study / c / "run.npz") for c in {CASES!r}}}
+                stems, usable = rp._study_figures(study, results)
+                futures = [bg.submit(rp._render_figure, study, s, usable, there, 90.0) for s in stems]
+                print(*[p.name for p in Background.results(futures)])
+    """)
+    if not sys.platform.startswith("linux"):
+        pytest.skip("the pool forks on Linux only")
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    for study, line in zip(("planar", "spatial"), done.stdout.splitlines(), strict=True):
+        results = {c: load_result(out / study / c / "run.npz") for c in CASES}
+        here = rp.write_figures(study, results, tmp_path / "here")
+        assert [p.name for p in here] == line.split()
+        for p in here:
+            data = p.read_bytes()
+            assert data == (tmp_path / "there" / p.name).read_bytes() == (out / "figures" / p.name).read_bytes()
 
 
 def test_comparison_json_schema(out: Path) -> None:
