@@ -41,12 +41,20 @@ $(STAMP): $(BUILD_REQS) pyproject.toml CMakeLists.txt $(NATIVE) $(PYFILES)
 	$(BIN)/python -m pip install --no-build-isolation -e '.[all]'
 	touch $@
 
+# Bytecode for the checkout's modules, as pip writes it for a regular (non-editable) install: an environment that
+# sets PYTHONDONTWRITEBYTECODE (CI images often do) would otherwise compile every module again in every process
+# (~0.3 s of each `fbmm` command's start). Only changed files are recompiled.
+BYTECODE := $(BIN)/python -m compileall -q fbmm controllers sims
+
 venv: $(STAMP)
+	$(BYTECODE)
 
 demo: $(STAMP)
+	$(BYTECODE)
 	$(BIN)/fbmm reproduce --out results
 
 test: $(STAMP)
+	$(BYTECODE)
 	$(BIN)/python -m pytest
 
 lint: $(STAMP)
@@ -54,6 +62,7 @@ lint: $(STAMP)
 	$(BIN)/mypy
 
 bench: $(STAMP)
+	$(BYTECODE)
 	$(BIN)/fbmm bench --json benchmarks/results.json
 
 clean:
