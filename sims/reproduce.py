@@ -556,18 +556,8 @@ def _render_figure(name: str, stem: str, res: Mapping[str, Result | None], fig_d
 
 
 def _warm_plots() -> None:
-    """Import matplotlib and lay out one small figure with text (font cache), in a figure worker as it starts."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg  # matplotlib (extra "plot"), as fbmm.plots
-    from matplotlib.figure import Figure
-
+    """Import matplotlib (through fbmm.plots) in a worker as it starts, while this process still runs the studies."""
     from fbmm import plots  # noqa: F401 - matplotlib (extra "plot"), imported in the worker before any task
-
-    fig = Figure(figsize=(1.0, 1.0), layout="constrained")
-    FigureCanvasAgg(fig)
-    ax = fig.add_subplot()
-    ax.set_title("warm-up")
-    ax.set_xlabel("t [s]")
-    fig.canvas.draw()
 
 
 def _study_figures(name: str, results: Mapping[str, Result | None]) -> tuple[list[str], dict[str, Result | None]]:
