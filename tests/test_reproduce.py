@@ -369,3 +369,11 @@ def test_cli_reproduce_points_to_the_index(tmp_path: Path, capsys: pytest.Captur
     assert main(["reproduce", "--quick", "--no-replays", "--out", str(tmp_path)]) == 0
     assert f"open {tmp_path / 'index.html'} first" in capsys.readouterr().out
     assert (tmp_path / "index.html").is_file() and not list(tmp_path.glob("*/*/replay.html"))
+
+
+def test_cli_reproduce_refuses_a_negative_worker_count(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from sims.cli import main
+
+    assert main(["reproduce", "--quick", "--workers", "-1", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "workers" in err and ">= 0" in err and "Traceback" not in err

@@ -14,7 +14,8 @@ __all__ = ["register", "cmd_reproduce"]
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
     """Both studies of the paper, all cases: index.html, figures, replays, comparison.json and report.md in --out."""
-    report = reproduce(Path(args.out), quick=args.quick, progress=Progress("reproduce"), replays=not args.no_replays)
+    report = reproduce(Path(args.out), quick=args.quick, progress=Progress("reproduce"), replays=not args.no_replays,
+                       workers=args.workers)
     print(f"wrote {report}; open {report.parent / 'index.html'} first")
     return 0
 
@@ -26,4 +27,7 @@ def register(sub: Any) -> None:
     s.add_argument("--quick", action="store_true", help="short runs (for checks)")
     s.add_argument("--no-replays", action="store_true", help="no replays (planar/avee/replay.html, "
                    "spatial/avee/replay.html) and no links to them in index.html")
+    s.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="processes making the figures and replays beside the runs (default: the CPUs; 0: none, "
+                   "all in this process; forked, Linux only)")
     s.set_defaults(func=cmd_reproduce)
