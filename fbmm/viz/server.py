@@ -37,8 +37,9 @@ _PACKAGE_ROOT = str(Path(__file__).resolve().parents[2])
 def packb(data: Any) -> bytes:
     """The msgpack bytes of a lowered meshcat command (``command.lower()``), as the viewer reads them.
 
-    meshcat packs with ``umsgpack``, pure Python: a replay's animation (thousands of transforms) took ~0.3 s to
-    pack. The C ``msgpack`` package (a dependency of the extra "viz") gives the same bytes in a few milliseconds
+    meshcat packs with ``umsgpack``, pure Python: the 48 commands of a spatial replay (its animation holds thousands
+    of transforms) took 127 ms to pack. The C ``msgpack`` package (a dependency of the extra "viz") gives the same
+    bytes in 3.4 ms
     (same encodings for every type meshcat lowers to, ``umsgpack.Ext`` as ``msgpack.ExtType``; tested on every
     command of a replay); without it, umsgpack.
     """
