@@ -39,9 +39,8 @@ def packb(data: Any) -> bytes:
 
     meshcat packs with ``umsgpack``, pure Python: the 48 commands of a spatial replay (its animation holds thousands
     of transforms) took 127 ms to pack. The C ``msgpack`` package (a dependency of the extra "viz") gives the same
-    bytes in 3.4 ms
-    (same encodings for every type meshcat lowers to, ``umsgpack.Ext`` as ``msgpack.ExtType``; tested on every
-    command of a replay); without it, umsgpack.
+    bytes in 3.4 ms (same encodings for every type meshcat lowers to, ``umsgpack.Ext`` as ``msgpack.ExtType``;
+    tested on every command of a replay); without it, umsgpack.
     """
     import umsgpack  # meshcat's packer (the extra "viz"): the type of its typed-array extensions
 
