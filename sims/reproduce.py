@@ -33,7 +33,7 @@ from fbmm.files import atomic_write
 from fbmm.result import Result, json_default
 from fbmm.viz.result_replay import replay_from_result
 from fbmm.viz.server import MeshcatServerError
-from sims.background import Background
+from sims.background import Background, available_cpus
 from sims.scenario import (
     SCENARIO_PARAMS,
     VIBRATIONS,
@@ -510,6 +510,8 @@ _PLANAR_FIGURES: tuple[tuple[str, str, str, dict[str, Any]], ...] = (
     ("torque_link1", "plot_joint_torques", "control torque of link 1 (paper Figs 10-11)", {"joints": ["theta1"]}),
     ("torque_link2", "plot_joint_torques", "control torque of link 2 (paper Figs 12-13)", {"joints": ["theta2"]}),
 )
+#: The most worker processes :func:`reproduce` makes by default (``workers=None``).
+MAX_FIGURE_WORKERS = 4
 #: The runs each study's figures draw.
 _FIGURE_CASES: dict[str, tuple[str, ...]] = {"planar": ("none", "avcb", "avee"), "spatial": ("none", "avee")}
 
@@ -750,7 +752,8 @@ def reproduce(out_dir: str | Path, *, quick: bool = False, progress: Progress | 
             ``"<study>/save"``, ``"figures_and_replays"`` (waiting for the last of them after the last study) and
             ``"report"`` (``benchmarks/bench_reproduce.py`` reports them).
         workers: Processes making the figures and replays beside this one (:class:`sims.background.Background`):
-            default the available CPUs; 0 makes them here, after each study's runs. Where forking is not safe (not
+            default the available CPUs, at most :data:`MAX_FIGURE_WORKERS`; 0 makes them here, after each study's
+            runs. Where forking is not safe (not
             Linux, or a process running threads) they are made here whatever this says.
 
     Returns:
@@ -787,6 +790,9 @@ def reproduce(out_dir: str | Path, *, quick: bool = False, progress: Progress | 
     # The figures and replays are made in worker processes (sims.background: forked, so made first) while this
     # process runs the next study; where forking is not safe they are made here, the same files.
     fig_dir = out / "figures"
+    if workers is None:
+        # eleven tasks of 0.1-0.5 s, and each worker first imports matplotlib (~0.3 s): more than four cannot pay
+        workers = min(available_cpus(), MAX_FIGURE_WORKERS)
     background = Background(workers=workers, initializer=_warm_plots)
     replay_jobs: list[tuple[str, Callable[[], Path | str], Future[Path | str]]] = []
     pending: dict[str, tuple[list[str], dict[str, Result | None], list[Future[Path]]]] = {}
