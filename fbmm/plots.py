@@ -400,9 +400,10 @@ def _grid_layout(fig: Figure, axes: np.ndarray, suptitle: Any | None) -> None:
     """Place a grid of 2-D panels with margins measured from their tick labels, labels and titles, in one pass.
 
     What ``layout="constrained"`` gives these grids (every label inside the figure, columns apart by what the
-    next column's y labels need), for a third of the cost: constrained layout measures every artist of every
-    panel twice and ``savefig`` draws the figure once more before it; here only the strings that set a margin
-    are measured, once, and the figure is drawn once. Margins are the largest over the panels of a row/column.
+    next column's y labels need), for less: constrained layout measures every artist of every panel twice and
+    ``savefig`` draws the figure once more before it; here only the strings that set a margin are measured, once,
+    and the figure is drawn once (the nine figures of ``fbmm reproduce``: 1.25-1.39 s instead of 1.84-2.03 s).
+    Margins are the largest over the panels of a row/column.
     """
     renderer = fig.canvas.get_renderer()  # type: ignore[attr-defined]
     width, height = fig.get_size_inches()
