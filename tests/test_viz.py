@@ -340,8 +340,7 @@ def test_the_in_process_scene_writes_the_servers_page(ur5, tmp_path, monkeypatch
         return out
 
     pack = server_module.packb
-    monkeypatch.setattr(server_module, "packb", checked)
-    monkeypatch.setattr("fbmm.viz.static_scene.packb", checked)
+    monkeypatch.setattr(server_module, "packb", checked)  # command_frames packs for the server and StaticScene
     pages = []
     for how in ("server", "static", "static-shared"):
         counter = itertools.count()

@@ -29,7 +29,7 @@ from typing import IO, Any, cast
 from ..errors import FbmmError, ParameterError
 from ._meshcat_server import BROWSERS_COMMAND
 
-__all__ = ["MeshcatServer", "MeshcatServerError", "import_meshcat", "packb", "start_meshcat_server"]
+__all__ = ["MeshcatServer", "MeshcatServerError", "command_frames", "import_meshcat", "packb", "start_meshcat_server"]
 
 _PACKAGE_ROOT = str(Path(__file__).resolve().parents[2])
 
@@ -55,6 +55,12 @@ def packb(data: Any) -> bytes:
         raise TypeError(f"meshcat command: cannot pack {type(obj).__name__}")
 
     return cast(bytes, msgpack.packb(data, default=ext, use_bin_type=True))
+
+
+def command_frames(command: Any) -> list[bytes]:
+    """The three ZMQ frames of a meshcat command as meshcat's server reads them: type, path, packed data."""
+    data = command.lower()
+    return [data["type"].encode("utf-8"), data["path"].encode("utf-8"), packb(data)]
 
 
 def import_meshcat() -> Any:
@@ -231,9 +237,7 @@ class MeshcatServer:
 
             # meshcat's send, packing with packb (the C msgpack when installed) instead of pure-Python umsgpack.
             def send(self, command: Any) -> None:
-                data = command.lower()
-                self.zmq_socket.send_multipart([data["type"].encode("utf-8"), data["path"].encode("utf-8"),
-                                                packb(data)])
+                self.zmq_socket.send_multipart(command_frames(command))
                 self.zmq_socket.recv()
 
         with contextlib.redirect_stdout(io.StringIO()):  # meshcat prints "You can open the visualizer..."

@@ -18,7 +18,7 @@ from __future__ import annotations
 import warnings
 from typing import Any
 
-from .server import MeshcatServerError, import_meshcat, packb
+from .server import MeshcatServerError, command_frames, import_meshcat
 
 __all__ = ["StaticScene"]
 
@@ -64,10 +64,10 @@ class _Window:
         return reply.last
 
     def send(self, command: Any) -> None:
-        data = command.lower()
-        answer = self._request([data["type"].encode("utf-8"), data["path"].encode("utf-8"), packb(data)])
+        frames = command_frames(command)
+        answer = self._request(frames)
         if answer != b"ok":
-            raise MeshcatServerError(f"meshcat's scene refused a {data['type']} command: {answer[:200]!r}")
+            raise MeshcatServerError(f"meshcat's scene refused a {frames[0].decode()} command: {answer[:200]!r}")
 
     def get_scene(self) -> str:
         return self._request([b"get_scene"]).decode("utf-8")
