@@ -114,23 +114,12 @@ def unrecorded_step(robot: fbmm.Robot, counts: tuple[int, int], dt: float, repea
 
     ``step`` advances the state without a recorder (no trajectory is kept), as ``mj_step(m, d, nstep)`` does,
     so this is the like-for-like figure for MuJoCo's own loop; :func:`passive_step` times ``fbmm.simulate``,
-    which also records every channel at every step. Each timing starts from a fresh ``sim.reset()``.
+    which also records every channel at every step. Each timing starts from a fresh ``sim.reset()``, whose cost
+    the difference of the two counts cancels.
     """
     sim = fbmm.Simulator(robot, dt=dt)
     sim.step(sim.reset(), 10)  # warm-up (imports, caches)
-
-    def stepped(n: int) -> Callable[[], Any]:
-        def go() -> Any:
-            state = sim.reset()
-            c0, t0 = time.process_time(), time.perf_counter()
-            sim.step(state, n)
-            return time.perf_counter() - t0, time.process_time() - c0
-        return go
-
-    runs = []
-    for n in counts:
-        times = [stepped(n)() for _ in range(repeats)]
-        runs.append((min(w for w, _ in times), min(c for _, c in times)))
+    runs = [best_time(lambda n=n: sim.step(sim.reset(), n), repeats)[:2] for n in counts]
     return per_step(runs, list(counts), dt)
 
 
