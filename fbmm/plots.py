@@ -378,22 +378,17 @@ def _text_size(renderer: Any, text: Any) -> tuple[float, float]:
     return w / renderer.dpi, h / renderer.dpi
 
 
-def _axis_extent(renderer: Any, axis: Any) -> float:
-    """The room [in] an axis' tick labels need across it (widest y label, tallest x label), pads included."""
+def _axis_room(renderer: Any, axis: Any) -> float:
+    """The room [in] an axis needs beside its panel: tick labels (widest y, tallest x), axis label, pads."""
+    room = 0.0
     labels = [t for t in axis.get_ticklabels() if t.get_visible()]
-    if not labels:
-        return 0.0
-    sizes = [_text_size(renderer, t) for t in labels]
-    major = axis.get_major_ticks()
-    tick = (major[0].get_tick_padding() + major[0].get_pad()) * _PT if major else 0.1
-    span = max(w for w, _ in sizes) if axis.axis_name == "y" else max(h for _, h in sizes)
-    return span + tick
-
-
-def _label_extent(renderer: Any, axis: Any) -> float:
-    label = axis.get_label()
-    _, h = _text_size(renderer, label)
-    return h + axis.labelpad * _PT if h else 0.0
+    if labels:
+        sizes = [_text_size(renderer, t) for t in labels]
+        major = axis.get_major_ticks()
+        room += (major[0].get_tick_padding() + major[0].get_pad()) * _PT if major else 0.1
+        room += max(w for w, _ in sizes) if axis.axis_name == "y" else max(h for _, h in sizes)
+    _, h = _text_size(renderer, axis.get_label())
+    return room + (h + axis.labelpad * _PT if h else 0.0)
 
 
 def _grid_layout(fig: Figure, axes: np.ndarray, suptitle: Any | None) -> None:
@@ -409,8 +404,7 @@ def _grid_layout(fig: Figure, axes: np.ndarray, suptitle: Any | None) -> None:
     width, height = fig.get_size_inches()
     n_r, n_c = axes.shape
     gap = 4 * _PT
-    left_need = [max(_axis_extent(renderer, a.yaxis) + _label_extent(renderer, a.yaxis) for a in axes[:, c])
-                 for c in range(n_c)]
+    left_need = [max(_axis_room(renderer, a.yaxis) for a in axes[:, c]) for c in range(n_c)]
     title_h = [max((_text_size(renderer, a.title)[1] + 6 * _PT) if a.get_title() else 0.0 for a in axes[r, :])
                for r in range(n_r)]
     offset_h = [max(_text_size(renderer, a.yaxis.get_offset_text())[1] for a in axes[r, :]) for r in range(n_r)]
@@ -423,8 +417,7 @@ def _grid_layout(fig: Figure, axes: np.ndarray, suptitle: Any | None) -> None:
     left = left_need[0] + gap
     wgap = max(left_need[1:], default=0.0) + 2 * gap
     # between rows: the upper row's x labels (none when the column shares x) and the lower row's title
-    below = [max(_axis_extent(renderer, a.xaxis) + _label_extent(renderer, a.xaxis) for a in axes[r, :])
-             for r in range(n_r)]
+    below = [max(_axis_room(renderer, a.xaxis) for a in axes[r, :]) for r in range(n_r)]
     inner_rows = [max(title_h[r], offset_h[r]) + below[r - 1] for r in range(1, n_r)]
     hgap = max(inner_rows, default=0.0) + 2 * gap
     bottom = below[-1] + 2 * gap
