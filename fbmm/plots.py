@@ -411,8 +411,9 @@ def _grid_layout(fig: Figure, axes: np.ndarray, suptitle: Any | None) -> None:
     top = max(title_h[0], offset_h[0]) + gap
     if suptitle is not None:
         top += _text_size(renderer, suptitle)[1] + 2 * gap
-    # x tick labels overhang the right edge of the last column by half the last label's width
-    last = [t for t in axes[0, -1].xaxis.get_ticklabels() if t.get_visible()]
+    # x tick labels overhang the right edge of the last column by half the last label's width (the bottom row's:
+    # the rows above hide theirs when the column shares x)
+    last = [t for t in axes[-1, -1].xaxis.get_ticklabels() if t.get_visible()]
     right = max(_text_size(renderer, last[-1])[0] / 2 if last else 0.0, gap) + gap
     left = left_need[0] + gap
     wgap = max(left_need[1:], default=0.0) + 2 * gap
