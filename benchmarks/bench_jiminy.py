@@ -171,9 +171,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = ap.parse_args(argv)
     report = run(args.python, quick=args.quick, repeats=args.repeats)
     print(format_table(report))
-    if args.json:
-        bs.write_json(report, args.json)
-        print(f"wrote {args.json}")
+    bs.write_json(report, args.json)
     return 0
 
 

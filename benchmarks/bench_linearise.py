@@ -130,9 +130,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error("--repeats must be >= 1")
     report = run(quick=args.quick, repeats=args.repeats)
     print(format_table(report))
-    if args.json is not None:
-        bs.write_json(report, args.json)
-        print(f"wrote {args.json}")
+    bs.write_json(report, args.json)
     return 0
 
 

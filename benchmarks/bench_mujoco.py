@@ -400,9 +400,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error("--steps must be >= 1")
     report = run(quick=args.quick, repeats=args.repeats, steps=args.steps, dt=args.dt)
     print(format_table(report))
-    if args.json is not None:
-        bench_step().write_json(report, args.json)
-        print(f"wrote {args.json}")
+    bench_step().write_json(report, args.json)
     return 0
 
 

@@ -77,9 +77,7 @@ def main(argv: Sequence[str] | None = None) -> int:
               f"({', '.join(f'{x:.2f}' for x in before)}) {baseline_label(report['baseline'])}")
         print(f"  speedup {report['speedup']:.1f}x")
     print("  phases (this tree, in process): " + ", ".join(f"{k} {v:.2f} s" for k, v in split.items()))
-    if args.json:
-        bs.write_json(report, Path(args.json))
-        print(f"wrote {args.json}")
+    bs.write_json(report, args.json)
     return 0
 
 

@@ -263,9 +263,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error("--n-max must be >= 4")
     report = run(quick=args.quick, repeats=args.repeats, dt=args.dt, n_max=args.n_max)
     print(format_table(report))
-    if args.json is not None:
-        bench_step().write_json(report, args.json)
-        print(f"wrote {args.json}")
+    bench_step().write_json(report, args.json)
     return 0
 
 

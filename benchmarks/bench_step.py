@@ -397,10 +397,17 @@ def source() -> dict[str, Any]:
     return {"commit": commit, "uncommitted": [line[3:] for line in dirty if line.strip()]}
 
 
-def write_json(report: dict[str, Any], path: Path) -> None:
-    """Write ``report`` to ``path`` (parents created)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(report, indent=2) + "\n")
+def write_json(report: dict[str, Any], path: str | Path | None) -> None:
+    """Write ``report`` to ``path`` (parents created) and print ``wrote PATH``; nothing when ``path`` is None/empty.
+
+    Every script's ``--json`` goes through here (``fbmm bench`` hides the ``wrote`` lines of its temporary files).
+    """
+    if not path:
+        return
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(report, indent=2) + "\n")
+    print(f"wrote {path}")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -425,9 +432,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     report = run(quick=args.quick, repeats=args.repeats, dt=args.dt, memory_duration=args.memory_duration)
     print(format_table(report))
-    if args.json is not None:
-        write_json(report, args.json)
-        print(f"wrote {args.json}")
+    write_json(report, args.json)
     return 0
 
 

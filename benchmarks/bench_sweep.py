@@ -169,9 +169,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"  baseline, 1 worker    : {before['runs_per_s']:7.3f} runs/s  ({before['elapsed_s']:.2f} s) "
               f"{baseline_label(before)}; "
               f"this tree {one['runs_per_s'] / before['runs_per_s']:.1f}x")
-    if args.json:
-        bs.write_json(report, Path(args.json))
-        print(f"wrote {args.json}")
+    bs.write_json(report, args.json)
     return 0
 
 
