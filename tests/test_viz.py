@@ -213,6 +213,29 @@ def test_server_close_is_idempotent_and_visualizer_round_trips():
     assert gone(server.pid, created)
 
 
+def test_server_started_without_waiting_is_ready_when_first_used():
+    """wait=False returns at once (no URLs yet); visualizer() waits for them; a start that fails raises there."""
+    server = start_meshcat_server(wait=False)
+    try:
+        assert server.zmq_url == server.web_url == "" and server.running
+        vis = server.visualizer()
+        assert server.zmq_url.startswith("tcp://127.0.0.1:") and server.web_url.endswith("/static/")
+        assert server.ready() is server  # at once, the same URLs
+        import meshcat.geometry as mg
+
+        vis["probe"].set_object(mg.Box([0.1, 0.1, 0.1]))
+        assert any(c.get("path") == "/meshcat/probe" for c in commands(vis.static_html()))
+        from fbmm.viz import MeshcatServerError
+
+        web_port = int(server.web_url.rsplit(":", 1)[1].split("/")[0])
+        late = start_meshcat_server(web_port=web_port, timeout=20, wait=False)  # the port is taken: fails later
+        with pytest.raises(MeshcatServerError, match="did not start"):
+            late.ready()
+        assert not late.running  # ready() stopped it
+    finally:
+        server.close()
+
+
 def test_server_stopped_at_interpreter_exit_and_when_parent_dies(tmp_path):
     for ending in ("pass", "os.kill(os.getpid(), signal.SIGKILL)"):
         script = textwrap.dedent(f"""
