@@ -12,6 +12,7 @@ taken off the import path and the baseline put first, so ``import fbmm`` finds t
 from __future__ import annotations
 
 import json
+import resource
 import subprocess
 import sys
 import time
@@ -70,14 +71,21 @@ def baseline_python(checkout: Path, code: str) -> list[str]:
 
 
 def run_timed(command: list[str], *, cwd: str | Path | None = None, timeout: float = 1800.0) -> dict[str, Any]:
-    """Run ``command``; its wall time [s], exit code and, when its last stdout line is JSON, that object."""
+    """Run ``command``; its wall time [s], exit code and, when its last stdout line is JSON, that object.
+
+    ``cpu_s`` is the CPU time (user + system) [s] of the command and of every process under it that was waited for
+    (e.g. its worker processes), from ``getrusage(RUSAGE_CHILDREN)`` before and after.
+    """
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     proc = subprocess.run(command, cwd=cwd, capture_output=True, text=True, timeout=timeout, check=False)
     wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     if proc.returncode != 0:
         tail = (proc.stderr or proc.stdout).strip().splitlines()[-5:]
         raise SystemExit(f"{' '.join(command[:3])} ... failed (exit {proc.returncode}):\n" + "\n".join(tail))
-    out: dict[str, Any] = {"wall_s": wall, "returncode": proc.returncode}
+    out: dict[str, Any] = {"wall_s": wall, "cpu_s": cpu, "returncode": proc.returncode}
     lines = proc.stdout.strip().splitlines()
     if lines:
         try:

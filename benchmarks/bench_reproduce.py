@@ -1,25 +1,34 @@
-"""Wall time of ``fbmm reproduce`` (the job ``make demo`` runs), and of a baseline checkout's, from one run.
+"""Wall and CPU time of ``fbmm reproduce`` (the job ``make demo`` runs), and of a baseline checkout's, from one run.
 
 Each measurement is a fresh interpreter running ``fbmm reproduce --out TMP`` (both studies, every case, metrics,
 figures, report), timed from outside: interpreter start, imports, simulation, metrics, figures and files, what a
-user waits for. ``--baseline DIR`` times the same command of another fbmm tree (pure Python, e.g. the 0.1.0
-release: ``git worktree add ../fbmm-0.1.0 v0.1.0``; see ``baseline.py``) in the same run, alternating with this
-tree, and reports the ratio of the medians.
+user waits for; and the CPU time of that process and its workers. ``--baseline DIR`` times the same command of
+another fbmm tree (pure Python, e.g. the 0.1.0 release: ``git worktree add ../fbmm-0.1.0 v0.1.0``; see
+``baseline.py``) in the same run, alternating with this tree, and reports the ratio of the medians. Beside the
+job, each tree's two studies alone (``sims.reproduce.compare``: the runs and their metrics, in a fresh process,
+timed inside it after the imports) are timed the same way: the part of the job the native engine and kernels
+compute.
+
+The job is bound by the CPUs: its wall time cannot go below its CPU time divided by the CPUs it may use
+(``cpu_bound_s``), and ``speedup_bound`` (the baseline's wall time over that bound) is the most a job of this much
+CPU work could gain on this machine.
 
 Usage::
 
     python benchmarks/bench_reproduce.py [--quick] [--json PATH] [--repeats N] [--baseline DIR]
 
-JSON keys: ``benchmark, quick, repeats, cpu_count, current: {runs_s, median_s}, baseline: {fbmm_version,
-commit, runs_s, median_s} | null, speedup | null, phases_s, versions, machine, source``. ``phases_s``: this
-tree's reproduction timed by phase in this process (``sims.reproduce.reproduce(timings=...)``: runs and
-metrics, saving, figures and replays per study, report; imports excluded), to show where the time goes.
+JSON keys: ``benchmark, quick, repeats, cpus, current: {runs_s, median_s, cpu_s, cpu_median_s, studies_s,
+studies_median_s}, baseline: {fbmm_version, commit, runs_s, median_s, cpu_s, cpu_median_s, studies_s,
+studies_median_s} | null, speedup | null, studies_speedup | null, cpu_bound_s, speedup_bound | null, phases_s,
+versions, machine, source``. ``studies_s``: per run, ``{"planar": s, "spatial": s}``; ``studies_median_s`` the
+median of their sums. ``phases_s``: this tree's reproduction timed by phase in this process
+(``sims.reproduce.reproduce(timings=...)``: runs and metrics, saving, figures and replays per study, report;
+imports excluded), to show where the time goes.
 """
 
 from __future__ import annotations
 
 import argparse
-import os
 import statistics
 import sys
 import tempfile
@@ -32,7 +41,27 @@ if str(Path(__file__).resolve().parent) not in sys.path:
 import bench_step as bs  # noqa: E402 - the sibling scripts: versions/machine/source, and the baseline runner
 from baseline import baseline_label, baseline_python, check_baseline, describe_baseline, run_timed  # noqa: E402
 
-from sims.reproduce import reproduce  # noqa: E402
+from sims.background import available_cpus  # noqa: E402
+from sims.reproduce import QUICK_DURATIONS, reproduce  # noqa: E402
+
+#: Times the two studies of ``sims.reproduce.compare`` in a fresh process (after its imports); prints JSON.
+_STUDIES = """
+import json, time
+from sims.reproduce import compare
+out = {{}}
+for name, overrides in {studies!r}.items():
+    t0 = time.perf_counter()
+    compare(name, **overrides)
+    out[name] = time.perf_counter() - t0
+print(json.dumps(out))
+"""
+
+
+def _tree(runs: list[dict[str, Any]], studies: list[dict[str, float]]) -> dict[str, Any]:
+    """One tree's figures: the job's wall and CPU times per run and their medians, the studies' times."""
+    return {"runs_s": [r["wall_s"] for r in runs], "median_s": statistics.median(r["wall_s"] for r in runs),
+            "cpu_s": [r["cpu_s"] for r in runs], "cpu_median_s": statistics.median(r["cpu_s"] for r in runs),
+            "studies_s": studies, "studies_median_s": statistics.median(sum(s.values()) for s in studies)}
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -48,34 +77,48 @@ def main(argv: Sequence[str] | None = None) -> int:
         ap.error("--repeats >= 1")
     base = check_baseline(args.baseline) if args.baseline else None
     extra = ["--quick"] if args.quick else []
-    current: list[float] = []
-    before: list[float] = []
+    studies_code = _STUDIES.format(studies={n: ({"duration": d} if args.quick else {})
+                                            for n, d in QUICK_DURATIONS.items()})
+    runs: dict[str, list[dict[str, Any]]] = {"current": [], "baseline": []}
+    studies: dict[str, list[dict[str, float]]] = {"current": [], "baseline": []}
     with tempfile.TemporaryDirectory() as tmp:
         for i in range(repeats):
             out = str(Path(tmp) / f"current{i}")
-            current.append(run_timed([sys.executable, "-m", "sims.cli", "reproduce", "--out", out, *extra])["wall_s"])
+            runs["current"].append(run_timed([sys.executable, "-m", "sims.cli", "reproduce", "--out", out, *extra]))
+            studies["current"].append(run_timed([sys.executable, "-c", studies_code], cwd=tmp)["json"])
             if base is not None:
                 out = str(Path(tmp) / f"baseline{i}")
                 code = f"from sims.cli import main\nsys.exit(main(['reproduce', '--out', {out!r}, *{extra!r}]))"
-                before.append(run_timed(baseline_python(base, code), cwd=tmp)["wall_s"])
+                runs["baseline"].append(run_timed(baseline_python(base, code), cwd=tmp))
+                studies["baseline"].append(run_timed(baseline_python(base, studies_code), cwd=tmp)["json"])
         split: dict[str, float] = {}
         reproduce(Path(tmp) / "phases", quick=args.quick, timings=split)
-    med = statistics.median(current)
+    cur = _tree(runs["current"], studies["current"])
+    old = {**describe_baseline(base), **_tree(runs["baseline"], studies["baseline"])} if base else None
+    cpus = available_cpus()
+    bound = cur["cpu_median_s"] / cpus
     report: dict[str, Any] = {
-        "benchmark": "reproduce", "quick": bool(args.quick), "repeats": repeats, "cpu_count": os.cpu_count(),
-        "current": {"runs_s": current, "median_s": med},
-        "baseline": ({**describe_baseline(base), "runs_s": before, "median_s": statistics.median(before)}
-                     if base else None),
-        "speedup": statistics.median(before) / med if base else None,
+        "benchmark": "reproduce", "quick": bool(args.quick), "repeats": repeats, "cpus": cpus,
+        "current": cur, "baseline": old,
+        "speedup": old["median_s"] / cur["median_s"] if old else None,
+        "studies_speedup": old["studies_median_s"] / cur["studies_median_s"] if old else None,
+        "cpu_bound_s": bound, "speedup_bound": old["median_s"] / bound if old else None,
         "phases_s": split,
         "versions": bs.versions(), "machine": bs.machine(), "source": bs.source(),
     }
+
+    def line(label: str, tree: dict[str, Any]) -> str:
+        return (f"  {label}: median {tree['median_s']:6.2f} s ({', '.join(f'{x:.2f}' for x in tree['runs_s'])}), "
+                f"CPU {tree['cpu_median_s']:.2f} s; the studies alone {tree['studies_median_s']:.2f} s")
+
     print(f"fbmm reproduce{' --quick' if args.quick else ''}: wall time of a fresh process, {repeats} run(s) each")
-    print(f"  this tree : median {med:6.2f} s  ({', '.join(f'{x:.2f}' for x in current)})")
-    if base is not None:
-        print(f"  baseline  : median {report['baseline']['median_s']:6.2f} s  "
-              f"({', '.join(f'{x:.2f}' for x in before)}) {baseline_label(report['baseline'])}")
-        print(f"  speedup {report['speedup']:.1f}x")
+    print(line("this tree", cur))
+    if old is not None:
+        print(line(f"baseline {baseline_label(old)}", old))
+        print(f"  speedup {report['speedup']:.1f}x (the studies alone {report['studies_speedup']:.1f}x); with "
+              f"{cpus} CPU(s) this tree's CPU time allows at best {bound:.2f} s, {report['speedup_bound']:.1f}x")
+    else:
+        print(f"  with {cpus} CPU(s) this tree's CPU time allows at best {bound:.2f} s")
     print("  phases (this tree, in process): " + ", ".join(f"{k} {v:.2f} s" for k, v in split.items()))
     bs.write_json(report, args.json)
     return 0

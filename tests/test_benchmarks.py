@@ -223,6 +223,15 @@ def test_baseline_runs_the_other_tree_not_this_one(tmp_path: Path) -> None:
         baseline.check_baseline(tmp_path)
 
 
+def test_run_timed_counts_the_cpu_time_of_the_processes_under_the_command() -> None:
+    """A job's workers are its CPU time too: a grandchild that burns 0.3 s of CPU is in ``cpu_s``."""
+    baseline = load_bench("baseline")
+    burn = "import time\nwhile time.process_time() < 0.3: pass"
+    code = f"import subprocess, sys; subprocess.run([sys.executable, '-c', {burn!r}], check=True)"
+    got = baseline.run_timed([sys.executable, "-c", code])
+    assert got["cpu_s"] >= 0.3 and got["wall_s"] > 0
+
+
 def test_fbmm_bench_names_no_deleted_file(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
                                           capsys: pytest.CaptureFixture[str]) -> None:
     """The scripts' ``wrote <temporary file>`` lines are not shown (the folder is gone after the run)."""
