@@ -607,6 +607,25 @@ class Lines:
                 return line
         raise AssertionError(f"no line with {text!r} within {timeout:g} s; seen: {self.seen}")
 
+    def wait_or_dump(self, proc: subprocess.Popen, timeout: float) -> int:
+        """``proc``'s exit code; if it is still running after ``timeout`` seconds, fail with where its threads are.
+
+        ``proc`` must run Python with ``-X faulthandler``: SIGABRT then prints every thread's traceback.
+        """
+        import signal
+
+        try:
+            return proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired as exc:
+            proc.send_signal(signal.SIGABRT)
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                proc.wait(timeout=10)
+            self.close()
+            while not self._queue.empty():
+                self.seen.append(self._queue.get())
+            raise AssertionError(f"still running {timeout:g} s later; its output and threads:\n"
+                                 + "".join(self.seen)) from exc
+
 
 @pytest.mark.browser
 def test_fbmm_run_view_waits_for_a_browser_and_keeps_replaying_until_ctrl_c(tmp_path):
@@ -617,8 +636,10 @@ def test_fbmm_run_view_waits_for_a_browser_and_keeps_replaying_until_ctrl_c(tmp_
     reason = browser_missing()
     if reason is not None:
         pytest.skip(f"headless browser test needs Debian chromium + chromium-driver: {reason}")
-    proc = subprocess.Popen([sys.executable, "-u", "-m", "sims.cli", "run", "planar", "--duration", "0.5", "--view",
-                             "--out", str(tmp_path)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    # -X faulthandler: a command that hangs is failed with its threads' tracebacks (Lines.wait_or_dump)
+    proc = subprocess.Popen([sys.executable, "-X", "faulthandler", "-u", "-m", "sims.cli", "run", "planar",
+                             "--duration", "0.5", "--view", "--out", str(tmp_path)],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     out = Lines(proc.stdout)
     try:
         waiting = out.wait_for("fbmm: waiting for a browser at ", 60)
@@ -645,7 +666,7 @@ def test_fbmm_run_view_waits_for_a_browser_and_keeps_replaying_until_ctrl_c(tmp_
             time.sleep(1.0)
             assert proc.poll() is None  # still there, replaying
         proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=30) == 0
+        assert out.wait_or_dump(proc, 30) == 0
         out.wait_for("fbmm: viewer closed", 5)
         assert gone(server[0].pid, server[0].create_time())
     finally:
