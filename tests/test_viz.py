@@ -636,10 +636,19 @@ def test_fbmm_run_view_waits_for_a_browser_and_keeps_replaying_until_ctrl_c(tmp_
     reason = browser_missing()
     if reason is not None:
         pytest.skip(f"headless browser test needs Debian chromium + chromium-driver: {reason}")
-    # -X faulthandler: a command that hangs is failed with its threads' tracebacks (Lines.wait_or_dump)
-    proc = subprocess.Popen([sys.executable, "-X", "faulthandler", "-u", "-m", "sims.cli", "run", "planar",
-                             "--duration", "0.5", "--view", "--out", str(tmp_path)],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    # -X faulthandler: a command that hangs is failed with its threads' tracebacks (Lines.wait_or_dump). SIGINT is
+    # made the default for the child: a test run started as a background job of a shell (`make test &`) ignores
+    # SIGINT, the child would inherit that and Python would then never raise KeyboardInterrupt.
+    ignored = signal.getsignal(signal.SIGINT) == signal.SIG_IGN
+    if ignored:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        proc = subprocess.Popen([sys.executable, "-X", "faulthandler", "-u", "-m", "sims.cli", "run", "planar",
+                                 "--duration", "0.5", "--view", "--out", str(tmp_path)],
+                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    finally:
+        if ignored:
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
     out = Lines(proc.stdout)
     try:
         waiting = out.wait_for("fbmm: waiting for a browser at ", 60)
