@@ -93,8 +93,9 @@ class Background:
     def submit(self, fn: Callable[..., T], *args: Any) -> Future[T]:
         """Start ``fn(*args)`` in a worker (or run it now, here); returns its future.
 
-        With a pool, ``fn`` and ``args`` are pickled to the worker (``fn`` must be a module-level function). A pool
-        whose worker died (killed, out of memory) runs this and later calls here instead.
+        With a pool, ``fn`` and ``args`` are pickled to the worker (``fn``: a module-level function, or a
+        ``functools.partial`` of one). A pool whose worker died (killed, out of memory) runs this and later calls
+        here instead.
         """
         if self._pool is not None:
             try:

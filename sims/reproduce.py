@@ -794,8 +794,8 @@ def reproduce(out_dir: str | Path, *, quick: bool = False, progress: Progress | 
         # eleven tasks of 0.1-0.5 s, and each worker first imports matplotlib (~0.3 s): more than four cannot pay
         workers = min(available_cpus(), MAX_FIGURE_WORKERS)
     background = Background(workers=workers, initializer=_warm_plots)
-    replay_jobs: list[tuple[str, Callable[[], Path | str], Future[Path | str]]] = []
-    pending: dict[str, tuple[list[str], dict[str, Result | None], list[Future[Path]]]] = {}
+    replay_jobs: list[tuple[str, functools.partial[Path | str], Future[Path | str]]] = []
+    pending: dict[str, tuple[list[functools.partial[Path]], list[Future[Path]]]] = {}
     try:
         for name in studies:
             overrides: dict[str, Any] = {"duration": QUICK_DURATIONS[name]} if quick else {}
@@ -809,11 +809,11 @@ def reproduce(out_dir: str | Path, *, quick: bool = False, progress: Progress | 
             for key, res, path in (_replays_of(out, name, results) if replays else []):
                 if progress is not None:
                     progress(f"{key} replay", 0.0)
-                replay_jobs.append((key, functools.partial(_write_replay, res, path),
-                                    background.submit(_write_replay, res, path)))
+                again = functools.partial(_write_replay, res, path)  # the call, handed to a worker or redone here
+                replay_jobs.append((key, again, background.submit(again)))
             stems, usable = _study_figures(name, results)
-            pending[name] = (stems, usable, [background.submit(_render_figure, name, stem, usable, fig_dir, 90.0)
-                                             for stem in stems])
+            calls = [functools.partial(_render_figure, name, stem, usable, fig_dir, 90.0) for stem in stems]
+            pending[name] = (calls, [background.submit(call) for call in calls])
             phase(f"{name}/started")
             for case, res in results.items():
                 case_dir = out / name / case
@@ -823,10 +823,9 @@ def reproduce(out_dir: str | Path, *, quick: bool = False, progress: Progress | 
             phase(f"{name}/save")
             params[name] = _params_text(name, results, overrides)
             comparisons[name] = cmp_
-        for name, (stems, usable, futures) in pending.items():
+        for name, (calls, futures) in pending.items():
             # a worker that died (killed, out of memory) leaves its figure to this process
-            retry = [functools.partial(_render_figure, name, stem, usable, fig_dir, 90.0) for stem in stems]
-            figures[name] = Background.results(futures, retry)
+            figures[name] = Background.results(futures, calls)
         for key, again, future in replay_jobs:
             replay_files[key] = Background.results([future], [again])[0]
             if progress is not None:
