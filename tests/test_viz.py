@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import base64
 import contextlib
+import json
 import os
 import re
 import subprocess
@@ -454,6 +455,37 @@ def test_frame_indices_decimate_and_never_repeat():
     assert np.allclose(t[idx][:-1], np.arange(60) / 30.0, atol=6e-4)
     sparse = np.linspace(0.0, 1.0, 6)  # 5 Hz data shown at 30 fps: each sample once
     assert list(frame_indices(sparse, 30.0)) == [0, 1, 2, 3, 4, 5]
+
+
+_VISUALIZER_IMPORT = """
+import importlib.util, json, sys
+from fbmm.viz.scene import pinocchio_meshcat_visualizer
+cls = pinocchio_meshcat_visualizer()
+import pinocchio.visualize as pv
+from pinocchio.visualize import viser_visualizer
+hidden_then = "trimesh" not in sys.modules
+import trimesh  # a later import works as usual
+print(json.dumps({"cls": cls is pv.MeshcatVisualizer, "trimesh_not_imported": hidden_then,
+                  "viser_found": importlib.util.find_spec("viser") is not None,
+                  "viser_usable": viser_visualizer.import_viser_succeed, "trimesh": trimesh.__name__}))
+"""
+
+
+@pytest.mark.parametrize("with_viser", [False, True])
+def test_pinocchio_visualizer_imported_without_trimesh_only_when_viser_is_absent(tmp_path, with_viser):
+    # pinocchio.visualize's viser viewer imports trimesh before it finds viser missing; without viser the
+    # import is skipped and nothing else changes, with viser (here a stand-in module) it is left alone.
+    env = dict(os.environ)
+    if with_viser:
+        (tmp_path / "viser.py").write_text("")
+        env["PYTHONPATH"] = os.pathsep.join([str(tmp_path), env.get("PYTHONPATH", "")])
+    out = subprocess.run([sys.executable, "-c", _VISUALIZER_IMPORT], capture_output=True, text=True, timeout=120,
+                         env=env, check=True).stdout
+    got = json.loads(out)
+    assert got["cls"] and got["trimesh"] == "trimesh"
+    assert got["viser_found"] is with_viser
+    assert got["viser_usable"] is with_viser
+    assert got["trimesh_not_imported"] is not with_viser
 
 
 def test_arrow_geometry_follows_the_vector():

@@ -12,10 +12,12 @@ and direction, its child ``name/shaft`` is a unit-length cylinder scaled along y
 
 from __future__ import annotations
 
+import importlib.util
+import sys
 import weakref
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import pinocchio as pin
@@ -39,6 +41,7 @@ __all__ = [
     "create_arrow",
     "geometry_node",
     "load_robot",
+    "pinocchio_meshcat_visualizer",
     "set_arrow",
 ]
 
@@ -153,8 +156,7 @@ def load_robot(vis: Any, model: Any, visual_model: Any, *, root: str = "robot", 
         pinocchio.visualize.MeshcatVisualizer: The Pinocchio visualizer bound to ``vis``; call ``.display(q)`` to move
             the robot.
     """
-    import_meshcat()  # before pinocchio.visualize imports it
-    from pinocchio.visualize import MeshcatVisualizer  # imports meshcat (the extra "viz"): only when a robot is drawn
+    MeshcatVisualizer = pinocchio_meshcat_visualizer()  # noqa: N806
 
     if not isinstance(root, str) or not root.strip("/"):
         raise ParameterError("root", root, "a non-empty scene path such as 'robot'")
@@ -169,6 +171,34 @@ def load_robot(vis: Any, model: Any, visual_model: Any, *, root: str = "robot", 
             raise ParameterError("q", q, f"a finite vector of length model.nq = {model.nq}")
     viz.display(q0)
     return viz
+
+
+def pinocchio_meshcat_visualizer() -> type:
+    """Import Pinocchio's ``MeshcatVisualizer`` class (and meshcat, the extra "viz": only when a robot is drawn).
+
+    ``pinocchio.visualize`` imports all of Pinocchio's viewers. Its viser viewer imports ``trimesh`` first and
+    only then ``viser``; without viser that viewer cannot be used at all, yet the trimesh import (with lxml,
+    shapely, scipy.ndimage) costs 0.4-0.6 s of every process that draws a robot, a third of a replay. So when
+    viser is not installed and neither ``trimesh`` nor ``pinocchio.visualize`` is imported yet, ``trimesh`` is
+    hidden for the duration of that one import (a ``None`` in ``sys.modules`` makes ``import trimesh`` fail)
+    and the entry removed afterwards: Pinocchio's viser viewer reports the missing viser as it would anyway,
+    and a later ``import trimesh`` (yourdfpy's, or the user's) works as usual. With viser installed nothing is
+    hidden.
+
+    Returns:
+        type: ``pinocchio.visualize.MeshcatVisualizer``.
+    """
+    import_meshcat()  # before pinocchio.visualize imports it (silences meshcat's import-time warning)
+    hide = ("pinocchio.visualize" not in sys.modules and "trimesh" not in sys.modules
+            and importlib.util.find_spec("viser") is None)
+    if hide:
+        sys.modules["trimesh"] = None  # type: ignore[assignment]
+    try:
+        from pinocchio.visualize import MeshcatVisualizer
+    finally:
+        if hide and sys.modules.get("trimesh", 0) is None:
+            del sys.modules["trimesh"]
+    return cast(type, MeshcatVisualizer)
 
 
 # --------------------------------------------------------------------------------------------------- surfaces
