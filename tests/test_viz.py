@@ -23,7 +23,9 @@ from fbmm.errors import ParameterError
 from fbmm.viz import start_meshcat_server, write_replay
 from fbmm.viz.browser import SCENE_MESHES_JS, browser_missing, headless_chromium, open_replay, screenshot_replay
 from fbmm.viz.replay import LOOP_REPEAT, frame_indices
+from fbmm.viz.result_replay import replay_from_result
 from fbmm.viz.scene import add_path, add_plane, arrow_state, geometry_node, set_arrow
+from sims.scenario import load_scenario, run
 
 pytestmark = [
     # meshcat 0.3.2 imports zmq.eventloop.ioloop, deprecated since pyzmq 17 (fbmm.viz silences it on import,
@@ -320,6 +322,64 @@ def test_replay_is_standalone_small_and_animated(box_replay):
     objects = {c["path"] for c in cmds if c["type"] == "set_object"}
     assert {"/meshcat/surfaces/roof", "/meshcat/ee_path", "/meshcat/arrows/contact/shaft"} <= objects
     assert not list(path.parent.glob(".*.tmp"))  # atomic write left no temporary file
+
+
+def test_replay_keys_each_pose_as_meshcat_converts_the_placement(ur5_replay, box_replay):
+    # Reference: meshcat's own matrix -> track conversion (js_position, js_quaternion: an eigendecomposition per
+    # matrix) of each geometry's placement, computed here with Pinocchio frame by frame.
+    from meshcat.animation import js_position, js_quaternion
+    from meshcat.transformations import quaternion_matrix
+
+    path, model, visual, t = ur5_replay
+    q = np.zeros((t.size, model.nq))
+    q[:, 0], q[:, 1], q[:, 2] = np.sin(t), -1.0 + 0.3 * np.sin(2 * t), 1.2  # as the fixture
+    idx = frame_indices(t, 30.0)
+    anim = next(c for c in commands(path.read_text(encoding="utf-8")) if c["type"] == "set_animation")
+    clips = {a["path"]: {tr["name"]: tr for tr in a["clip"]["tracks"]} for a in anim["animations"]}
+    data, gdata = model.createData(), visual.createData()
+    for k, i in enumerate(idx):
+        pin.forwardKinematics(model, data, q[i])
+        pin.updateGeometryPlacements(model, data, visual, gdata)
+        for g, geom in enumerate(visual.geometryObjects):
+            tracks = clips["/meshcat/" + geometry_node("robot", geom.name)]
+            m = gdata.oMg[g].homogeneous
+            assert np.allclose(tracks[".position"]["keys"][k]["value"], js_position(m), rtol=0, atol=1e-12)
+            assert np.allclose(tracks[".quaternion"]["keys"][k]["value"], js_quaternion(m), rtol=0, atol=1e-12)
+    # the force arrow's keyed orientation turns the shape's +y axis onto the force whenever it is shown
+    path, model, visual, t = box_replay
+    anim = next(c for c in commands(path.read_text(encoding="utf-8")) if c["type"] == "set_animation")
+    arrow = next({tr["name"]: tr for tr in a["clip"]["tracks"]} for a in anim["animations"]
+                 if a["path"] == "/meshcat/arrows/contact")
+    _, _, _, force = planar_motion(model)
+    for k, i in enumerate(frame_indices(t, 30.0)):
+        if arrow[".visible"]["keys"][k]["value"]:
+            x, y, z, w = arrow[".quaternion"]["keys"][k]["value"]
+            assert w >= 0.0
+            axis = quaternion_matrix([w, x, y, z])[:3, :3] @ [0.0, 1.0, 0.0]
+            assert np.allclose(axis, force[i] / np.linalg.norm(force[i]), atol=1e-12)
+
+
+@pytest.mark.parametrize("vibration", ["avcb", "avee"])
+def test_run_replay_draws_the_forces_that_act(tmp_path, vibration):
+    # Both runs record the AVEE and AVCB channels; the replay draws an arrow only for a force that is nonzero.
+    result = run(load_scenario("planar", vibration=vibration, duration=2.0))
+    html = replay_from_result(result, tmp_path / "replay.html").read_text(encoding="utf-8")
+    anim = next(c for c in commands(html) if c["type"] == "set_animation")
+    arrows = {a["path"].removeprefix("/meshcat/arrows/") for a in anim["animations"]
+              if a["path"].startswith("/meshcat/arrows/") and a["path"].count("/") == 3}
+    robot = result.robot()
+    expected = {"contact", "avee"} if vibration == "avee" else {"contact"} | {
+        f"avcb_{f}" for f in robot.suspension_frames}
+    assert arrows == expected
+    if vibration == "avcb":  # the arrows start at the suspension points, found here by Pinocchio
+        idx = frame_indices(result.t, 30.0)
+        data = robot.model.createData()
+        tracks = next({tr["name"]: tr for tr in a["clip"]["tracks"]} for a in anim["animations"]
+                      if a["path"] == f"/meshcat/arrows/avcb_{robot.suspension_frames[0]}")
+        for k in (0, len(idx) // 2, len(idx) - 1):
+            pin.framesForwardKinematics(robot.model, data, result.q[idx[k]])
+            point = data.oMf[robot.model.getFrameId(robot.suspension_frames[0])].translation
+            assert np.allclose(tracks[".position"]["keys"][k]["value"], point, atol=1e-12)
 
 
 def test_ur5_replay_carries_meshes(ur5_replay):

@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 from numpy.typing import ArrayLike, NDArray
+from scipy.spatial.transform import Rotation
 
 from ..errors import ParameterError
 from ..files import atomic_write
@@ -142,6 +143,26 @@ def _placements(model: Any, visual_model: Any, q_frames: NDArray[np.float64]) ->
     return out
 
 
+def _poses(transforms: NDArray[np.float64]) -> tuple[list[Any], list[Any]]:
+    """Positions ``(..., 3)`` and quaternions ``(..., 4)`` of homogeneous transforms ``(..., 4, 4)``, as nested lists.
+
+    The quaternions are in meshcat's track order ``(x, y, z, w)`` with ``w >= 0``, the values
+    ``meshcat.animation.js_quaternion`` gives one matrix at a time through an eigendecomposition each; scipy's
+    ``Rotation`` converts them all at once.
+    """
+    rot = np.asarray(transforms)[..., :3, :3]
+    flat = rot.reshape(-1, 3, 3)
+    quat = Rotation.from_matrix(flat).as_quat() if len(flat) else np.empty((0, 4))
+    quat[quat[:, 3] < 0.0] *= -1.0
+    return (np.asarray(transforms)[..., :3, 3].tolist(), quat.reshape(*rot.shape[:-2], 4).tolist())
+
+
+def _set_pose(node: Any, position: list[float], quaternion: list[float]) -> None:
+    """Key a node's pose in an animation frame, as ``AnimationFrameVisualizer.set_transform`` does for a matrix."""
+    node.set_property("position", "vector3", position)
+    node.set_property("quaternion", "quaternion", quaternion)
+
+
 def _auto_camera(points: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """A camera (position, target) [m] looking at the scene's bounding box from -y, a little from above."""
     lo, hi = points.min(axis=0), points.max(axis=0)
@@ -196,13 +217,13 @@ def animate_robot(vis: Any, model: Any, visual_model: Any, t: ArrayLike, q: Arra
     ma = import_meshcat().animation
     t_arr, q_arr = _validate_series(t, q, int(model.nq), fps)
     idx = frame_indices(t_arr, float(fps))
-    placements = _placements(model, visual_model, q_arr[idx])
+    positions, quaternions = _poses(_placements(model, visual_model, q_arr[idx]))
     names = [geometry_node(root, g.name) for g in visual_model.geometryObjects]
     anim = ma.Animation(default_framerate=float(fps))
     for k, key in enumerate((t_arr[idx] - t_arr[0]) * float(fps)):
         frame = anim.at_frame(vis, float(key))
         for g, node in enumerate(names):
-            frame[node].set_transform(placements[k, g])
+            _set_pose(frame[node], positions[k][g], quaternions[k][g])
     vis.window.send(_animation_command(anim, loop=loop))
     return int(idx.size)
 
@@ -315,17 +336,27 @@ def write_replay(path: str | os.PathLike[str], model: Any, visual_model: Any, t:
             if nonzero.size:
                 first_rot[name] = arrow_state(origins[idx[nonzero[0]]], vectors[idx[nonzero[0]]], arrow_scale,
                                               head_length=head_length).transform[:3, :3]
-        for k, (i, key) in enumerate(zip(idx, keys, strict=True)):
-            frame = anim.at_frame(vis, float(key))
-            for g, node in enumerate(names):
-                frame[node].set_transform(placements[k, g])
+        states = []  # per frame, per arrow
+        for i in idx:
+            row = []
             for name, origins, vectors, _ in arrow_specs:
                 st = arrow_state(origins[i], vectors[i], arrow_scale, head_length=head_length,
                                  last_rotation=last_rot.get(name, first_rot.get(name)))
                 if st.visible:
                     last_rot[name] = st.transform[:3, :3]
+                row.append(st)
+            states.append(row)
+        positions, quaternions = _poses(placements)
+        arrow_positions, arrow_quaternions = (_poses(np.array([[st.transform for st in row] for row in states]))
+                                              if arrow_specs else ([], []))
+        for k, key in enumerate(keys):
+            frame = anim.at_frame(vis, float(key))
+            for g, node in enumerate(names):
+                _set_pose(frame[node], positions[k][g], quaternions[k][g])
+            for a, (name, _, _, _) in enumerate(arrow_specs):
+                st = states[k][a]
                 node = frame[f"arrows/{name}"]
-                node.set_transform(st.transform)
+                _set_pose(node, arrow_positions[k][a], arrow_quaternions[k][a])
                 node.set_property("visible", "boolean", bool(st.visible))
                 node["shaft"].set_property("scale", "vector3", [1.0, float(st.shaft_length), 1.0])
                 node["head"].set_property("position", "vector3", [0.0, float(st.head_offset), 0.0])

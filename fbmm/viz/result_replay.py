@@ -7,7 +7,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pinocchio as pin
 
 from fbmm.result import Result
 from fbmm.viz.replay import write_replay
@@ -28,7 +27,8 @@ def replay_from_result(result: Result, path: str | Path, *, fps: float = 30.0,
     """Write a standalone HTML replay of ``result``: robot, surfaces, EE path and force arrows.
 
     Arrows: the surface force on the EE (green), the AVEE force (red) and the AVCB forces at the base
-    suspension points (blue), each with a length that follows the force (0.05 m/N). ``progress`` gets the
+    suspension points (blue), each with a length that follows the force (0.05 m/N) and drawn only if that force
+    is nonzero at some sample (a run without AVEE records its channel as zeros). ``progress`` gets the
     fraction of the export done, and ``server`` is the scene to build it on (both
     :func:`fbmm.viz.replay.write_replay`).
     """
@@ -39,22 +39,17 @@ def replay_from_result(result: Result, path: str | Path, *, fps: float = 30.0,
         arrows["contact"] = (ee, np.asarray(result.contact_force), 0x22AA22)
     surfaces = result.meta.get("surfaces") or []
     act = result.series("active")
-    if "avee" in act and surfaces:
+    if "avee" in act and surfaces and np.any(act["avee"]):
         normal = np.asarray(surfaces[0]["normal"])
         arrows["avee"] = (ee, np.outer(act["avee"].reshape(-1), normal), 0xDD2222)
-    if "avcb" in act and robot.suspension_frames:
-        data = robot.model.createData()
-        fids = [robot.frame_id(f) for f in robot.suspension_frames]
-        pos = np.zeros((len(t), len(fids), 3))
-        for i, qi in enumerate(q):
-            pin.framesForwardKinematics(robot.model, data, qi)
-            for j, fid in enumerate(fids):
-                pos[i, j] = data.oMf[fid].translation
+    if "avcb" in act and robot.suspension_frames and np.any(act["avcb"]):
+        pos = robot.frame_positions(q, list(robot.suspension_frames))
         forces = np.reshape(act["avcb"], (len(t), -1))
         for j, name in enumerate(robot.suspension_frames):
-            vec = np.zeros((len(t), 3))
-            vec[:, 2] = forces[:, j]
-            arrows[f"avcb_{name}"] = (pos[:, j], vec, 0x2255DD)
+            if np.any(forces[:, j]):
+                vec = np.zeros((len(t), 3))
+                vec[:, 2] = forces[:, j]
+                arrows[f"avcb_{name}"] = (pos[:, j], vec, 0x2255DD)
     surf = [(s["name"], s["point"], s["normal"]) for s in surfaces]
     scen = result.meta.get("scenario") or {}
     title = f"fbmm {scen.get('name', robot.name)} / {scen.get('vibration', '')}".strip(" /")
