@@ -451,7 +451,8 @@ class Robot:
 
         Each row is balanced under the EE force of the same row of ``ee_forces`` [N] (None: no load). With the
         native engine built and only built-in elements (suspension, tyres) this is Newton's method in C++ (the
-        equilibrium to rounding, tens of microseconds each); otherwise the Python method row by row.
+        equilibrium to rounding; each row starts from the previous row's root and Jacobian, a few microseconds a
+        row for the rows of a run); otherwise the Python method row by row.
 
         Raises:
             ModelError: an equilibrium is not found.

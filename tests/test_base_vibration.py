@@ -105,3 +105,34 @@ def test_spatial_vibration_about_the_energy_minimum() -> None:
     final = actual[t[start:] >= t[-1] - 0.25 - 1e-9].mean(axis=0)
     drift = _rms(np.sqrt(np.mean((actual - final) ** 2, axis=1)))
     assert m["base_deviation_from_final_rms_after_contact_m"] == pytest.approx(drift, rel=1e-12)
+
+
+@pytest.mark.parametrize("name", ["planar", "spatial"])
+def test_native_equilibria_of_a_run_agree_with_the_python_solver(name: str) -> None:
+    # Robot.static_equilibria solves many nearby rows in C++, handing the Newton Jacobian from row to row; each row
+    # must still be the root Robot.static_equilibrium (scipy.optimize.root, polished) finds for it alone, to rounding,
+    # under the recorded surface force and without a load.
+    sc = load_scenario(name, "avee", duration=2.4)
+    res = sc.run()
+    robot = sc.robot
+    rows = np.unique(np.r_[np.arange(0, len(res.t), 40), len(res.t) - 1])
+    for forces in (res.contact_force[rows], None):
+        native = robot.static_equilibria(res.q[rows], forces)
+        for k, i in enumerate(rows):
+            load = None if forces is None else forces[k]
+            ref = robot.static_equilibrium(res.q[i], ee_force=load)
+            assert np.allclose(native[k], ref, rtol=0, atol=1e-10), (i, native[k] - ref)
+    # the rows are the run's (arm moving, contact on and off): a rotated order gives the same roots
+    perm = np.roll(rows, len(rows) // 2)
+    again = robot.static_equilibria(res.q[perm], res.contact_force[perm])
+    first = robot.static_equilibria(res.q[rows], res.contact_force[rows])
+    assert np.allclose(np.roll(first, len(rows) // 2, axis=0), again, rtol=0, atol=1e-12)
+    # far-apart rows (random arm poses and loads), where the hints of one row mislead the next
+    rng = np.random.default_rng(7)
+    arm = [i for i in range(robot.nv) if i not in set(robot.flexible) and i not in set(robot.base)]
+    qs = np.repeat(res.q[-1:], 12, axis=0)
+    qs[:, [robot.nq - robot.nv + i for i in arm]] += rng.uniform(-1.0, 1.0, (12, len(arm)))
+    loads = rng.normal(0.0, 20.0, (12, 3))
+    native = robot.static_equilibria(qs, loads)
+    for k in range(len(qs)):
+        assert np.allclose(native[k], robot.static_equilibrium(qs[k], ee_force=loads[k]), rtol=0, atol=1e-10)

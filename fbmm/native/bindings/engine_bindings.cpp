@@ -219,12 +219,15 @@ void fbmm_bind_engine(nb::module_& m) {
             fbmm::RowMat out(qs.rows(), qs.cols());
             {
               nb::gil_scoped_release release;
+              fbmm::Mat jacobian;  // handed from row to row with the root: nearby rows, nearby roots
+              Vec previous;
               for (Eigen::Index i = 0; i < qs.rows(); ++i) {
                 const Vec q = qs.row(i).transpose();
                 const Vec3 fi = loaded ? Vec3(f.row(i).transpose()) : Vec3::Zero();
-                out.row(i) = fbmm::static_equilibrium(e.model, e.data, e.elements, q, e.flexible,
-                                                      loaded ? &fi : nullptr, e.ee_frame)
-                                 .transpose();
+                previous = fbmm::static_equilibrium(e.model, e.data, e.elements, q, e.flexible,
+                                                    loaded ? &fi : nullptr, e.ee_frame, &jacobian,
+                                                    i > 0 ? &previous : nullptr);
+                out.row(i) = previous.transpose();
               }
             }
             return out;

@@ -1,7 +1,9 @@
 #include "fbmm/equilibrium.hpp"
 
 #include <Eigen/LU>
+#include <algorithm>
 #include <cmath>
+#include <limits>
 #include <stdexcept>
 
 #include <pinocchio/algorithm/frames.hpp>
@@ -59,30 +61,86 @@ struct Residual {
 
 }  // namespace
 
+namespace {
+
+Mat central_jacobian(Residual& residual, const Vec& x) {
+  const auto n = x.size();
+  Mat jac(n, n);
+  for (Eigen::Index j = 0; j < n; ++j) {
+    const double h = 1e-7 * std::max(1.0, std::abs(x[j]));
+    Vec xp = x, xm = x;
+    xp[j] += h;
+    xm[j] -= h;
+    jac.col(j) = (residual(xp) - residual(xm)) / (2.0 * h);
+  }
+  return jac;
+}
+
+}  // namespace
+
+namespace {
+
+// Newton's method from x, to the root's rounding, starting from the Jacobian in jac when it has the right size
+// (a chord with Broyden's updates while each step at least halves the residual, a fresh central-difference
+// Jacobian where one does not). Leaves the root in x and the last Jacobian in jac; false if it did not converge.
+bool newton(Residual& residual, Vec& x, Mat& jac) {
+  const auto n = x.size();
+  Vec r = residual(x);
+  bool fresh = false;  // jac was computed at this x
+  if (jac.rows() != n || jac.cols() != n || !jac.allFinite()) {
+    jac = central_jacobian(residual, x);
+    fresh = true;
+  }
+  Eigen::PartialPivLU<Mat> lu(jac);
+  double r_max = r.cwiseAbs().maxCoeff();
+  for (int it = 0; it < 60; ++it) {
+    const Vec dx = lu.solve(-r);
+    const bool finite = dx.allFinite();
+    const bool tiny = finite && dx.cwiseAbs().maxCoeff() <= 1e-14 * (1.0 + x.cwiseAbs().maxCoeff());
+    Vec x_new = x + dx;
+    Vec r_new = finite ? residual(x_new) : Vec();
+    const double r_new_max = finite ? r_new.cwiseAbs().maxCoeff() : std::numeric_limits<double>::infinity();
+    if (!fresh && !tiny && !(r_new_max <= 0.5 * r_max)) {  // a Jacobian from elsewhere that does not serve
+      jac = central_jacobian(residual, x);
+      lu.compute(jac);
+      fresh = true;
+      continue;
+    }
+    if (!finite) break;
+    x = std::move(x_new);
+    r = std::move(r_new);
+    if (tiny) break;
+    // Broyden's update: the secant condition J dx = r_new - r, where J dx = -r
+    jac += r * dx.transpose() / dx.squaredNorm();
+    lu.compute(jac);
+    r_max = r_new_max;
+    fresh = false;
+  }
+  return x.allFinite() && r.cwiseAbs().maxCoeff() <= 1e-6;
+}
+
+}  // namespace
+
 Vec static_equilibrium(const Model& model, Data& data, const std::vector<std::shared_ptr<ForceElement>>& elements,
-                       const Vec& q_ref, const std::vector<int>& flexible, const Vec3* ee_force, int ee_frame) {
+                       const Vec& q_ref, const std::vector<int>& flexible, const Vec3* ee_force, int ee_frame,
+                       Mat* jacobian, const Vec* near) {
   if (flexible.empty()) return q_ref;
   Residual residual(model, data, elements, q_ref, flexible, ee_force, ee_frame);
   const auto n = static_cast<Eigen::Index>(flexible.size());
+  Mat own;
+  Mat& jac = jacobian != nullptr ? *jacobian : own;
   Vec x = Vec::Zero(n);
-  Vec r = residual(x);
-  for (int it = 0; it < 30; ++it) {
-    Mat jac(n, n);
-    for (Eigen::Index j = 0; j < n; ++j) {
-      const double h = 1e-7 * std::max(1.0, std::abs(x[j]));
-      Vec xp = x, xm = x;
-      xp[j] += h;
-      xm[j] -= h;
-      jac.col(j) = (residual(xp) - residual(xm)) / (2.0 * h);
-    }
-    const Vec dx = jac.partialPivLu().solve(-r);
-    if (!dx.allFinite()) break;
-    x += dx;
-    r = residual(x);
-    if (dx.cwiseAbs().maxCoeff() <= 1e-14 * (1.0 + x.cwiseAbs().maxCoeff())) break;
+  if (near != nullptr && near->size() == model.nq && near->allFinite()) {
+    const Vec step = pinocchio::difference(model, q_ref, *near);
+    for (Eigen::Index i = 0; i < n; ++i) x[i] = step[flexible[static_cast<std::size_t>(i)]];
   }
-  if (!x.allFinite() || r.cwiseAbs().maxCoeff() > 1e-6)
-    throw std::runtime_error("no static equilibrium near the given configuration");
+  bool ok = newton(residual, x, jac);
+  if (!ok && (near != nullptr || jacobian != nullptr)) {  // the hints misled it: from q_ref, Newton from scratch
+    x.setZero();
+    jac.resize(0, 0);
+    ok = newton(residual, x, jac);
+  }
+  if (!ok) throw std::runtime_error("no static equilibrium near the given configuration");
   residual.configuration(x);
   return residual.q;
 }
