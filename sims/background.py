@@ -126,6 +126,27 @@ class Background:
                 out.append(retry[i]())
         return out
 
+    def finish(self, futures: Sequence[Future[T]], calls: Sequence[Callable[[], T]]) -> list[T]:
+        """The results of ``futures`` in order, this process helping: the calls no worker has started yet run here.
+
+        ``calls[i]`` is the call of ``futures[i]`` (e.g. the ``functools.partial`` that was submitted). Working
+        from the last future back, each one still waiting in the pool is cancelled and its call run here, so that
+        this process, its own work done, shares the rest with the workers (which take them from the first)
+        instead of waiting idle; a call whose worker died also runs here. The first exception raised by a call,
+        in the order of ``futures``, is raised here.
+        """
+        if len(calls) != len(futures):
+            raise ValueError(f"finish: {len(futures)} futures but {len(calls)} calls")
+        done = list(futures)
+        for i in reversed(range(len(done))):
+            if done[i].cancel():  # not started by a worker: do it here
+                done[i] = Future()
+                try:
+                    done[i].set_result(calls[i]())
+                except Exception as exc:  # noqa: BLE001 - raised in order below, as a worker's would be
+                    done[i].set_exception(exc)
+        return self.results(done, calls)
+
     def close(self) -> None:
         """Stop the workers (waiting for the tasks they have started). Idempotent."""
         if self._pool is not None:

@@ -751,10 +751,11 @@ def reproduce(out_dir: str | Path, *, quick: bool = False, progress: Progress | 
             ``"<study>/started"`` (handing the study's replays and figures to the workers, or making them here),
             ``"<study>/save"``, ``"figures_and_replays"`` (waiting for the last of them after the last study) and
             ``"report"`` (``benchmarks/bench_reproduce.py`` reports them).
-        workers: Processes making the figures and replays beside this one (:class:`sims.background.Background`):
-            default the available CPUs, at most :data:`MAX_FIGURE_WORKERS`; 0 makes them here, after each study's
-            runs. Where forking is not safe (not
-            Linux, or a process running threads) they are made here whatever this says.
+        workers: Processes making the figures and replays beside this one (:class:`sims.background.Background`),
+            which, its studies done, makes those no worker has started yet (:meth:`Background.finish`): default one
+            fewer than the available CPUs, at most :data:`MAX_FIGURE_WORKERS`; 0 makes them all here, after each
+            study's runs. Where forking is not safe (not Linux, or a process running threads) they are made here
+            whatever this says.
 
     Returns:
         Path: The written ``out_dir/report.md``.
@@ -791,11 +792,12 @@ def reproduce(out_dir: str | Path, *, quick: bool = False, progress: Progress | 
     # process runs the next study; where forking is not safe they are made here, the same files.
     fig_dir = out / "figures"
     if workers is None:
-        # eleven tasks of 0.1-0.5 s, and each worker first imports matplotlib (~0.3 s): more than four cannot pay
-        workers = min(available_cpus(), MAX_FIGURE_WORKERS)
+        # This process runs the studies and then helps with what is left (Background.finish): one CPU each. Eleven
+        # tasks of 0.05-0.5 s, and each worker first imports matplotlib (~0.45 s): more than four cannot pay.
+        workers = min(available_cpus() - 1, MAX_FIGURE_WORKERS)
     background = Background(workers=workers, initializer=_warm_plots)
-    replay_jobs: list[tuple[str, functools.partial[Path | str], Future[Path | str]]] = []
-    pending: dict[str, tuple[list[functools.partial[Path]], list[Future[Path]]]] = {}
+    # every figure and replay: (which, its call, its future); a call is submitted as it is and redone here if need be
+    tasks: list[tuple[tuple[str, str], functools.partial[Any], Future[Any]]] = []
     try:
         for name in studies:
             overrides: dict[str, Any] = {"duration": QUICK_DURATIONS[name]} if quick else {}
@@ -809,11 +811,13 @@ def reproduce(out_dir: str | Path, *, quick: bool = False, progress: Progress | 
             for key, res, path in (_replays_of(out, name, results) if replays else []):
                 if progress is not None:
                     progress(f"{key} replay", 0.0)
-                again = functools.partial(_write_replay, res, path)  # the call, handed to a worker or redone here
-                replay_jobs.append((key, again, background.submit(again)))
+                call: functools.partial[Any] = functools.partial(_write_replay, res, path)
+                tasks.append((("replay", key), call, background.submit(call)))
             stems, usable = _study_figures(name, results)
-            calls = [functools.partial(_render_figure, name, stem, usable, fig_dir, 90.0) for stem in stems]
-            pending[name] = (calls, [background.submit(call) for call in calls])
+            figures[name] = []
+            for stem in stems:
+                call = functools.partial(_render_figure, name, stem, usable, fig_dir, 90.0)
+                tasks.append((("figure", name), call, background.submit(call)))
             phase(f"{name}/started")
             for case, res in results.items():
                 case_dir = out / name / case
@@ -823,13 +827,16 @@ def reproduce(out_dir: str | Path, *, quick: bool = False, progress: Progress | 
             phase(f"{name}/save")
             params[name] = _params_text(name, results, overrides)
             comparisons[name] = cmp_
-        for name, (calls, futures) in pending.items():
-            # a worker that died (killed, out of memory) leaves its figure to this process
-            figures[name] = Background.results(futures, calls)
-        for key, again, future in replay_jobs:
-            replay_files[key] = Background.results([future], [again])[0]
-            if progress is not None:
-                progress(f"{key} replay", 1.0)
+        # what no worker has started yet is made here, from the last; a worker that died (killed, out of memory)
+        # leaves its task here too
+        made = background.finish([t[2] for t in tasks], [t[1] for t in tasks])
+        for ((kind, key), _, _), made_one in zip(tasks, made, strict=True):
+            if kind == "figure":
+                figures[key].append(made_one)
+            else:
+                replay_files[key] = made_one
+                if progress is not None:
+                    progress(f"{key} replay", 1.0)
         phase("figures_and_replays")
     finally:
         background.close()

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import functools
 import os
 import pickle
 import signal
 import sys
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -31,6 +33,9 @@ def _die() -> None:
 
 
 def _no_other_threads() -> None:
+    deadline = time.monotonic() + 10.0  # a pool shut down without waiting (a dead worker's) ends its threads soon
+    while threading.active_count() > 1 and time.monotonic() < deadline:
+        time.sleep(0.02)
     if threading.active_count() > 1:
         pytest.skip("other tests left threads running: the pool would (rightly) not fork")
 
@@ -73,6 +78,45 @@ def test_a_dead_worker_leaves_its_call_to_the_retry_and_later_calls_run_here() -
         later = bg.submit(_square, 3)
         assert later.result() == (9, os.getpid())
         assert bg.why_inline == "a worker process died"
+
+
+def _slow(seconds: float) -> int:
+    time.sleep(seconds)
+    return os.getpid()
+
+
+def _pid() -> int:
+    return os.getpid()
+
+
+@linux
+def test_finish_runs_here_what_no_worker_has_started_and_keeps_the_order() -> None:
+    _no_other_threads()
+    calls = [functools.partial(_slow, 1.5)] + [functools.partial(_pid)] * 4 + [functools.partial(_fail, "late")]
+    with Background(workers=1) as bg:
+        futures = [bg.submit(c) for c in calls[:-1]]
+        while not futures[0].running():  # handed to the worker (the pool hands calls over in its own thread)
+            time.sleep(0.01)
+        pids = bg.finish(futures, calls[:-1])
+        # the worker is busy with the first call (and holds at most one more queued): the last ones ran here
+        assert pids[0] != os.getpid() and pids[-1] == os.getpid() and pids[-2] == os.getpid()
+        assert all(f.done() for f in futures)
+        # a call that fails here raises as it would from a worker, after the results before it are in
+        futures = [bg.submit(c) for c in calls[-3:]]
+        with pytest.raises(KeyError, match="late"):
+            bg.finish(futures, calls[-3:])
+        with pytest.raises(ValueError, match="futures"):
+            bg.finish(futures, calls)
+    with Background(workers=0) as bg:  # no pool: every call ran at submit, finish only collects them
+        assert bg.finish([bg.submit(c) for c in calls[1:3]], calls[1:3]) == [os.getpid()] * 2
+
+
+@linux
+def test_finish_redoes_here_the_call_of_a_dead_worker() -> None:
+    _no_other_threads()
+    with Background(workers=1) as bg:
+        dead = bg.submit(_die)
+        assert bg.finish([dead], [lambda: "done here"]) == ["done here"]
 
 
 def test_a_process_with_threads_is_not_forked() -> None:

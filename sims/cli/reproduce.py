@@ -28,6 +28,7 @@ def register(sub: Any) -> None:
     s.add_argument("--no-replays", action="store_true", help="no replays (planar/avee/replay.html, "
                    "spatial/avee/replay.html) and no links to them in index.html")
     s.add_argument("--workers", type=int, default=None, metavar="N",
-                   help="processes making the figures and replays beside the runs (default: the CPUs, at most 4; "
-                   "0: none, all in this process; forked, Linux only)")
+                   help="processes making the figures and replays beside the runs, this one helping once its runs "
+                   "are done (default: one fewer than the CPUs, at most 4; 0: none, all in this process; forked, "
+                   "Linux only)")
     s.set_defaults(func=cmd_reproduce)
