@@ -6,7 +6,8 @@ not an interpreter start and a second import of the toolkit (about a second). ``
 Linux and only in a process with one thread: a thread holding a lock at the moment of the fork would leave that
 lock held forever in the child. Everywhere else (macOS, Windows, one CPU, a process that already runs threads)
 there is no pool and :meth:`Background.submit` runs the call in this process, so a caller writes the same code for
-both and gets the same results, only later.
+both and gets the same results, only later. :meth:`Background.finish` collects the results with this process
+helping: once its own work is done it runs the calls no worker has started yet, rather than waiting idle.
 
 The workers are forked when the pool is made (not at the first task), so make it before starting threads or helper
 processes whose handles the children should not inherit; they ignore SIGINT (Ctrl-C reaches this process, which
