@@ -749,8 +749,8 @@ def reproduce(out_dir: str | Path, *, quick: bool = False, progress: Progress | 
             "viz").
         timings: Filled with the wall time [s] of each phase of this process: ``"<study>/runs_and_metrics"``,
             ``"<study>/started"`` (handing the study's replays and figures to the workers, or making them here),
-            ``"<study>/save"``, ``"figures_and_replays"`` (waiting for the last of them after the last study) and
-            ``"report"`` (``benchmarks/bench_reproduce.py`` reports them).
+            ``"<study>/save"``, ``"figures_and_replays"`` (after the last study: making those no worker has started
+            and waiting for the others) and ``"report"`` (``benchmarks/bench_reproduce.py`` reports them).
         workers: Processes making the figures and replays beside this one (:class:`sims.background.Background`),
             which, its studies done, makes those no worker has started yet (:meth:`Background.finish`): default one
             fewer than the available CPUs, at most :data:`MAX_FIGURE_WORKERS`; 0 makes them all here, after each
