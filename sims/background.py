@@ -104,6 +104,11 @@ class Background:
             except BrokenProcessPool:
                 self._pool.shutdown(wait=False, cancel_futures=True)
                 self._pool, self.workers, self.why_inline = None, 0, "a worker process died"
+        return self._here(fn, *args)
+
+    @staticmethod
+    def _here(fn: Callable[..., T], *args: Any) -> Future[T]:
+        """Run ``fn(*args)`` in this process; its result or exception in a done future, as a worker's would be."""
         future: Future[T] = Future()
         try:
             future.set_result(fn(*args))
@@ -141,11 +146,7 @@ class Background:
         done = list(futures)
         for i in reversed(range(len(done))):
             if done[i].cancel():  # not started by a worker: do it here
-                done[i] = Future()
-                try:
-                    done[i].set_result(calls[i]())
-                except Exception as exc:  # noqa: BLE001 - raised in order below, as a worker's would be
-                    done[i].set_exception(exc)
+                done[i] = self._here(calls[i])
         return self.results(done, calls)
 
     def close(self) -> None:

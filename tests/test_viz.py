@@ -127,14 +127,20 @@ def planar_run_replay(tmp_path_factory):
     return out / "replay.html", robot.model, robot.visual_model, result.t
 
 
-@pytest.fixture(scope="module")
-def ur5_replay(ur5, tmp_path_factory):
-    model, visual = ur5
+def ur5_motion(nq: int) -> tuple[np.ndarray, np.ndarray]:
+    """4 s of shoulder and elbow motion of the UR5 (the replay fixture's), sampled at 100 Hz."""
     t = np.linspace(0.0, 4.0, 401)
-    q = np.zeros((t.size, model.nq))
+    q = np.zeros((t.size, nq))
     q[:, 0] = np.sin(t)
     q[:, 1] = -1.0 + 0.3 * np.sin(2 * t)
     q[:, 2] = 1.2
+    return t, q
+
+
+@pytest.fixture(scope="module")
+def ur5_replay(ur5, tmp_path_factory):
+    model, visual = ur5
+    t, q = ur5_motion(model.nq)
     wall = {"name": "wall", "point": (0.6, 0.0, 0.4), "normal": (-1.0, 0.0, 0.0), "size": 1.0}
     path = tmp_path_factory.mktemp("replay") / "ur5.html"
     out = write_replay(path, model, visual, t, q, surfaces=[wall], title="ur5")
@@ -331,8 +337,7 @@ def test_replay_keys_each_pose_as_meshcat_converts_the_placement(ur5_replay, box
     from meshcat.transformations import quaternion_matrix
 
     path, model, visual, t = ur5_replay
-    q = np.zeros((t.size, model.nq))
-    q[:, 0], q[:, 1], q[:, 2] = np.sin(t), -1.0 + 0.3 * np.sin(2 * t), 1.2  # as the fixture
+    _, q = ur5_motion(model.nq)
     idx = frame_indices(t, 30.0)
     anim = next(c for c in commands(path.read_text(encoding="utf-8")) if c["type"] == "set_animation")
     clips = {a["path"]: {tr["name"]: tr for tr in a["clip"]["tracks"]} for a in anim["animations"]}

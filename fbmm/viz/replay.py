@@ -150,11 +150,11 @@ def _poses(transforms: NDArray[np.float64]) -> tuple[list[Any], list[Any]]:
     ``meshcat.animation.js_quaternion`` gives one matrix at a time through an eigendecomposition each; scipy's
     ``Rotation`` converts them all at once.
     """
-    rot = np.asarray(transforms)[..., :3, :3]
-    flat = rot.reshape(-1, 3, 3)
+    arr = np.asarray(transforms)
+    flat = arr[..., :3, :3].reshape(-1, 3, 3)
     quat = Rotation.from_matrix(flat).as_quat() if len(flat) else np.empty((0, 4))
     quat[quat[:, 3] < 0.0] *= -1.0
-    return (np.asarray(transforms)[..., :3, 3].tolist(), quat.reshape(*rot.shape[:-2], 4).tolist())
+    return arr[..., :3, 3].tolist(), quat.reshape(*arr.shape[:-2], 4).tolist()
 
 
 def _set_pose(node: Any, position: list[float], quaternion: list[float]) -> None:

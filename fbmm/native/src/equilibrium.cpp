@@ -59,10 +59,6 @@ struct Residual {
   }
 };
 
-}  // namespace
-
-namespace {
-
 Mat central_jacobian(Residual& residual, const Vec& x) {
   const auto n = x.size();
   Mat jac(n, n);
@@ -75,10 +71,6 @@ Mat central_jacobian(Residual& residual, const Vec& x) {
   }
   return jac;
 }
-
-}  // namespace
-
-namespace {
 
 // Newton's method from x, to the root's rounding, starting from the Jacobian in jac when it has the right size
 // (a chord with Broyden's updates while each step at least halves the residual, a fresh central-difference
