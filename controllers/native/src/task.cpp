@@ -339,9 +339,8 @@ void TaskSpace::compute(const Kinematics& k, const fbmm::Measurement& m, double*
   error_acceleration(dt, e, e_dot, e_f, s, e_ddot);
   Vec& x_ddot_des = w_.x_ddot_des;
   x_ddot_des = xd_ddot + e_ddot;
-  // The full EE Jacobian of the measured state (the shared pass).
-  jac6_.setZero(6, model.nv);
-  pinocchio::getFrameJacobian(model, k.data, static_cast<pinocchio::FrameIndex>(robot_.ee_frame), kLWA, jac6_);
+  // jac6_ holds the full EE Jacobian of the measured state: both branches above end with kinematics() of the
+  // shared pass (k.data), which left it there.
   Vec& tau_ext = w_.tau_ext;
   if (opt_.force_feedforward)
     tau_ext.noalias() = jac6_.topRows<3>().transpose() * m.ee_force;

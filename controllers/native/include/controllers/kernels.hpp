@@ -127,7 +127,7 @@ class TaskSpace final : public Part {
   int dim_;
   std::vector<int> act_;  ///< base then arm v indices
   fbmm::Data own_;        ///< scratch for the slow task state, the equilibrium and the dynamics
-  fbmm::Jacobian jac6_;
+  fbmm::Jacobian jac6_;  ///< the full 6 x nv EE Jacobian (LOCAL_WORLD_ALIGNED) of the last kinematics() call
   /// The named intermediates of one call, kept between calls: once their sizes are known a control step
   /// allocates only Eigen's temporaries of products inside sums (the arithmetic is the same either way).
   struct Scratch {
