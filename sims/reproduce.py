@@ -14,12 +14,14 @@ time, settles earlier, with about 10x smaller gains) and the tracking of the des
 
 from __future__ import annotations
 
+import contextlib
 import functools
+import gc
 import html
 import json
 import math
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import Future
 from pathlib import Path
 from typing import Any, cast
@@ -512,6 +514,13 @@ _PLANAR_FIGURES: tuple[tuple[str, str, str, dict[str, Any]], ...] = (
 )
 #: The most worker processes :func:`reproduce` makes by default (``workers=None``).
 MAX_FIGURE_WORKERS = 4
+#: The young generation's threshold of Python's cyclic garbage collector while :func:`reproduce` runs (Python's
+#: default is 700 allocations). The job keeps most of what it allocates (results, matplotlib's artists, the modules
+#: its workers import) and makes little cyclic garbage, so at the default a collection starts every few hundred
+#: allocations and the older generations' collections walk the whole heap again and again: about 10 % of the
+#: job's CPU time in a profile. The older generations' thresholds are left as they are; the previous thresholds
+#: are restored when :func:`reproduce` returns or raises (docs/BENCHMARKS.md §5).
+GC_YOUNG_THRESHOLD = 100_000
 #: The runs each study's figures draw.
 _FIGURE_CASES: dict[str, tuple[str, ...]] = {"planar": ("none", "avcb", "avee"), "spatial": ("none", "avee")}
 
@@ -735,6 +744,22 @@ def _write_replay(res: Result | None, path: Path) -> Path | str:
         return f"meshcat is not available: {exc}"
 
 
+@contextlib.contextmanager
+def _fewer_collections() -> Iterator[None]:
+    """Raise the collector's young threshold to :data:`GC_YOUNG_THRESHOLD` (forked workers inherit it); restore it.
+
+    A threshold of 0 (automatic collection off) or one already higher is left alone.
+    """
+    before = gc.get_threshold()
+    if 0 < before[0] < GC_YOUNG_THRESHOLD:
+        gc.set_threshold(GC_YOUNG_THRESHOLD, *before[1:])
+    try:
+        yield
+    finally:
+        gc.set_threshold(*before)
+
+
+@_fewer_collections()
 def reproduce(out_dir: str | Path, *, quick: bool = False, progress: Progress | None = None,
               studies: Sequence[str] = ("planar", "spatial"), replays: bool = True,
               timings: dict[str, float] | None = None, workers: int | None = None) -> Path:
@@ -756,6 +781,9 @@ def reproduce(out_dir: str | Path, *, quick: bool = False, progress: Progress | 
             fewer than the available CPUs, at most :data:`MAX_FIGURE_WORKERS`; 0 makes them all here, after each
             study's runs. Where forking is not safe (not Linux, or a process running threads) they are made here
             whatever this says.
+
+    While it runs, Python's cyclic garbage collector starts a collection every :data:`GC_YOUNG_THRESHOLD`
+    allocations instead of every 700 (its threshold is restored afterwards).
 
     Returns:
         Path: The written ``out_dir/report.md``.

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import gc
 import json
 import subprocess
 import sys
@@ -27,8 +28,17 @@ SPATIAL_FIGS = ("base_vibration", "contact_force", "ee_path_3d")
 def out(tmp_path_factory: pytest.TempPathFactory) -> Path:
     d = tmp_path_factory.mktemp("reproduce")
     seen: set[str] = set()
-    report = rp.reproduce(d, quick=True, progress=lambda label, f: seen.add(label))
+    thresholds: set[tuple[int, int, int]] = set()
+    before = gc.get_threshold()
+
+    def progress(label: str, fraction: float) -> None:
+        seen.add(label)
+        thresholds.add(gc.get_threshold())
+
+    report = rp.reproduce(d, quick=True, progress=progress)
     assert report == d / "report.md"
+    # the collector's young threshold is raised while the job runs, and restored after it
+    assert thresholds == {(rp.GC_YOUNG_THRESHOLD, *before[1:])} and gc.get_threshold() == before
     assert seen == {f"{s}/{c}" for s in ("planar", "spatial") for c in CASES} | {"planar/avee replay",
                                                                                     "spatial/avee replay"}
     return d
@@ -324,6 +334,22 @@ def test_reproduce_writes_the_replays_and_an_index(out: Path) -> None:
     table = rp.format_table(json.loads((out / "comparison.json").read_text())["studies"]["planar"])
     assert "contact onset [s]" in table and "<td>contact onset [s]</td>" in index  # the report's rows
     assert "<b>holds</b>" in index or "<b>does not hold</b>" in index
+
+
+def test_reproduce_restores_the_collector_threshold_after_an_error_and_leaves_an_off_one_alone() -> None:
+    before = gc.get_threshold()
+    with pytest.raises(ParameterError, match="studies"):
+        rp.reproduce("unused", studies=("nope",))
+    assert gc.get_threshold() == before
+    try:
+        gc.set_threshold(0, *before[1:])  # automatic collection off: stays off
+        with rp._fewer_collections():
+            assert gc.get_threshold()[0] == 0
+        gc.set_threshold(2 * rp.GC_YOUNG_THRESHOLD, *before[1:])  # already higher: kept
+        with rp._fewer_collections():
+            assert gc.get_threshold()[0] == 2 * rp.GC_YOUNG_THRESHOLD
+    finally:
+        gc.set_threshold(*before)
 
 
 def test_reproduce_without_replays(tmp_path: Path) -> None:
