@@ -782,8 +782,8 @@ def reproduce(out_dir: str | Path, *, quick: bool = False, progress: Progress | 
             study's runs. Where forking is not safe (not Linux, or a process running threads) they are made here
             whatever this says.
 
-    While it runs, Python's cyclic garbage collector starts a collection every :data:`GC_YOUNG_THRESHOLD`
-    allocations instead of every 700 (its threshold is restored afterwards).
+    While it runs, Python's cyclic garbage collector starts a young collection every :data:`GC_YOUNG_THRESHOLD`
+    allocations (Python's default is 700); the previous threshold is restored afterwards.
 
     Returns:
         Path: The written ``out_dir/report.md``.
