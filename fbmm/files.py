@@ -5,6 +5,10 @@ on it, gives it the usual ``0o644`` permissions, renames it over the destination
 POSIX and Windows when both are on one file system) and calls ``fsync`` on the folder, so the rename itself
 survives a power cut. A failure at any point removes the temporary file and leaves the destination as it was.
 Results (:meth:`fbmm.Result.save`), replays, screenshots and the sweep table's rewrite use it.
+
+:func:`output_folder` checks (and creates) the folder a user named for output before anything is computed or
+written into it, so that a path under a file, or a folder without write permission, is a
+:class:`~fbmm.errors.ParameterError` naming the parameter instead of an ``OSError`` after the work.
 """
 
 from __future__ import annotations
@@ -16,7 +20,11 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import BinaryIO
 
-__all__ = ["atomic_write"]
+from fbmm.errors import ParameterError
+
+__all__ = ["atomic_write", "output_folder"]
+
+_WRITABLE = "a folder that exists or can be created, and that can be written to"
 
 
 def atomic_write(path: str | os.PathLike[str], data: bytes | str | Callable[[BinaryIO], object]) -> Path:
@@ -64,3 +72,37 @@ def _fsync_folder(folder: Path) -> None:
         pass
     finally:
         os.close(fd)
+
+
+def output_folder(path: str | os.PathLike[str], name: str, *, value: object = None, create: bool = True) -> Path:
+    """Make sure the output folder ``path`` exists (or, ``create=False``, could be created) and can be written to.
+
+    Args:
+        path: The folder.
+        name: The parameter (or command-line option) that named it, for the error message.
+        value: What that parameter was given, for the message (default ``path``; e.g. the file to write there).
+        create: Create the folder and its missing parents; ``False`` only checks that they could be created (the
+            nearest existing ancestor is a folder this process may write in).
+
+    Returns:
+        The folder as a :class:`~pathlib.Path`.
+
+    Raises:
+        ParameterError: The folder or one of its ancestors is not a folder (a file), the nearest existing
+            ancestor cannot be written to, or the operating system refuses to create it; the message says which.
+    """
+    folder = Path(path)
+    shown = str(path if value is None else value)
+    existing = next((p for p in (folder, *folder.parents) if p.exists()), Path.cwd())
+    if not existing.is_dir():
+        reason = f"{str(existing)!r} is not a folder"
+    elif not os.access(existing, os.W_OK | os.X_OK):
+        reason = f"no permission to write in {str(existing)!r}"
+    else:
+        try:
+            if create:
+                folder.mkdir(parents=True, exist_ok=True)
+            return folder
+        except OSError as exc:
+            reason = f"{exc.strerror or exc}: {exc.filename!r}" if exc.filename else str(exc)
+    raise ParameterError(name, shown, _WRITABLE, f"parameter {name!r} = {shown!r} cannot be written: {reason}")

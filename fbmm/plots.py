@@ -25,6 +25,8 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from scipy.spatial.transform import Rotation
 
+from fbmm.files import output_folder
+
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
 
@@ -479,7 +481,7 @@ def comparison_figure(plot: Callable[..., Figure], columns: Sequence[tuple[str, 
 def save_figure(fig: Figure, path: str | Path, dpi: float = 90) -> Path:
     """Write ``fig`` as a PNG at ``dpi`` [dots/in], creating the folder; returns the path."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    output_folder(path.parent, "path", value=path)
     if fig.canvas is None or not isinstance(fig.canvas, FigureCanvasAgg):
         FigureCanvasAgg(fig)
     fig.savefig(path, dpi=dpi, format="png")

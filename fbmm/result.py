@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from fbmm.errors import ResultFileError
-from fbmm.files import atomic_write
+from fbmm.files import atomic_write, output_folder
 from fbmm.robot import Robot
 from fbmm.run_metrics import run_metrics
 
@@ -143,13 +143,16 @@ class Result:
     def save(self, path: str | Path) -> Path:
         """Write ``path`` (``.npz``, arrays) and ``path`` with ``.json`` (metadata), each atomically.
 
+        The folder is created if need be; one that cannot be (a path under a file, no permission) is a
+        :class:`~fbmm.errors.ParameterError` about ``path`` (:func:`fbmm.files.output_folder`).
+
         The ``.npz`` is stored without compression: the float64 series of a run compress by only about a quarter
         (5.6 MB instead of 7.4 MB for a 10 s spatial run), and compressing them took 20 times as long as writing.
         """
         path = Path(path)
         if path.suffix != ".npz":
             path = path.with_suffix(".npz")
-        path.parent.mkdir(parents=True, exist_ok=True)
+        output_folder(path.parent, "path", value=path)
         meta = {"schema": SCHEMA, **self.meta}
         aliases = self.meta.get("aliases") or {}
         stored = {k: v for k, v in self.arrays.items() if not (k in aliases and aliases[k] in self.arrays)}

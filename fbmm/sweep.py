@@ -38,7 +38,7 @@ from typing import Any, TextIO
 import numpy as np
 
 from fbmm.errors import ParameterError, ResultFileError, SimulationDiverged
-from fbmm.files import atomic_write
+from fbmm.files import atomic_write, output_folder
 from fbmm.validation import check_integer
 
 __all__ = ["RESULTS_FILE", "FIXED_COLUMNS", "run_id", "flatten", "grid", "random_samples", "ResultsTable",
@@ -405,7 +405,8 @@ def run_sweep(run_case: Callable[[dict[str, Any]], Mapping[str, Any]], cases: It
     Args:
         run_case: ``params -> metrics``; must be picklable (a module-level function) for Dask.
         cases: Parameter dicts (duplicates, by run id, are run once).
-        directory: The sweep folder (``results.csv`` inside; created with the first row).
+        directory: The sweep folder (``results.csv`` inside; created with the first row, but checked before any
+            case runs: :func:`fbmm.files.output_folder`).
         workers: 1: in this process; N > 1: a ``LocalCluster`` of N single-threaded processes on 127.0.0.1.
         scheduler: Address of an existing Dask scheduler (``tcp://host:port``); ``workers`` is then ignored.
         progress: Show a progress bar on stderr (or a :class:`Progress` to use).
@@ -418,6 +419,7 @@ def run_sweep(run_case: Callable[[dict[str, Any]], Mapping[str, Any]], cases: It
     workers = check_integer("workers", workers, 1)
     if batch is not None:
         batch = check_integer("batch", batch, 1)
+    output_folder(directory, "directory", create=False)
     unique: dict[str, dict[str, Any]] = {}
     names: list[str] = []
     for c in cases:

@@ -37,6 +37,7 @@ import pinocchio as pin
 from controllers.arm_damping import coupling_in_task_null_space
 from fbmm import metrics as fm
 from fbmm.errors import FbmmError, ParameterError, SimulationDiverged
+from fbmm.files import output_folder
 from fbmm.result import Result, json_default
 from fbmm.run_metrics import LENGTH_RESOLUTION
 from fbmm.sweep import random_samples, read_results, run_id, run_sweep
@@ -481,7 +482,7 @@ def plot_base_vibration(study: DampingStudy, path: str | Path, scenario: str) ->
     fig.suptitle(f"{scenario}: base vibration about the quasi-static equilibrium (contact at the dashed line)",
                  fontsize=10)
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    output_folder(path.parent, "path", value=path)
     fig.savefig(path, dpi=100)
     return path
 
@@ -534,8 +535,7 @@ def format_table(study: DampingStudy, scenario: str) -> str:
 
 def write_study(study: DampingStudy, out: str | Path) -> list[Path]:
     """``out/damping.json``, ``out/damping.md`` and a base-vibration figure per scenario."""
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = output_folder(out, "out")
     paths = [out / "damping.json", out / "damping.md"]
     paths[0].write_text(json.dumps(study.to_dict(), indent=2, default=json_default) + "\n")
     text = []

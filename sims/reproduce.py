@@ -31,7 +31,7 @@ import numpy as np
 from controllers import PAPER_GAINS
 from fbmm import run_metrics
 from fbmm.errors import FbmmError, ParameterError, SimulationDiverged, SimulationError
-from fbmm.files import atomic_write
+from fbmm.files import atomic_write, output_folder
 from fbmm.result import Result, json_default
 from fbmm.viz.result_replay import replay_from_result
 from fbmm.viz.server import MeshcatServerError
@@ -797,11 +797,10 @@ def reproduce(out_dir: str | Path, *, quick: bool = False, progress: Progress | 
         replays and files, one self-contained HTML file that works from ``file://`` (images by relative path). A
         diverged case is recorded with status ``"diverged"`` and its message; the other cases go on.
     """
-    out = Path(out_dir)
     bad = [s for s in studies if s not in PAPER]
     if bad or not studies:
         raise ParameterError("studies", list(studies), f"a non-empty list from {sorted(PAPER)}")
-    out.mkdir(parents=True, exist_ok=True)
+    out = output_folder(out_dir, "out_dir")
     command = f"fbmm reproduce --out {out}" + (" --quick" if quick else "")
     comparisons: dict[str, dict[str, Any]] = {}
     figures: dict[str, list[Path]] = {}

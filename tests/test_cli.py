@@ -4,6 +4,8 @@ import json
 import subprocess
 import sys
 
+import pytest
+
 from sims.cli import main
 
 
@@ -85,6 +87,26 @@ def test_diverged_run_keeps_its_partial_result(tmp_path):
     assert lines[-1].startswith("fbmm: error: kinetic energy") or "diverged" in lines[-1]
     partial = load_result(out / "run.npz")
     assert partial.meta["status"] == "diverged" and 1 < len(partial) < 51
+
+
+def test_an_operating_system_error_is_one_line_and_exit_2(capsys, monkeypatch):
+    """What the OS refuses after the checks (here: a write denied) is one line too; a closed stdout is not hidden."""
+    import sims.cli.info as info_cmd
+
+    def denied(args):
+        raise PermissionError(13, "Permission denied", "out/run.npz")
+
+    monkeypatch.setattr(info_cmd, "cmd_info", denied)
+    assert main(["info", "planar"]) == 2
+    err = capsys.readouterr().err
+    assert err == "fbmm: error: [Errno 13] Permission denied: 'out/run.npz'\n"
+
+    def closed(args):
+        raise BrokenPipeError(32, "Broken pipe")
+
+    monkeypatch.setattr(info_cmd, "cmd_info", closed)
+    with pytest.raises(BrokenPipeError):
+        main(["info", "planar"])
 
 
 def test_debug_shows_the_traceback(capsys):

@@ -6,7 +6,8 @@ import stat
 import numpy as np
 import pytest
 
-from fbmm.files import atomic_write
+from fbmm.errors import ParameterError
+from fbmm.files import atomic_write, output_folder
 
 
 @pytest.mark.parametrize("data", [b"\x00\x01 bytes", "text é", lambda f: f.write(b"from a writer")])
@@ -38,3 +39,51 @@ def test_a_writer_gets_a_binary_file_numpy_can_write_to(tmp_path):
     with np.load(path) as npz:
         for key, value in arrays.items():
             np.testing.assert_array_equal(npz[key], value)
+
+
+def test_output_folder_creates_the_folder_and_its_parents(tmp_path):
+    folder = tmp_path / "a" / "b"
+    assert output_folder(folder, "out") == folder and folder.is_dir()
+    assert output_folder(folder, "out") == folder  # an existing folder is fine
+
+
+def test_output_folder_only_checks_when_asked_not_to_create(tmp_path):
+    folder = tmp_path / "a" / "b"
+    assert output_folder(folder, "out", create=False) == folder
+    assert not (tmp_path / "a").exists()
+
+
+@pytest.mark.parametrize("create", [True, False])
+def test_output_folder_under_a_file_names_the_parameter_and_the_file(tmp_path, create):
+    (tmp_path / "f").write_text("x")
+    with pytest.raises(ParameterError) as info:
+        output_folder(tmp_path / "f" / "out", "--out", create=create)
+    err = info.value
+    assert err.name == "--out" and err.value == str(tmp_path / "f" / "out")
+    assert str(err) == f"parameter '--out' = {str(tmp_path / 'f' / 'out')!r} cannot be written: " \
+                       f"{str(tmp_path / 'f')!r} is not a folder"
+    with pytest.raises(ParameterError, match="is not a folder"):  # the named folder itself a file
+        output_folder(tmp_path / "f", "out_dir", create=create)
+
+
+def test_output_folder_shows_the_file_it_was_given_for(tmp_path):
+    (tmp_path / "f").write_text("x")
+    with pytest.raises(ParameterError, match=r"parameter 'path' = '.*run\.npz' cannot be written"):
+        output_folder(tmp_path / "f", "path", value=tmp_path / "f" / "run.npz")
+
+
+def test_output_folder_without_write_permission(tmp_path, monkeypatch):
+    # root may write anywhere, so the check is made to fail through os.access, which it consults
+    monkeypatch.setattr(os, "access", lambda path, mode: False)
+    with pytest.raises(ParameterError, match="no permission to write in"):
+        output_folder(tmp_path / "new", "out")
+    assert not (tmp_path / "new").exists()
+
+
+def test_output_folder_reports_what_the_system_refused(tmp_path, monkeypatch):
+    def refuse(self, *args, **kwargs):
+        raise OSError(30, "Read-only file system", str(self))
+
+    monkeypatch.setattr(type(tmp_path), "mkdir", refuse)
+    with pytest.raises(ParameterError, match=r"cannot be written: Read-only file system: '.*new'"):
+        output_folder(tmp_path / "new", "out")

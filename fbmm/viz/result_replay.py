@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 
+from fbmm.files import output_folder
 from fbmm.result import Result
 from fbmm.viz.replay import write_replay
 from fbmm.viz.server import MeshcatServer
@@ -30,8 +31,10 @@ def replay_from_result(result: Result, path: str | Path, *, fps: float = 30.0,
     suspension points (blue), each with a length that follows the force (0.05 m/N) and drawn only if that force
     is nonzero at some sample (a run without AVEE records its channel as zeros). ``progress`` gets the
     fraction of the export done, and ``server`` is the scene to build it on (both
-    :func:`fbmm.viz.replay.write_replay`).
+    :func:`fbmm.viz.replay.write_replay`). The folder of ``path`` is created if need be
+    (:func:`fbmm.files.output_folder`).
     """
+    output_folder(Path(path).parent, "path", value=path)
     robot = robot_from_result(result)
     t, q, ee = result.t, result.q, result.ee_position
     arrows: dict[str, tuple[np.ndarray, np.ndarray, int]] = {}

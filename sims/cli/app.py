@@ -1,7 +1,8 @@
 """The ``fbmm`` command: its parser and entry point; each sub-command is a module of :mod:`sims.cli`.
 
-Every library error (:class:`fbmm.FbmmError`) and every usage error (:class:`Parser`) becomes one line on stderr
-and exit code 2; ``--debug`` shows the traceback. A run that diverges saves what it computed before exiting.
+Every library error (:class:`fbmm.FbmmError`), every usage error (:class:`Parser`) and every error of the operating
+system (an ``OSError``: a file that cannot be written, a full disk) becomes one line on stderr and exit code 2;
+``--debug`` shows the traceback. A run that diverges saves what it computed before exiting.
 """
 
 from __future__ import annotations
@@ -56,7 +57,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         warnings.formatwarning = lambda message, category, *_, **__: f"fbmm: warning: {message}\n"
     try:
         return int(args.func(args) or 0)
-    except FbmmError as exc:
+    except (FbmmError, OSError) as exc:
+        if isinstance(exc, BrokenPipeError):  # stdout closed early (`fbmm info | head`): as Python does
+            raise
         if args.debug:
             traceback.print_exc()
         print(f"fbmm: error: {exc}", file=sys.stderr)

@@ -16,6 +16,7 @@ import tempfile
 from pathlib import Path
 from typing import Any, TextIO
 
+from fbmm.files import output_folder
 from sims.cli.common import Progress
 
 __all__ = ["register", "cmd_bench", "BENCHMARKS"]
@@ -56,6 +57,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
     root = Path(__file__).resolve().parents[2] / "benchmarks"
     if str(root) not in sys.path:
         sys.path.insert(0, str(root))
+    if args.json:  # before the benchmarks, which take minutes
+        output_folder(Path(args.json).parent, "--json", value=args.json)
     merged: dict[str, Any] = {}
     code = 0
     progress = Progress("bench")
@@ -72,7 +75,6 @@ def cmd_bench(args: argparse.Namespace) -> int:
         progress("bench", 1.0)
     if args.json:
         path = Path(args.json)
-        path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(merged, indent=2) + "\n")
         print(f"wrote {path} ({', '.join(merged)})")
     return code

@@ -9,10 +9,10 @@ from __future__ import annotations
 
 import argparse
 import json
-from pathlib import Path
 from typing import Any
 
 from fbmm.errors import ParameterError
+from fbmm.files import output_folder
 from sims.cli.common import Progress, parse_set
 from sims.damping import CASES, SCENARIOS, compare_damping, cutoff_study, format_table, merge, tune, write_study
 from sims.scenario import scenario_names
@@ -50,7 +50,7 @@ def cmd_compare_damping(args: argparse.Namespace) -> int:
     overrides: dict[str, Any] = parse_set(args.set)
     if args.duration is not None:
         overrides["duration"] = args.duration
-    out = Path(args.out)
+    out = output_folder(args.out, "--out", create=False)  # before the study's runs
     progress = Progress("compare-damping")
     study = compare_damping(scenarios, cases, progress=progress, **overrides)
     tuning: dict[str, dict[str, Any]] = {}

@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from fbmm.files import output_folder
 from sims.cli.common import Progress
 from sims.reproduce import reproduce
 
@@ -14,6 +15,7 @@ __all__ = ["register", "cmd_reproduce"]
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
     """Both studies of the paper, all cases: index.html, figures, replays, comparison.json and report.md in --out."""
+    output_folder(args.out, "--out", create=False)  # before any run
     report = reproduce(Path(args.out), quick=args.quick, progress=Progress("reproduce"), replays=not args.no_replays,
                        workers=args.workers)
     print(f"wrote {report}; open {report.parent / 'index.html'} first")

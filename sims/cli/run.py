@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from fbmm.errors import ParameterError, SimulationDiverged
+from fbmm.files import output_folder
 from fbmm.result import Result
 from fbmm.run_metrics import rounded
 from fbmm.viz.live import LiveView
@@ -44,8 +45,7 @@ def _write_run(result: Result, out: Path, *, plot: bool, replay: bool) -> dict[s
 def cmd_run(args: argparse.Namespace) -> int:
     """Run one scenario case and write run.npz, metrics.json (and figures / replay)."""
     scenario = load_scenario(args.scenario, args.vibration, args.controller, **scenario_overrides(args))
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = output_folder(args.out, "--out")
     if not args.view and (args.wait is not None or args.keep is not None or args.realtime):
         raise ParameterError("--view", False, "--view with --wait, --keep or --realtime",
                              "--wait, --keep and --realtime are options of the live view: add --view")

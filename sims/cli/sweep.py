@@ -13,6 +13,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from fbmm.errors import ParameterError
+from fbmm.files import output_folder
 from sims.cli.common import add_scenario_arguments, parse_value, scenario_overrides
 from sims.scenario_sweep import sweep
 
@@ -70,6 +71,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         raise ParameterError("--grid", None, "--grid or --samples with --vary",
                              "nothing to sweep: give --grid PARAM=v1,v2,... (repeatable) and/or --samples N with "
                              "--vary PARAM=lo:hi[:log]")
+    output_folder(args.out, "--out", create=False)  # before any run
     summary = sweep(args.scenario, args.out, args.vibration, args.controller, base=base,
                     grid_axes=parse_grid(args.grid), vary=parse_vary(args.vary), samples=args.samples,
                     seed=args.seed, workers=args.workers, scheduler=args.scheduler, progress=not args.quiet)
