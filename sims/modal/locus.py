@@ -89,7 +89,9 @@ class _GainStudy:
         if self._ref is None:
             ref = self.load(0.0)
             loop = ClosedLoop.from_scenario(ref)
-            self._ref = (loop, loop.advance(loop.initial(), ref.duration if self.t_op is None else self.t_op))
+            start = loop.initial()
+            op = loop.advance(start, ref.duration) if self.t_op is None else loop.advance(start, self.t_op, "t_op")
+            self._ref = (loop, op)
         _, op = self._ref
         op = op.copy()
         gains = PAPER_GAINS[self.vibration].gains.scaled(scale)

@@ -86,8 +86,9 @@ def scenario_modes(scenario: Any, *, t_op: float | None = None, eps: float = 1e-
     ``eps`` and ``method`` are those of :func:`fbmm.analysis.linearise` (``"auto"``: the exact Jacobian).
     """
     loop = ClosedLoop.from_scenario(scenario)
-    t_op = scenario.duration if t_op is None else float(t_op)
-    return modes_at(loop, loop.advance(loop.initial(), t_op), scenario, eps=eps, method=method)
+    state = (loop.advance(loop.initial(), scenario.duration) if t_op is None
+             else loop.advance(loop.initial(), float(t_op), "t_op"))
+    return modes_at(loop, state, scenario, eps=eps, method=method)
 
 
 def modes_at(loop: ClosedLoop, op: State, scenario: Any, *, eps: float = 1e-6, method: str = "auto") -> ModalAnalysis:

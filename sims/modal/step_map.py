@@ -95,17 +95,20 @@ class ClosedLoop:
         """The start of a run: ``(q0, v0)``, a fresh controller copy, no sensor history."""
         return self.sim.reset(self.q0, self.v0)
 
-    def steps(self, duration: float) -> int:
-        """Number of steps of ``duration`` [s] (a whole number of control periods)."""
+    def steps(self, duration: float, name: str = "duration") -> int:
+        """Number of steps of ``duration`` [s] (a whole number of control periods; else an error about ``name``)."""
         n = duration / self.dt
         if not duration > 0 or abs(n - round(n)) > 1e-6 or round(n) % self.ctrl_every:
-            raise ParameterError("duration", duration, f"a positive multiple of the control period "
+            raise ParameterError(name, duration, f"a positive multiple of the control period "
                                  f"{self.control_period:g} s")
         return int(round(n))
 
-    def advance(self, state: State, duration: float) -> State:
-        """A copy of ``state`` stepped ``duration`` [s] (a whole number of control periods), not recorded."""
-        return self.sim.step(state.copy(), self.steps(duration))
+    def advance(self, state: State, duration: float, name: str = "duration") -> State:
+        """A copy of ``state`` stepped ``duration`` [s] (a whole number of control periods), not recorded.
+
+        ``name`` is the parameter a bad ``duration`` is reported as (e.g. ``"t_op"``).
+        """
+        return self.sim.step(state.copy(), self.steps(duration, name))
 
     def run(self, state: State, duration: float, *, record_every: int = 1) -> tuple[Result, State]:
         """Simulate ``duration`` [s] from a copy of ``state``, recorded; the result and the state at its end.
