@@ -12,7 +12,9 @@ closed-loop step
 step time
     measured as the difference of two runs of different length divided by the difference of their step
     counts, so loading, allocation, controller reset and result assembly cancel. Best of ``--repeats`` for
-    each length.
+    each length, the two lengths' runs alternating (short, long, short, ...), so that a burst of load on the
+    shared machine falls on both instead of inflating every run of one length (which once made the
+    difference, and so the step, come out less than half of what it is).
 kernel floor
     the Pinocchio calls one closed-loop step cannot avoid, back to back on the same model and data with no
     Python around them but the loop (``FLOOR_CALLS``: kinematics with ``v`` and ``a``, frame placements,
@@ -90,6 +92,16 @@ def best_time(fn: Callable[[], Any], repeats: int) -> tuple[float, float, Any]:
     return wall, cpu, out
 
 
+def best_times(fns: Sequence[Callable[[], Any]], repeats: int) -> list[tuple[float, float, Any]]:
+    """:func:`best_time` of each of ``fns``, their calls alternating: ``fns[0]``, ``fns[1]``, ..., then again."""
+    best = [[float("inf"), float("inf"), None] for _ in fns]
+    for _ in range(repeats):
+        for b, fn in zip(best, fns, strict=True):
+            wall, cpu, b[2] = best_time(fn, 1)
+            b[0], b[1] = min(b[0], wall), min(b[1], cpu)
+    return [(b[0], b[1], b[2]) for b in best]
+
+
 def per_step(runs: Sequence[tuple[float, float]], steps: Sequence[int], dt: float) -> dict[str, Any]:
     """Step time from two runs' ``(wall, cpu)`` times and step counts; RTF = ``dt / step``."""
     (w0, c0), (w1, c1) = runs
@@ -104,9 +116,9 @@ def passive_step(robot: fbmm.Robot, durations: tuple[float, float], dt: float, r
     """Per-step time of a passive run as the difference of two run lengths (after a short warm-up)."""
     fbmm.simulate(robot, duration=10 * dt, dt=dt, engine=engine)  # warm-up (imports, caches)
     n = [int(round(d / dt)) for d in durations]
-    runs = [best_time(lambda d=d: fbmm.simulate(robot, duration=d, dt=dt, engine=engine), repeats)[:2]
-            for d in durations]
-    return per_step(runs, n, dt)
+    timed = best_times([lambda d=d: fbmm.simulate(robot, duration=d, dt=dt, engine=engine) for d in durations],
+                       repeats)
+    return per_step([t[:2] for t in timed], n, dt)
 
 
 def unrecorded_step(robot: fbmm.Robot, counts: tuple[int, int], dt: float, repeats: int) -> dict[str, Any]:
@@ -119,8 +131,8 @@ def unrecorded_step(robot: fbmm.Robot, counts: tuple[int, int], dt: float, repea
     """
     sim = fbmm.Simulator(robot, dt=dt)
     sim.step(sim.reset(), 10)  # warm-up (imports, caches)
-    runs = [best_time(lambda n=n: sim.step(sim.reset(), n), repeats)[:2] for n in counts]
-    return per_step(runs, list(counts), dt)
+    timed = best_times([lambda n=n: sim.step(sim.reset(), n) for n in counts], repeats)
+    return per_step([t[:2] for t in timed], list(counts), dt)
 
 
 def kernel_floor(robot: fbmm.Robot, iterations: int, repeats: int, passive: bool = False) -> dict[str, float]:
@@ -165,15 +177,12 @@ def closed_loop_step(name: str, durations: tuple[float, float], repeats: int, dt
 
     case = CLOSED_LOOP[name]
     run(load_scenario(name, case["vibration"], duration=10 * dt, dt=dt, control_period=dt, **case["overrides"]))
-    runs, n, results = [], [], []
-    for duration in durations:
-        scenario = load_scenario(name, case["vibration"], duration=duration, dt=dt, control_period=dt,
-                                 **case["overrides"])
-        wall, cpu, result = best_time(lambda s=scenario: run(s), repeats)
-        runs.append((wall, cpu))
-        n.append(int(round(duration / dt)))
-        results.append(result)
-    long = results[1]
+    scenarios = [load_scenario(name, case["vibration"], duration=d, dt=dt, control_period=dt, **case["overrides"])
+                 for d in durations]
+    timed = best_times([lambda s=s: run(s) for s in scenarios], repeats)
+    runs = [t[:2] for t in timed]
+    n = [int(round(d / dt)) for d in durations]
+    long = timed[1][2]
     fn = np.asarray(long.contact_normal_force)
     t = np.asarray(long.t)
     touching = np.flatnonzero(fn > 0.0)

@@ -72,6 +72,29 @@ def test_bench_step_rejects_bad_arguments() -> None:
             load_bench().main(argv)
 
 
+def test_best_times_alternates_the_calls_and_keeps_each_ones_best(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The two run lengths' repeats alternate, so that a burst of load falls on both (bench_step's step times)."""
+    bs = load_bench()
+    # the start and end of each call: short 5, 3, 2 s; long 1, 4, 6 s
+    clock = iter([0.0, 5.0, 5.0, 6.0, 6.0, 9.0, 9.0, 13.0, 13.0, 15.0, 15.0, 21.0])
+    monkeypatch.setattr(bs.time, "perf_counter", lambda: next(clock))
+    monkeypatch.setattr(bs.time, "process_time", lambda: 0.0)
+    calls: list[str] = []
+
+    def short() -> str:
+        calls.append("short")
+        return "s"
+
+    def long() -> str:
+        calls.append("long")
+        return "l"
+
+    (w0, c0, v0), (w1, c1, v1) = bs.best_times([short, long], 3)
+    assert calls == ["short", "long"] * 3
+    assert (w0, w1) == (2.0, 1.0)
+    assert (c0, c1, v0, v1) == (0.0, 0.0, "s", "l")
+
+
 def test_bench_mujoco_quick_writes_json(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "mujoco.json"
     assert load_bench("bench_mujoco").main(["--quick", "--json", str(out)]) == 0
