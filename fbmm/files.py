@@ -6,9 +6,10 @@ POSIX and Windows when both are on one file system) and calls ``fsync`` on the f
 survives a power cut. A failure at any point removes the temporary file and leaves the destination as it was.
 Results (:meth:`fbmm.Result.save`), replays, screenshots and the sweep table's rewrite use it.
 
-:func:`output_folder` checks (and creates) the folder a user named for output before anything is computed or
-written into it, so that a path under a file, or a folder without write permission, is a
-:class:`~fbmm.errors.ParameterError` naming the parameter instead of an ``OSError`` after the work.
+:func:`output_folder` checks (and creates) the folder a user named for output, and :func:`output_file` the
+folder of a file to write, before anything is computed or written there, so that a path under a file, or a folder
+without write permission, is a :class:`~fbmm.errors.ParameterError` naming the parameter instead of an ``OSError``
+after the work.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from typing import BinaryIO
 
 from fbmm.errors import ParameterError
 
-__all__ = ["atomic_write", "output_folder"]
+__all__ = ["atomic_write", "output_folder", "output_file"]
 
 _WRITABLE = "a folder that exists or can be created, and that can be written to"
 
@@ -74,13 +75,12 @@ def _fsync_folder(folder: Path) -> None:
         os.close(fd)
 
 
-def output_folder(path: str | os.PathLike[str], name: str, *, value: object = None, create: bool = True) -> Path:
+def output_folder(path: str | os.PathLike[str], name: str, *, create: bool = True) -> Path:
     """Make sure the output folder ``path`` exists (or, ``create=False``, could be created) and can be written to.
 
     Args:
         path: The folder.
         name: The parameter (or command-line option) that named it, for the error message.
-        value: What that parameter was given, for the message (default ``path``; e.g. the file to write there).
         create: Create the folder and its missing parents; ``False`` only checks that they could be created (the
             nearest existing ancestor is a folder this process may write in).
 
@@ -92,7 +92,26 @@ def output_folder(path: str | os.PathLike[str], name: str, *, value: object = No
             ancestor cannot be written to, or the operating system refuses to create it; the message says which.
     """
     folder = Path(path)
-    shown = str(path if value is None else value)
+    _check_folder(folder, name, str(path), create)
+    return folder
+
+
+def output_file(path: str | os.PathLike[str], name: str, *, create: bool = True) -> Path:
+    """:func:`output_folder` for the folder of the file ``path``; the error shows ``path`` itself.
+
+    Returns:
+        The file as a :class:`~pathlib.Path`.
+
+    Raises:
+        ParameterError: As :func:`output_folder`, about ``name`` = ``path``.
+    """
+    file = Path(path)
+    _check_folder(file.parent, name, str(path), create)
+    return file
+
+
+def _check_folder(folder: Path, name: str, shown: str, create: bool) -> None:
+    """The check of :func:`output_folder`, with ``shown`` as the parameter's value in the message."""
     existing = next((p for p in (folder, *folder.parents) if p.exists()), Path.cwd())
     if not existing.is_dir():
         reason = f"{str(existing)!r} is not a folder"
@@ -102,7 +121,7 @@ def output_folder(path: str | os.PathLike[str], name: str, *, value: object = No
         try:
             if create:
                 folder.mkdir(parents=True, exist_ok=True)
-            return folder
+            return
         except OSError as exc:
             reason = f"{exc.strerror or exc}: {exc.filename!r}" if exc.filename else str(exc)
     raise ParameterError(name, shown, _WRITABLE, f"parameter {name!r} = {shown!r} cannot be written: {reason}")

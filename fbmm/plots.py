@@ -25,7 +25,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from scipy.spatial.transform import Rotation
 
-from fbmm.files import output_folder
+from fbmm.files import output_file
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
@@ -481,7 +481,7 @@ def comparison_figure(plot: Callable[..., Figure], columns: Sequence[tuple[str, 
 def save_figure(fig: Figure, path: str | Path, dpi: float = 90) -> Path:
     """Write ``fig`` as a PNG at ``dpi`` [dots/in], creating the folder; returns the path."""
     path = Path(path)
-    output_folder(path.parent, "path", value=path)
+    output_file(path, "path")
     if fig.canvas is None or not isinstance(fig.canvas, FigureCanvasAgg):
         FigureCanvasAgg(fig)
     fig.savefig(path, dpi=dpi, format="png")

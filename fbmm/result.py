@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from fbmm.errors import ResultFileError
-from fbmm.files import atomic_write, output_folder
+from fbmm.files import atomic_write, output_file
 from fbmm.robot import Robot
 from fbmm.run_metrics import run_metrics
 
@@ -152,7 +152,7 @@ class Result:
         path = Path(path)
         if path.suffix != ".npz":
             path = path.with_suffix(".npz")
-        output_folder(path.parent, "path", value=path)
+        output_file(path, "path")
         meta = {"schema": SCHEMA, **self.meta}
         aliases = self.meta.get("aliases") or {}
         stored = {k: v for k, v in self.arrays.items() if not (k in aliases and aliases[k] in self.arrays)}

@@ -37,7 +37,7 @@ import pinocchio as pin
 from controllers.arm_damping import coupling_in_task_null_space
 from fbmm import metrics as fm
 from fbmm.errors import FbmmError, ParameterError, SimulationDiverged
-from fbmm.files import output_folder
+from fbmm.files import output_file, output_folder
 from fbmm.result import Result, json_default
 from fbmm.run_metrics import LENGTH_RESOLUTION
 from fbmm.sweep import random_samples, read_results, run_id, run_sweep
@@ -482,7 +482,7 @@ def plot_base_vibration(study: DampingStudy, path: str | Path, scenario: str) ->
     fig.suptitle(f"{scenario}: base vibration about the quasi-static equilibrium (contact at the dashed line)",
                  fontsize=10)
     path = Path(path)
-    output_folder(path.parent, "path", value=path)
+    output_file(path, "path")
     fig.savefig(path, dpi=100)
     return path
 

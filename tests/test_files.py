@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from fbmm.errors import ParameterError
-from fbmm.files import atomic_write, output_folder
+from fbmm.files import atomic_write, output_file, output_folder
 
 
 @pytest.mark.parametrize("data", [b"\x00\x01 bytes", "text é", lambda f: f.write(b"from a writer")])
@@ -66,10 +66,10 @@ def test_output_folder_under_a_file_names_the_parameter_and_the_file(tmp_path, c
         output_folder(tmp_path / "f", "out_dir", create=create)
 
 
-def test_output_folder_shows_the_file_it_was_given_for(tmp_path):
+def test_output_file_names_the_file_not_its_folder(tmp_path):
     (tmp_path / "f").write_text("x")
     with pytest.raises(ParameterError, match=r"parameter 'path' = '.*run\.npz' cannot be written"):
-        output_folder(tmp_path / "f", "path", value=tmp_path / "f" / "run.npz")
+        output_file(tmp_path / "f" / "run.npz", "path")
 
 
 def test_output_folder_without_write_permission(tmp_path, monkeypatch):

@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import ParameterError
-from ..files import atomic_write, output_folder
+from ..files import atomic_write, output_file
 
 __all__ = [
     "CHROMEDRIVER",
@@ -180,7 +180,7 @@ def screenshot_replay(html_path: str | os.PathLike[str], png_path: str | os.Path
     if not play_time >= 0:
         raise ParameterError("play_time", play_time, "a non-negative duration [s]")
     out = Path(os.fspath(png_path)).expanduser().resolve()
-    output_folder(out.parent, "png_path", value=png_path)
+    output_file(out, "png_path")
     with headless_chromium(size) as driver:
         open_replay(driver, html_path, timeout=timeout)
         if hide_controls:

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from fbmm.files import output_folder
+from fbmm.files import output_file
 from fbmm.result import Result
 from fbmm.viz.replay import write_replay
 from fbmm.viz.server import MeshcatServer
@@ -34,7 +34,7 @@ def replay_from_result(result: Result, path: str | Path, *, fps: float = 30.0,
     :func:`fbmm.viz.replay.write_replay`). The folder of ``path`` is created if need be
     (:func:`fbmm.files.output_folder`).
     """
-    output_folder(Path(path).parent, "path", value=path)
+    output_file(path, "path")
     robot = robot_from_result(result)
     t, q, ee = result.t, result.q, result.ee_position
     arrows: dict[str, tuple[np.ndarray, np.ndarray, int]] = {}

@@ -16,7 +16,7 @@ import tempfile
 from pathlib import Path
 from typing import Any, TextIO
 
-from fbmm.files import output_folder
+from fbmm.files import output_file
 from sims.cli.common import Progress
 
 __all__ = ["register", "cmd_bench", "BENCHMARKS"]
@@ -58,7 +58,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if str(root) not in sys.path:
         sys.path.insert(0, str(root))
     if args.json:  # before the benchmarks, which take minutes
-        output_folder(Path(args.json).parent, "--json", value=args.json)
+        output_file(args.json, "--json")
     merged: dict[str, Any] = {}
     code = 0
     progress = Progress("bench")

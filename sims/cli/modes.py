@@ -8,13 +8,12 @@ from __future__ import annotations
 
 import argparse
 import json
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from fbmm.errors import ParameterError
-from fbmm.files import output_folder
+from fbmm.files import output_file
 from sims.cli.common import Progress, add_scenario_arguments, scenario_overrides
 from sims.modal import (
     ScaleSearch,
@@ -75,7 +74,7 @@ def cmd_modes(args: argparse.Namespace) -> int:
     if args.zeta_target is not None and not 0.0 < args.zeta_target <= 1.0:
         raise ParameterError("--zeta-target", args.zeta_target, "a damping ratio in (0, 1]")
     if args.plot:
-        output_folder(Path(args.plot).parent, "--plot", value=args.plot, create=False)  # before the analysis
+        output_file(args.plot, "--plot", create=False)  # before the analysis
     scales = parse_scales(args.locus or "0:10:11") if "--locus/--plot" in studies else []
     label = f"modes {args.scenario}/{args.vibration}"
     progress = Progress(label)

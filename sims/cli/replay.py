@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from fbmm.files import output_folder
+from fbmm.files import output_file
 from fbmm.result import load_result
 from fbmm.viz.result_replay import replay_from_result
 from sims.cli.common import Progress
@@ -16,7 +16,7 @@ __all__ = ["register", "cmd_replay"]
 
 def cmd_replay(args: argparse.Namespace) -> int:
     """Make a standalone HTML replay from a saved result."""
-    output_folder(Path(args.html).parent, "--html", value=args.html)
+    output_file(args.html, "--html", create=False)  # the library creates it
     path = replay_from_result(load_result(args.result), Path(args.html), fps=args.fps,
                               progress=Progress(f"replay {Path(args.html).name}"))
     print(f"wrote {path}")

@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from fbmm.files import output_folder
+from fbmm.files import output_file
 from sims.modal.locus import LocusPoint
 
 if TYPE_CHECKING:
@@ -67,6 +67,6 @@ def root_locus_figure(points: Sequence[LocusPoint], *, title: str = "") -> Figur
 def plot_root_locus(points: Sequence[LocusPoint], path: str | Path, *, title: str = "") -> Path:
     """Plot the base-mode eigenvalues of a root locus (:func:`root_locus_figure`) to a PNG at ``path``."""
     path = Path(path)
-    output_folder(path.parent, "path", value=path)
+    output_file(path, "path")
     root_locus_figure(points, title=title).savefig(path, dpi=110)
     return path
