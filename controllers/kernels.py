@@ -18,7 +18,9 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from controllers.arm_damping import ArmDamping, flexible_kinds
 from fbmm.controller import NativeController
+from fbmm.errors import ParameterError
 from fbmm.native import engine
 
 if TYPE_CHECKING:
@@ -50,10 +52,34 @@ def native_kind(ctrl: Any) -> str | None:
     return kind if isinstance(kind, str) else None
 
 
+def _arm_damping_options(damping: ArmDamping, robot: Any) -> dict[str, Any] | None:
+    """The numbers of an :class:`~controllers.arm_damping.ArmDamping` for the task kernel, or None.
+
+    None where its ``bind`` would raise (no flexible coordinates, a kind without a ratio): the task then runs in
+    Python, whose reset names the error.
+    """
+    if robot.flexible.size == 0:
+        return None
+    try:
+        kinds = flexible_kinds(robot)
+    except ParameterError:
+        return None
+    if any(k not in damping.zeta_by_kind for k in kinds):
+        return None
+    return {"zeta": np.array([damping.zeta_by_kind[k] for k in kinds], dtype=float),
+            "actuated": [int(i) for i in robot.actuated], "reaction_threshold": damping.reaction_threshold,
+            "max_damping": damping.max_damping, "washout_omega": damping.washout_omega,
+            "highpass": damping.highpass, "refresh_period": damping.refresh_period}
+
+
 def _task_part(ctrl: Any, spec: KernelSpec) -> NativePart | None:
-    if ctrl.arm_damping is not None or ctrl.endpoint_correction is not None:
-        return None  # the arm damping and the end-point correction have no kernel yet: the task runs in Python
     robot = spec.robot
+    damping = None
+    if ctrl.arm_damping is not None:
+        damping = _arm_damping_options(ctrl.arm_damping, robot)
+        if damping is None:
+            return None
+    endpoint = ctrl.endpoint_correction
     rows = ctrl.task_rows if ctrl.task_rows is not None else list(robot.task_rows)
     traj = ctrl.trajectory.to_native()
     force = ctrl.force.to_native()
@@ -67,17 +93,31 @@ def _task_part(ctrl: Any, spec: KernelSpec) -> NativePart | None:
                "posture_kd": ctrl.posture_gains[1], "singular_threshold": ctrl.singular_threshold,
                "max_damping": ctrl.max_damping, "force_feedforward": ctrl.force_feedforward,
                "flexible_dynamics": ctrl.dynamics == "flexible", "slow_feedback": ctrl.task_feedback == "slow",
-               "equilibrium_period": ctrl.equilibrium_period, "measured_rows": list(ctrl.measured_rows)}
-    d = ctrl.dim
+               "equilibrium_period": ctrl.equilibrium_period, "measured_rows": list(ctrl.measured_rows),
+               "arm_damping": damping,
+               "endpoint": None if endpoint is None else {"omega": endpoint.omega, "gain": endpoint.gain,
+                                                          "ramp": endpoint.ramp,
+                                                          "contact_only": endpoint.contact_only}}
+    d, n_f, n_act = ctrl.dim, robot.flexible.size, robot.actuated.size
+    # logged signals and continuous states, in TaskSpaceController's order
     info: list[tuple[str, tuple[int, ...]]] = [(k, (d,)) for k in ("x", "x_d", "e", "e_f", "F_d")]
+    states: list[tuple[str, int]] = []
+    if damping is not None:
+        info += [("rho_des", (n_f,)), ("rho_arm", (n_f,)), ("coupling_sv_min", ())]
+        states += [("arm_damping.shift", n_act), ("arm_damping.shift_vel", n_act), ("arm_damping.a_damp", n_act)]
+        states += [("arm_damping.slow_rate", n_f)] if damping["highpass"] > 0.0 else []
+    if endpoint is not None:
+        info.append(("x_ref", (d,)))
+        states += [("endpoint.estimate", d), ("endpoint.engaged", 1)]
     if native_kind(ctrl) == "smic":
         g = ctrl.gains
         gains = {"F1": g.F1, "F2": g.F2, "F2_inv": np.linalg.inv(g.F2), "A": g.A, "K1": g.K1, "K2": g.K2,
                  "K3": g.K3, "k": g.k, "alpha": g.alpha, "beta": g.beta, "phi": g.phi, "z0": ctrl.z0}
         part = _kernels().smic(spec.robot_fields(), options, gains)
-        return part, [*info, ("s", (d,)), ("Z", (d,))], [("Z", d), ("s_int", d), ("z_dot", d), ("s", d)]
+        law = [("Z", d), ("s_int", d), ("z_dot", d), ("s", d)]
+        return part, [*info, ("s", (d,)), ("Z", (d,))], law + states
     gains = {"M_m": ctrl.M_m, "B_m": ctrl.B_m, "K_m": ctrl.K_m, "K_f": ctrl.K_f}
-    return _kernels().impedance(spec.robot_fields(), options, gains), info, []
+    return _kernels().impedance(spec.robot_fields(), options, gains), info, states
 
 
 def native_part(ctrl: Any, spec: KernelSpec) -> NativePart | None:

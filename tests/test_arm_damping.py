@@ -265,17 +265,21 @@ def test_endpoint_correction_logs_the_true_desired_position() -> None:
     assert shift[r.t < onset].max() == 0.0 and shift[r.t > onset + 0.2].min() > 1e-4
 
 
-def test_states_copy_and_continue_bit_identically() -> None:
-    """A state copied mid-run (arm damping and end-point correction on) continues as the uninterrupted run."""
+@pytest.mark.parametrize("native", [True, False])
+def test_states_copy_and_continue_bit_identically(native: bool) -> None:
+    """A state copied mid-run (arm damping and end-point correction on) continues as the uninterrupted run, with the
+    native kernel (its states in the engine's state) and with the Python controller (in the state's copy of it)."""
     sc = sims.load_scenario("spatial", "arm", duration=0.6, endpoint_correction=True, approach_end=1.0)
-    sim = fbmm.Simulator(sc.robot, sc.surface, sc.controller, sc.sensors, sc.dt, sc.params["control_period"])
+    sim = fbmm.Simulator(sc.robot, sc.surface, sc.controller, sc.sensors, sc.dt, sc.params["control_period"],
+                         native_controller=native)
+    assert (sim._engine.native_controller is not None) == native
     whole = sim.run(sim.reset(sc.q0, sc.v0), sc.duration)
     state = sim.reset(sc.q0, sc.v0)
     sim.step(state, 301)
     tail = sim.run(state.copy(), sc.duration - 301 * sc.dt)
     for key in ("q", "v", "tau", "info.rho_des"):
         np.testing.assert_array_equal(tail.arrays[key], whole.arrays[key][301:], err_msg=key)
-    keys = set(state.controller.state())
+    keys = set(sim.controller_state(state))
     assert {"arm_damping.shift", "arm_damping.slow_rate", "endpoint.estimate", "endpoint.engaged", "Z"} <= keys
 
 

@@ -54,6 +54,11 @@ def close(x: np.ndarray, y: np.ndarray, tol: float) -> bool:
     ("spatial", "avee", "smic", {}),  # whole-model inversion, slow feedback with the measured normal row
     ("spatial", "avcb", "impedance", {"task_feedback": "measured"}),
     ("ur5-wall", "avee", "smic", {}),
+    # arm damping (the base damped through the arm's reaction) and the end-point correction
+    ("planar", "arm", "smic", {}),
+    ("planar", "arm", "smic", {"dynamics_model": "flexible"}),
+    ("spatial", "arm", "smic", {"endpoint_correction": True}),  # high-pass, slow feedback, washout of the drive
+    ("ur5-wall", "arm", "impedance", {}),
 ])
 def test_kernel_command_matches_python_on_random_states(name: str, vibration: str, controller: str,
                                                         options: dict[str, Any]) -> None:
@@ -98,7 +103,26 @@ FRICTION_METRICS = {"peak_friction_force_N"}
 @pytest.mark.slow
 @pytest.mark.parametrize(("name", "vibration", "controller"), CASES)
 def test_every_scenario_gives_the_python_metrics(name: str, vibration: str, controller: str) -> None:
-    sc = sims.load_scenario(name, vibration, controller, **SHORT[name])
+    assert_same_run(sims.load_scenario(name, vibration, controller, **SHORT[name]), ("q", "v", "tau", "info.e"))
+
+
+#: Arm damping on every robot that has it (and the end-point correction where the task feedback is slow).
+ARM_CASES = [("planar", "smic", {}), ("planar", "impedance", {}), ("spatial", "smic", {"endpoint_correction": True}),
+             ("ur5-wall", "smic", {}), ("panda-wall", "impedance", {})]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("name", "controller", "options"), ARM_CASES)
+def test_arm_damping_runs_give_the_python_metrics(name: str, controller: str, options: dict[str, Any]) -> None:
+    """Whole runs with arm damping: the metrics and every logged signal (``rho_des``, ``x_ref``, ...)."""
+    sc = sims.load_scenario(name, "arm", controller, **{**SHORT[name], **options})
+    keys = assert_same_run(sc, ("q", "v", "tau"))
+    assert "info.rho_des" in keys and ("info.x_ref" in keys) == bool(options.get("endpoint_correction"))
+
+
+def assert_same_run(sc: sims.Scenario, arrays: tuple[str, ...]) -> list[str]:
+    """The scenario's run with the native kernel and with the Python controller: the same metrics (1e-9) and
+    ``arrays`` plus every ``info.`` signal (1e-8); returns the recorded keys."""
     native, python = pair(sc)
     ra = native.run(native.reset(sc.q0, sc.v0), sc.duration)
     rb = python.run(python.reset(sc.q0, sc.v0), sc.duration)
@@ -121,8 +145,10 @@ def test_every_scenario_gives_the_python_metrics(name: str, vibration: str, cont
 
     for key in ma:
         compare(ma[key], mb[key], key)
-    for key in ("q", "v", "tau", "info.e"):
+    assert sorted(ra.arrays) == sorted(rb.arrays)
+    for key in [*arrays, *(k for k in rb.arrays if k.startswith("info."))]:
         assert close(ra.arrays[key], rb.arrays[key], 1e-8), key
+    return sorted(rb.arrays)
 
 
 class PythonAVEE(AVEE):

@@ -59,6 +59,25 @@ controllers::TaskOptions task_options(const nb::dict& d) {
   o.slow_feedback = get<bool>(d, "slow_feedback");
   o.equilibrium_period = get<double>(d, "equilibrium_period");
   o.measured_rows = get<std::vector<int>>(d, "measured_rows");
+  if (!d["arm_damping"].is_none()) {  // controllers.kernels._arm_damping_options
+    const auto a = nb::cast<nb::dict>(d["arm_damping"]);
+    o.arm_damping = true;
+    o.damping.zeta = get<Vec>(a, "zeta");
+    o.damping.actuated = get<std::vector<int>>(a, "actuated");
+    o.damping.reaction_threshold = get<double>(a, "reaction_threshold");
+    o.damping.max_damping = get<double>(a, "max_damping");
+    o.damping.washout_omega = get<double>(a, "washout_omega");
+    o.damping.highpass = get<double>(a, "highpass");
+    o.damping.refresh_period = get<double>(a, "refresh_period");
+  }
+  if (!d["endpoint"].is_none()) {
+    const auto e = nb::cast<nb::dict>(d["endpoint"]);
+    o.endpoint_correction = true;
+    o.endpoint.omega = get<double>(e, "omega");
+    o.endpoint.gain = get<double>(e, "gain");
+    o.endpoint.ramp = get<double>(e, "ramp");
+    o.endpoint.contact_only = get<bool>(e, "contact_only");
+  }
   return o;
 }
 

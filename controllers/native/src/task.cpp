@@ -3,7 +3,9 @@
 #include <Eigen/Cholesky>
 #include <Eigen/LU>
 #include <Eigen/SVD>
+#include <algorithm>
 #include <cmath>
+#include <limits>
 #include <stdexcept>
 
 #include <pinocchio/algorithm/crba.hpp>
@@ -30,8 +32,11 @@ double yaw_of(const Eigen::Matrix3d& r) { return pinocchio::rpy::matrixToRpy(r)[
 
 }  // namespace
 
-// The run state, in state_layout() order: Z, s_int, z_dot, s (SMIC, dim each), then t_last, has_t_last,
-// q_eq (nq), t_eq, q_arm_ref (arm size), base_ref (base size).
+// The run state, in state_layout() order (build_layout): the continuous states first (SMIC's Z, s_int, z_dot, s;
+// the arm damping's shift, shift_vel, a_damp and slow_rate; the end-point correction's estimate and engaged),
+// then t_last, has_t_last, q_eq (nq), t_eq, q_arm_ref (arm size), base_ref (base size) and the arm damping's
+// rate map, damping and refresh/filter clocks. The impedance law has no states: its Z..s entries stay after the
+// continuous ones, unused, so that its layout without options is SMIC's.
 struct TaskSpace::View {
   Eigen::Map<Vec> Z, s_int, z_dot, s;
   double& t_last;
@@ -39,37 +44,92 @@ struct TaskSpace::View {
   Eigen::Map<Vec> q_eq;
   double& t_eq;
   Eigen::Map<Vec> q_arm_ref, base_ref;
+  Eigen::Map<Vec> shift, shift_vel, a_damp, slow_rate;
+  Eigen::Map<Mat> rate_map;  ///< n_f x n_actuated
+  Eigen::Map<Vec> damping;
+  double* t_map;
+  double* t_rate;
+  double* has_t_rate;
+  Eigen::Map<Vec> estimate;
+  double* engaged;
 };
 
 TaskSpace::TaskSpace(RobotSpec robot, TaskOptions options, SMICGains gains)
     : robot_(std::move(robot)), opt_(std::move(options)), smic_(true), smic_gains_(std::move(gains)),
-      dim_(static_cast<int>(opt_.rows.size())), own_(fbmm::Model()) {
+      dim_(static_cast<int>(opt_.rows.size())), own_(fbmm::Model()), stiffness_data_(fbmm::Model()) {
   act_ = robot_.base;
   act_.insert(act_.end(), robot_.arm.begin(), robot_.arm.end());
+  build_layout();
 }
 
 TaskSpace::TaskSpace(RobotSpec robot, TaskOptions options, ImpedanceGains gains)
     : robot_(std::move(robot)), opt_(std::move(options)), smic_(false), imp_gains_(std::move(gains)),
-      dim_(static_cast<int>(opt_.rows.size())), own_(fbmm::Model()) {
+      dim_(static_cast<int>(opt_.rows.size())), own_(fbmm::Model()), stiffness_data_(fbmm::Model()) {
   act_ = robot_.base;
   act_.insert(act_.end(), robot_.arm.begin(), robot_.arm.end());
+  build_layout();
 }
 
-std::vector<fbmm::Channel> TaskSpace::state_layout() const {
-  return {{"Z", dim_},
-          {"s_int", dim_},
-          {"z_dot", dim_},
-          {"s", dim_},
-          {"t_last", 1},
-          {"has_t_last", 1},
-          {"q_eq", robot_.nq},
-          {"t_eq", 1},
-          {"q_arm_ref", static_cast<int>(robot_.arm.size())},
-          {"base_ref", robot_.free_flyer ? 3 : static_cast<int>(robot_.base.size())}};
+void TaskSpace::build_layout() {
+  if (opt_.endpoint_correction && !opt_.slow_feedback)
+    throw std::invalid_argument("the end-point correction needs the slow task feedback");
+  const int nact = static_cast<int>(act_.size());
+  const int nf = static_cast<int>(robot_.flexible.size());
+  if (opt_.arm_damping && (static_cast<int>(opt_.damping.zeta.size()) != nf ||
+                           static_cast<int>(opt_.damping.actuated.size()) != nact))
+    throw std::invalid_argument("arm damping: one zeta per flexible coordinate and the actuated v indices");
+  layout_.clear();
+  auto add = [this](const char* name, int size, int& slot) {
+    slot = static_cast<int>(layout_.size());
+    layout_.push_back({name, size});
+  };
+  auto law = [&] {
+    add("Z", dim_, slot_.Z);
+    add("s_int", dim_, slot_.s_int);
+    add("z_dot", dim_, slot_.z_dot);
+    add("s", dim_, slot_.s);
+  };
+  if (smic_) law();
+  if (opt_.arm_damping) {  // the keys of TaskSpaceController.state()
+    add("arm_damping.shift", nact, slot_.shift);
+    add("arm_damping.shift_vel", nact, slot_.shift_vel);
+    add("arm_damping.a_damp", nact, slot_.a_damp);
+    if (opt_.damping.highpass > 0.0) add("arm_damping.slow_rate", nf, slot_.slow_rate);
+  }
+  if (opt_.endpoint_correction) {
+    add("endpoint.estimate", dim_, slot_.estimate);
+    add("endpoint.engaged", 1, slot_.engaged);
+  }
+  dynamic_ = static_cast<int>(layout_.size());
+  if (!smic_) law();
+  add("t_last", 1, slot_.t_last);
+  add("has_t_last", 1, slot_.has_t_last);
+  add("q_eq", robot_.nq, slot_.q_eq);
+  add("t_eq", 1, slot_.t_eq);
+  add("q_arm_ref", static_cast<int>(robot_.arm.size()), slot_.q_arm_ref);
+  add("base_ref", robot_.free_flyer ? 3 : static_cast<int>(robot_.base.size()), slot_.base_ref);
+  if (opt_.arm_damping) {
+    add("arm_damping.rate_map", nf * nact, slot_.rate_map);
+    add("arm_damping.damping", nf, slot_.damping);
+    add("arm_damping.t_map", 1, slot_.t_map);
+    add("arm_damping.t_rate", 1, slot_.t_rate);
+    add("arm_damping.has_t_rate", 1, slot_.has_t_rate);
+  }
+  offset_.assign(layout_.size(), 0);
+  for (std::size_t i = 1; i < layout_.size(); ++i) offset_[i] = offset_[i - 1] + layout_[i - 1].size;
 }
+
+std::vector<fbmm::Channel> TaskSpace::state_layout() const { return layout_; }
 
 std::vector<fbmm::Channel> TaskSpace::info_layout() const {
   std::vector<fbmm::Channel> out = {{"x", dim_}, {"x_d", dim_}, {"e", dim_}, {"e_f", dim_}, {"F_d", dim_}};
+  if (opt_.arm_damping) {
+    const int nf = static_cast<int>(robot_.flexible.size());
+    out.push_back({"rho_des", nf});
+    out.push_back({"rho_arm", nf});
+    out.push_back({"coupling_sv_min", 1});
+  }
+  if (opt_.endpoint_correction) out.push_back({"x_ref", dim_});
   if (smic_) {
     out.push_back({"s", dim_});
     out.push_back({"Z", dim_});
@@ -78,23 +138,33 @@ std::vector<fbmm::Channel> TaskSpace::info_layout() const {
 }
 
 TaskSpace::View TaskSpace::view(double* p) const {
-  const int d = dim_;
-  double* t_last = p + 4 * d;
-  double* q_eq = t_last + 2;
-  double* t_eq = q_eq + robot_.nq;
-  double* arm_ref = t_eq + 1;
-  double* base_ref = arm_ref + robot_.arm.size();
-  const int nb = robot_.free_flyer ? 3 : static_cast<int>(robot_.base.size());
-  return View{Eigen::Map<Vec>(p, d),
-              Eigen::Map<Vec>(p + d, d),
-              Eigen::Map<Vec>(p + 2 * d, d),
-              Eigen::Map<Vec>(p + 3 * d, d),
-              t_last[0],
-              t_last[1],
-              Eigen::Map<Vec>(q_eq, robot_.nq),
-              t_eq[0],
-              Eigen::Map<Vec>(arm_ref, static_cast<Eigen::Index>(robot_.arm.size())),
-              Eigen::Map<Vec>(base_ref, nb)};
+  auto at = [&](int slot) { return slot < 0 ? nullptr : p + offset_[static_cast<std::size_t>(slot)]; };
+  auto vec = [&](int slot) {
+    return Eigen::Map<Vec>(at(slot), slot < 0 ? 0 : layout_[static_cast<std::size_t>(slot)].size);
+  };
+  const auto nf = static_cast<Eigen::Index>(robot_.flexible.size());
+  const auto nact = static_cast<Eigen::Index>(act_.size());
+  return View{vec(slot_.Z),
+              vec(slot_.s_int),
+              vec(slot_.z_dot),
+              vec(slot_.s),
+              *at(slot_.t_last),
+              *at(slot_.has_t_last),
+              vec(slot_.q_eq),
+              *at(slot_.t_eq),
+              vec(slot_.q_arm_ref),
+              vec(slot_.base_ref),
+              vec(slot_.shift),
+              vec(slot_.shift_vel),
+              vec(slot_.a_damp),
+              vec(slot_.slow_rate),
+              Eigen::Map<Mat>(at(slot_.rate_map), slot_.rate_map < 0 ? 0 : nf, slot_.rate_map < 0 ? 0 : nact),
+              vec(slot_.damping),
+              at(slot_.t_map),
+              at(slot_.t_rate),
+              at(slot_.has_t_rate),
+              vec(slot_.estimate),
+              at(slot_.engaged)};
 }
 
 void TaskSpace::kinematics(const fbmm::Model& model, fbmm::Data& data, const Vec& q, const Vec& v, TaskKin& out,
@@ -181,6 +251,11 @@ void TaskSpace::base_accelerations(double t, const Vec& q, const Vec& v, const V
     if (r < 0.0) r += two_pi;
     err[2] = r - M_PI;
   }
+  if (opt_.arm_damping) {  // the path PD does not undo the damping motion (washout shift)
+    const auto nb = static_cast<Eigen::Index>(robot_.base.size());
+    err -= s.shift.head(nb);
+    vel_world -= s.shift_vel.head(nb);
+  }
   Vec& acc_world = w_.acc_world;
   acc_world = bd_ddot - opt_.base_kp * err - opt_.base_kd * (vel_world - bd_dot);
   if (robot_.free_flyer) {
@@ -209,9 +284,16 @@ void TaskSpace::solve_arm(const Vec& q, const Vec& v, const Mat& j_arm, const Ve
     const auto n = static_cast<Eigen::Index>(robot_.arm.size());
     Vec& a_post = w_.a_post;
     a_post.resize(n);
+    const auto nb = static_cast<Eigen::Index>(robot_.base.size());
     for (Eigen::Index i = 0; i < n; ++i) {
       const double qa = q[robot_.arm_iq[static_cast<std::size_t>(i)]];
-      a_post[i] = -opt_.posture_kp * (qa - s.q_arm_ref[i]) - opt_.posture_kd * v[robot_.arm[static_cast<std::size_t>(i)]];
+      double err = qa - s.q_arm_ref[i];
+      double vel = v[robot_.arm[static_cast<std::size_t>(i)]];
+      if (opt_.arm_damping) {  // the posture PD does not undo the damping motion (washout shift)
+        err -= s.shift[nb + i];
+        vel -= s.shift_vel[nb + i];
+      }
+      a_post[i] = -opt_.posture_kp * err - opt_.posture_kd * vel;
     }
     a_arm += (Mat::Identity(j_arm.cols(), j_arm.cols()) - inv * j_arm) * a_post;
   }
@@ -262,6 +344,98 @@ void TaskSpace::error_acceleration(double dt, const Vec& e, const Vec& e_dot, co
 void TaskSpace::ensure_data(const fbmm::Model& model) {
   // Scratch only (a state reset by another kernel instance of the same controller continues here).
   if (own_.oMi.size() != static_cast<std::size_t>(model.njoints)) own_ = fbmm::Data(model);
+  if (opt_.arm_damping && stiffness_data_.oMi.size() != static_cast<std::size_t>(model.njoints))
+    stiffness_data_ = fbmm::Data(model);
+}
+
+void TaskSpace::damped_pinv(const Mat& mat, double eps, double max_damping, Eigen::JacobiSVD<Mat>& svd,
+                            Mat& out) const {
+  // TaskSpaceController._damped_pinv: damped when the smallest singular value is below eps
+  svd.compute(mat, Eigen::ComputeThinU | Eigen::ComputeThinV);
+  const Vec& sv = svd.singularValues();
+  const double smin = sv[sv.size() - 1];
+  const double lam2 = smin >= eps ? 0.0 : (1.0 - (smin / eps) * (smin / eps)) * max_damping * max_damping;
+  Vec& w = w_.w_d;
+  w = sv.array() / (sv.array().square() + lam2).max(1e-300);
+  out = svd.matrixV() * w.asDiagonal() * svd.matrixU().transpose();
+}
+
+void TaskSpace::advance_washout(const Vec& q, double dt, View& s) const {
+  // TaskSpaceController._advance_washout: the loops' reference shift follows the last period's damping motion
+  Vec& a_d = w_.a_d;
+  a_d = s.a_damp;
+  if (robot_.free_flyer && !robot_.base.empty()) {
+    const Vec3 world = rotation_of(q) * Vec3(a_d[0], a_d[1], 0.0);
+    a_d[0] = world[0];
+    a_d[1] = world[1];
+  }
+  const double w = opt_.damping.washout_omega;
+  s.shift_vel = s.shift_vel + dt * (a_d - 2.0 * w * s.shift_vel - w * w * s.shift);
+  s.shift = s.shift + dt * s.shift_vel;
+}
+
+void TaskSpace::damping_correction(const fbmm::Model& model, const Vec& q, const Vec& v, double t, const Mat& j_task,
+                                   const Mat& m_ff, const Mat& m_fa, View& s, Vec& a_d) {
+  // ArmDamping.reaction: rho_des = -D HP(v_f - S v_a), D and S refreshed every refresh_period
+  const TaskOptions::ArmDamping& ad = opt_.damping;
+  const auto nf = static_cast<Eigen::Index>(robot_.flexible.size());
+  const auto nact = static_cast<Eigen::Index>(act_.size());
+  if (t - *s.t_map >= ad.refresh_period) {
+    Mat& k = w_.stiffness;
+    k = fbmm::static_stiffness(model, stiffness_data_, robot_.passive, robot_.flexible, q);
+    Mat &k_ff = w_.k_ff, &k_fa = w_.k_fa;
+    k_ff.resize(nf, nf);
+    k_fa.resize(nf, nact);
+    for (Eigen::Index j = 0; j < nf; ++j) k_ff.col(j) = k.col(robot_.flexible[static_cast<std::size_t>(j)]);
+    for (Eigen::Index j = 0; j < nact; ++j) k_fa.col(j) = k.col(ad.actuated[static_cast<std::size_t>(j)]);
+    s.rate_map = -(k_ff.partialPivLu().solve(k_fa));
+    for (Eigen::Index j = 0; j < nf; ++j) s.damping[j] = 2.0 * ad.zeta[j] * std::sqrt(std::max(k_ff(j, j), 0.0) * m_ff(j, j));
+    *s.t_map = t;
+  }
+  Vec& rate = w_.rate;
+  rate.resize(nf);
+  Vec& v_a = w_.a_act;  // scratch: the actuated velocities, robot.actuated order
+  v_a.resize(nact);
+  for (Eigen::Index j = 0; j < nact; ++j) v_a[j] = v[ad.actuated[static_cast<std::size_t>(j)]];
+  for (Eigen::Index i = 0; i < nf; ++i) rate[i] = v[robot_.flexible[static_cast<std::size_t>(i)]];
+  rate = rate - s.rate_map * v_a;
+  if (ad.highpass > 0.0) {
+    if (*s.has_t_rate == 0.0)
+      s.slow_rate = rate;  // start with no high-passed rate
+    else
+      s.slow_rate = s.slow_rate + (t - *s.t_rate) * 2.0 * M_PI * ad.highpass * (rate - s.slow_rate);
+    rate = rate - s.slow_rate;
+  }
+  *s.t_rate = t;
+  *s.has_t_rate = 1.0;
+  Vec& rho_des = w_.rho_des;
+  rho_des = (-s.damping.array() * rate.array()).matrix();
+  // a_d = N (M_fa N)^+ (-rho_des), N = I - J^+ J: J a_d = 0 and -M_fa a_d = rho_des (damped pseudo-inverses)
+  Mat& j_inv = w_.j_inv;
+  damped_pinv(j_task, opt_.singular_threshold, opt_.max_damping, w_.svd_d, j_inv);
+  Mat& null = w_.null;
+  null = Mat::Identity(nact, nact) - j_inv * j_task;
+  Mat& coupling = w_.ad_coupling;
+  coupling = m_fa * null;
+  Mat& inv = w_.ad_inv;
+  damped_pinv(coupling, ad.reaction_threshold, ad.max_damping, w_.svd_d, inv);
+  w_.coupling_sv_min = w_.svd_d.singularValues()[w_.svd_d.singularValues().size() - 1];
+  a_d = null * (inv * -rho_des);
+  s.a_damp = a_d;
+  w_.rho_arm = -m_fa * a_d;
+}
+
+double TaskSpace::endpoint_gain(const View& s) const {
+  const TaskOptions::Endpoint& ep = opt_.endpoint;
+  if (*s.engaged < 0.0) return 0.0;
+  return ep.gain * (ep.ramp > 0.0 ? std::min(1.0, *s.engaged / ep.ramp) : 1.0);
+}
+
+void TaskSpace::endpoint_gain_update(double dt, bool in_contact, View& s) const {
+  if (*s.engaged >= 0.0)
+    *s.engaged += dt;
+  else if (in_contact)
+    *s.engaged = 0.0;
 }
 
 void TaskSpace::reset(const Kinematics& k, const fbmm::Measurement& m, double* state) {
@@ -272,6 +446,17 @@ void TaskSpace::reset(const Kinematics& k, const fbmm::Measurement& m, double* s
   s.base_ref = w_.b;
   s.t_last = 0.0;
   s.has_t_last = 0.0;
+  if (opt_.arm_damping) {  // ArmDamping.bind and TaskSpaceController.reset
+    s.shift.setZero();
+    s.shift_vel.setZero();
+    s.a_damp.setZero();
+    s.slow_rate.setZero();
+    s.rate_map.setZero();
+    s.damping.setZero();
+    *s.t_map = -std::numeric_limits<double>::infinity();
+    *s.t_rate = 0.0;
+    *s.has_t_rate = 0.0;
+  }
   if (opt_.slow_feedback)
     s.q_eq = fbmm::static_equilibrium(k.model, own_, robot_.passive, m.q, robot_.flexible, nullptr, robot_.ee_frame);
   else
@@ -289,6 +474,17 @@ void TaskSpace::reset(const Kinematics& k, const fbmm::Measurement& m, double* s
   } else {
     kinematics(k.model, own_, m.q, m.v, kin, true);
   }
+  if (opt_.endpoint_correction) {
+    // EndpointCorrection.reset: from g * delta (the EE error the deflection causes, zero on the measured rows)
+    TaskKin& kin_m = w_.kin_m;
+    kinematics(k.model, own_, m.q, m.v, kin_m, true);
+    Vec& deflection = w_.deflection;
+    deflection = kin_m.x - kin.x;
+    for (int r : opt_.measured_rows) deflection[r] = 0.0;
+    *s.engaged = opt_.endpoint.contact_only ? -1.0 : opt_.endpoint.ramp;
+    s.estimate = endpoint_gain(s) * deflection;
+    xd = xd - s.estimate;  // the corrected reference before the first step
+  }
   Vec &e = w_.e, &e_dot = w_.e_dot, &e_f = w_.e_f;
   errors(kin, xd, xd_dot, m, m.t, e, e_dot, e_f);
   reset_law(e, e_dot, s);
@@ -305,6 +501,7 @@ void TaskSpace::compute(const Kinematics& k, const fbmm::Measurement& m, double*
   s.has_t_last = 1.0;
   const Vec& q = m.q;
   const Vec& v = m.v;
+  if (opt_.arm_damping) advance_washout(q, dt, s);
   if (opt_.slow_feedback && t - s.t_eq >= opt_.equilibrium_period) {
     with_flexible_of(q, s.q_eq, w_.q_s);
     s.q_eq = fbmm::static_equilibrium(model, own_, robot_.passive, w_.q_s, robot_.flexible, nullptr,
@@ -333,6 +530,21 @@ void TaskSpace::compute(const Kinematics& k, const fbmm::Measurement& m, double*
   }
   Vec &xd = w_.xd, &xd_dot = w_.xd_dot, &xd_ddot = w_.xd_ddot;
   opt_.trajectory->eval(t, xd, xd_dot, xd_ddot);
+  if (opt_.endpoint_correction) {  // slow feedback only: kin_m is the measured state's
+    // EndpointCorrection.update: the low-passed EE error the deflection causes shifts the reference
+    w_.x_d_task = xd;
+    endpoint_gain_update(dt, m.in_contact, s);
+    const double w = opt_.endpoint.omega, g = endpoint_gain(s);
+    Vec &deflection = w_.deflection, &deflection_rate = w_.deflection_rate;
+    deflection = kin_m.x - kin.x;
+    deflection_rate = kin_m.x_dot - kin.x_dot;
+    s.estimate = s.estimate + dt * w * (g * deflection - s.estimate);
+    Vec& rate = w_.rate;
+    rate = w * (g * deflection - s.estimate);
+    xd = xd - s.estimate;
+    xd_dot = xd_dot - rate;
+    xd_ddot = xd_ddot - w * (g * deflection_rate - rate);
+  }
   Vec &e = w_.e, &e_dot = w_.e_dot, &e_f = w_.e_f;
   errors(kin, xd, xd_dot, m, t, e, e_dot, e_f);
   Vec& e_ddot = w_.e_ddot;
@@ -405,6 +617,12 @@ void TaskSpace::compute(const Kinematics& k, const fbmm::Measurement& m, double*
     Vec& a_arm = w_.a_arm;
     solve_arm(q, v, j_arm, rhs_task, s, a_arm);
     for (Eigen::Index i = 0; i < na; ++i) a[robot_.arm[static_cast<std::size_t>(i)]] = a_arm[i];
+    if (opt_.arm_damping) {
+      Mat& m_fa = w_.m_fa;
+      m_fa = rhs.leftCols(nact);
+      damping_correction(model, q, v, t, j_star, m_ff, m_fa, s, w_.a_d);
+      for (Eigen::Index j = 0; j < nact; ++j) a[act_[static_cast<std::size_t>(j)]] += w_.a_d[j];
+    }
     Vec& a_act = w_.a_act;
     a_act.resize(nact);
     for (Eigen::Index j = 0; j < nact; ++j) a_act[j] = a[act_[static_cast<std::size_t>(j)]];
@@ -423,6 +641,26 @@ void TaskSpace::compute(const Kinematics& k, const fbmm::Measurement& m, double*
     Vec& a_arm = w_.a_arm;
     solve_arm(q, v, j_arm, rhs_task, s, a_arm);
     for (Eigen::Index i = 0; i < na; ++i) a[robot_.arm[static_cast<std::size_t>(i)]] = a_arm[i];
+    if (opt_.arm_damping) {
+      // the slow model (no flexible accelerations) for the task; the reaction on the base from the full mass
+      const auto nact = static_cast<Eigen::Index>(act_.size());
+      pinocchio::crba(model, own_, Eigen::Ref<const Vec>(q), pinocchio::Convention::WORLD);
+      Mat& mass = w_.mass;
+      mass = own_.M;
+      mass.triangularView<Eigen::StrictlyLower>() = mass.transpose().triangularView<Eigen::StrictlyLower>();
+      Mat &m_ff = w_.m_ff, &m_fa = w_.m_fa, &j_act = w_.j_act;
+      m_ff.resize(nf, nf);
+      m_fa.resize(nf, nact);
+      j_act.resize(dim_, nact);
+      for (Eigen::Index i = 0; i < nf; ++i) {
+        const int fi = robot_.flexible[static_cast<std::size_t>(i)];
+        for (Eigen::Index j = 0; j < nf; ++j) m_ff(i, j) = mass(fi, robot_.flexible[static_cast<std::size_t>(j)]);
+        for (Eigen::Index j = 0; j < nact; ++j) m_fa(i, j) = mass(fi, act_[static_cast<std::size_t>(j)]);
+      }
+      for (Eigen::Index j = 0; j < nact; ++j) j_act.col(j) = kin.jac.col(act_[static_cast<std::size_t>(j)]);
+      damping_correction(model, q, v, t, j_act, m_ff, m_fa, s, w_.a_d);
+      for (Eigen::Index j = 0; j < nact; ++j) a[act_[static_cast<std::size_t>(j)]] += w_.a_d[j];
+    }
     const Eigen::Ref<const Vec> qr(q), vr(v), ar(a);
     tau = pinocchio::rnea(model, own_, qr, vr, ar) - tau_ext;
   }
@@ -434,10 +672,16 @@ void TaskSpace::compute(const Kinematics& k, const fbmm::Measurement& m, double*
     for (Eigen::Index i = 0; i < x.size(); ++i) *p++ = x[i];
   };
   put(kin.x);
-  put(xd);
+  put(opt_.endpoint_correction ? w_.x_d_task : xd);  // x_d: the task's desired position (x_ref: corrected)
   put(e);
   put(e_f);
   put(f_d);
+  if (opt_.arm_damping) {
+    put(w_.rho_des);
+    put(w_.rho_arm);
+    *p++ = w_.coupling_sv_min;
+  }
+  if (opt_.endpoint_correction) put(xd);
   if (smic_) {
     put(s.s);
     put(s.Z);

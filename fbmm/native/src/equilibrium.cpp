@@ -15,6 +15,18 @@
 namespace fbmm {
 namespace {
 
+// The passive elements' generalised force at rest (v = 0) at q, after the kinematics they read (placements, frames,
+// joint Jacobians) are computed in data.
+void rest_forces(const Model& model, Data& data, const std::vector<std::shared_ptr<ForceElement>>& elements,
+                 const Vec& q, const Vec& zeros, Vec& tau) {
+  pinocchio::forwardKinematics(model, data, Eigen::Ref<const Vec>(q), Eigen::Ref<const Vec>(zeros));
+  pinocchio::updateFramePlacements(model, data);
+  pinocchio::computeJointJacobians(model, data);
+  const StepContext ctx{model, data, q, zeros, 0.0, 0.0};
+  tau.setZero();
+  for (const auto& el : elements) el->compute(ctx, tau);
+}
+
 struct Residual {
   const Model& model;
   Data& data;
@@ -41,12 +53,7 @@ struct Residual {
     configuration(x);
     const Eigen::Ref<const Vec> qr(q);
     const Vec g = pinocchio::computeGeneralizedGravity(model, data, qr);
-    pinocchio::forwardKinematics(model, data, qr, Eigen::Ref<const Vec>(zeros));
-    pinocchio::updateFramePlacements(model, data);
-    pinocchio::computeJointJacobians(model, data);
-    const StepContext ctx{model, data, q, zeros, 0.0, 0.0};
-    tau.setZero();
-    for (const auto& el : elements) el->compute(ctx, tau);
+    rest_forces(model, data, elements, q, zeros, tau);
     if (ee_force != nullptr) {
       jac.setZero();
       pinocchio::getFrameJacobian(model, data, static_cast<pinocchio::FrameIndex>(ee_frame),
@@ -135,6 +142,34 @@ Vec static_equilibrium(const Model& model, Data& data, const std::vector<std::sh
   if (!ok) throw std::runtime_error("no static equilibrium near the given configuration");
   residual.configuration(x);
   return residual.q;
+}
+
+Mat static_stiffness(const Model& model, Data& data, const std::vector<std::shared_ptr<ForceElement>>& elements,
+                     const std::vector<int>& flexible, const Vec& q, double step) {
+  const Vec zeros = Vec::Zero(model.nv);
+  Vec tau(model.nv), qq(model.nq), dq(model.nv);
+  const auto nf = static_cast<Eigen::Index>(flexible.size());
+  auto residual = [&](const Vec& at, Eigen::Ref<Vec> r) {
+    rest_forces(model, data, elements, at, zeros, tau);
+    const Vec& g = pinocchio::computeGeneralizedGravity(model, data, Eigen::Ref<const Vec>(at));
+    for (Eigen::Index i = 0; i < nf; ++i) {
+      const int f = flexible[static_cast<std::size_t>(i)];
+      r[i] = g[f] - tau[f];
+    }
+  };
+  Mat out(nf, model.nv);
+  Vec plus(nf), minus(nf);
+  for (Eigen::Index j = 0; j < model.nv; ++j) {
+    dq.setZero();
+    dq[j] = step;
+    pinocchio::integrate(model, q, dq, qq);
+    residual(qq, plus);
+    dq[j] = -step;
+    pinocchio::integrate(model, q, dq, qq);
+    residual(qq, minus);
+    out.col(j) = (plus - minus) / (2.0 * step);
+  }
+  return out;
 }
 
 }  // namespace fbmm

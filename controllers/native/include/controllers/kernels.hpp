@@ -74,6 +74,22 @@ struct TaskOptions {
   bool slow_feedback = false;      ///< task_feedback = "slow"
   double equilibrium_period = 0.05;
   std::vector<int> measured_rows;
+  /// controllers.arm_damping.ArmDamping (with `arm_damping`): the damping reaction put on the base in the task's
+  /// null space, and the washout shift the base-path and posture PDs regulate about.
+  struct ArmDamping {
+    Vec zeta;                   ///< the damping ratio of each flexible coordinate (robot.flexible order)
+    std::vector<int> actuated;  ///< robot.actuated (sorted v indices): the columns of the quasi-static rate map
+    double reaction_threshold = 0.5, max_damping = 0.5, washout_omega = 0.0, highpass = 0.0, refresh_period = 0.05;
+  };
+  bool arm_damping = false;
+  ArmDamping damping;
+  /// controllers.endpoint.EndpointCorrection (with `endpoint_correction`, slow feedback only).
+  struct Endpoint {
+    double omega = 0.0, gain = 1.0, ramp = 0.0;
+    bool contact_only = true;
+  };
+  bool endpoint_correction = false;
+  Endpoint endpoint;
 };
 
 /// SMIC (law = 0) or the impedance baseline (law = 1) with the redundancy resolution and torque map of
@@ -96,7 +112,7 @@ class TaskSpace final : public Part {
   void compute(const Kinematics& k, const fbmm::Measurement& m, double* state, fbmm::Command& out,
                double* info) override;
   std::vector<fbmm::Channel> state_layout() const override;
-  int dynamic_states() const override { return smic_ ? 4 : 0; }
+  int dynamic_states() const override { return dynamic_; }
   std::vector<fbmm::Channel> info_layout() const override;
   bool needs_drift() const override { return true; }
 
@@ -118,6 +134,13 @@ class TaskSpace final : public Part {
   void error_acceleration(double dt, const Vec& e, const Vec& e_dot, const Vec& e_f, View& s, Vec& out) const;
   void reset_law(const Vec& e, const Vec& e_dot, View& s) const;
   void ensure_data(const fbmm::Model& model);
+  void build_layout();
+  void advance_washout(const Vec& q, double dt, View& s) const;
+  void damping_correction(const fbmm::Model& model, const Vec& q, const Vec& v, double t, const Mat& j_task,
+                          const Mat& m_ff, const Mat& m_fa, View& s, Vec& a_d);
+  void endpoint_gain_update(double dt, bool in_contact, View& s) const;
+  double endpoint_gain(const View& s) const;
+  void damped_pinv(const Mat& mat, double eps, double max_damping, Eigen::JacobiSVD<Mat>& svd, Mat& out) const;
 
   RobotSpec robot_;
   TaskOptions opt_;
@@ -127,6 +150,16 @@ class TaskSpace final : public Part {
   int dim_;
   std::vector<int> act_;  ///< base then arm v indices
   fbmm::Data own_;        ///< scratch for the slow task state, the equilibrium and the dynamics
+  fbmm::Data stiffness_data_;  ///< scratch of the arm damping's stiffness (its own, as the Python class's)
+  std::vector<fbmm::Channel> layout_;
+  std::vector<int> offset_;  ///< offset of each layout_ entry in the run state
+  int dynamic_ = 0;
+  /// layout_ index of each named run-state entry (-1: absent)
+  struct Slots {
+    int Z = -1, s_int = -1, z_dot = -1, s = -1, t_last = -1, has_t_last = -1, q_eq = -1, t_eq = -1, q_arm_ref = -1,
+        base_ref = -1, shift = -1, shift_vel = -1, a_damp = -1, slow_rate = -1, rate_map = -1, damping = -1,
+        t_map = -1, t_rate = -1, has_t_rate = -1, estimate = -1, engaged = -1;
+  } slot_;
   fbmm::Jacobian jac6_;  ///< the full 6 x nv EE Jacobian (LOCAL_WORLD_ALIGNED) of the last kinematics() call
   /// The named intermediates of one call, kept between calls: once their sizes are known a control step
   /// allocates only Eigen's temporaries of products inside sums (the arithmetic is the same either way).
@@ -135,9 +168,12 @@ class TaskSpace final : public Part {
     Vec zeros, q_s, v_s, jf_mask, xd, xd_dot, xd_ddot, e, e_dot, e_f, e_ddot, x_ddot_des, tau_ext, a, tau, a_base,
         tau_pass, h, b_all, a_f0, rhs_task, a_arm, a_act, a_f, f_d, f_env, b, vel_world, bd, bd_dot, bd_ddot, err,
         acc_world, sv, sat, w, a_post;
+    Vec rho_des, rho_arm, rate, a_d, w_d, x_d_task, deflection, deflection_rate;
     Mat mass, m_ff, rhs, gen, coupling, j_f, j_act, j_star, j_arm, j_base, inv;
+    Mat m_fa, j_inv, null, ad_coupling, ad_inv, stiffness, k_ff, k_fa;
     Eigen::PartialPivLU<Mat> lu;
-    Eigen::JacobiSVD<Mat> svd;
+    Eigen::JacobiSVD<Mat> svd, svd_d;
+    double coupling_sv_min = 0.0;
   };
   mutable Scratch w_;
 };

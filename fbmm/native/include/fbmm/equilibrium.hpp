@@ -21,4 +21,10 @@ Vec static_equilibrium(const Model& model, Data& data, const std::vector<std::sh
                        const Vec& q_ref, const std::vector<int>& flexible, const Vec3* ee_force, int ee_frame,
                        Mat* jacobian = nullptr, const Vec* near = nullptr);
 
+/// The stiffness the flexible coordinates feel at q: d r / d q (n_f x nv) of their static residual
+/// r(q) = G(q)[f] - tau_passive(q, 0)[f], by central differences of `step` on the configuration manifold
+/// (pinocchio::integrate), the twin of controllers.arm_damping.static_stiffness. `data` is overwritten.
+Mat static_stiffness(const Model& model, Data& data, const std::vector<std::shared_ptr<ForceElement>>& elements,
+                     const std::vector<int>& flexible, const Vec& q, double step = 1e-6);
+
 }  // namespace fbmm
