@@ -6,8 +6,8 @@ cases
     ``fbmm.analysis.linearise(method="fd")`` (central differences of the whole map: two simulator evaluations
     per state component) and ``method="exact"`` (the plant from Pinocchio's analytical derivatives, the
     controller by central differences of its own outputs). ``avee`` is SMIC + AVEE (native kernels; the spatial
-    wall has friction, mu = 0.3: its solve is differenced); ``arm`` is SMIC with arm damping, which runs in Python
-    (no kernel), so every controller evaluation is a Python call and a copy of the Python controller.
+    wall has friction, mu = 0.3: its solve is differenced); ``arm`` is SMIC with arm damping (a native kernel too
+    since 0.2: until then it ran in Python, every controller evaluation a Python call on a copy of the controller).
 time per Jacobian
     best of ``--repeats`` calls after one warm-up call, wall time (``time.perf_counter``) and process CPU time
     (``time.process_time``); ``fd_over_exact`` is the ratio of the two. ``rel_error`` is
