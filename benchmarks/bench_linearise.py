@@ -6,8 +6,9 @@ cases
     ``fbmm.analysis.linearise(method="fd")`` (central differences of the whole map: two simulator evaluations
     per state component) and ``method="exact"`` (the plant from Pinocchio's analytical derivatives, the
     controller by central differences of its own outputs). ``avee`` is SMIC + AVEE (native kernels; the spatial
-    wall has friction, mu = 0.3: its solve is differenced); ``arm`` is SMIC with arm damping (a native kernel too
-    since 0.2: until then it ran in Python, every controller evaluation a Python call on a copy of the controller).
+    wall has friction, mu = 0.3: its solve is differenced); ``arm`` is SMIC with arm damping, a native kernel too;
+    ``arm-python`` the same closed loop with the controller's Python class (``native_controller=False``: how
+    ``arm`` ran before its kernel, every controller evaluation a Python call on a copy of the controller).
 time per Jacobian
     best of ``--repeats`` calls after one warm-up call, wall time (``time.perf_counter``) and process CPU time
     (``time.process_time``); ``fd_over_exact`` is the ratio of the two. ``rel_error`` is
@@ -24,9 +25,10 @@ Usage::
     python benchmarks/bench_linearise.py [--quick] [--json PATH] [--repeats N]
 
 JSON keys: ``benchmark, quick, repeats, cases, modes_command, versions, machine, source``; ``cases[name]``
-(``planar-avee``, ``spatial-avee``, ``planar-arm``, ``spatial-arm``; quick: the two ``avee`` cases) has
-``scenario, vibration, t_op_s, states, in_contact, friction, fd_ms, fd_cpu_ms, exact_ms, exact_cpu_ms,
-fd_over_exact, fd_over_exact_cpu, rel_error``; ``modes_command`` has ``argv, fd_s, exact_s, fd_over_exact``.
+(``planar-avee``, ``spatial-avee``, ``planar-arm``, ``spatial-arm``, ``planar-arm-python``,
+``spatial-arm-python``; quick: the two ``avee`` cases) has ``scenario, vibration, native_controller, t_op_s,
+states, in_contact, friction, fd_ms, fd_cpu_ms, exact_ms, exact_cpu_ms, fd_over_exact, fd_over_exact_cpu,
+rel_error``; ``modes_command`` has ``argv, fd_s, exact_s, fd_over_exact``.
 """
 
 from __future__ import annotations
@@ -49,22 +51,25 @@ from fbmm.analysis import linearise  # noqa: E402
 from sims.modal import ClosedLoop, ClosedLoopStepMap  # noqa: E402
 from sims.scenario import load_scenario  # noqa: E402
 
-CASES = (("planar", "avee"), ("spatial", "avee"), ("planar", "arm"), ("spatial", "arm"))
+#: (scenario, vibration, native controller kernel)
+CASES = (("planar", "avee", True), ("spatial", "avee", True), ("planar", "arm", True), ("spatial", "arm", True),
+         ("planar", "arm", False), ("spatial", "arm", False))
 MODES_ARGV = ["modes", "planar", "--vibration", "avee", "--zeta-target", "0.5", "--stability-limit"]
 QUICK_MODES_ARGV = ["modes", "planar", "--vibration", "avee", "--duration", "2.5"]
 
 
-def case(name: str, vibration: str, repeats: int, t_op: float | None = None) -> dict[str, Any]:
-    """Time both methods on one scenario's operating point."""
+def case(name: str, vibration: str, repeats: int, t_op: float | None = None, native: bool = True) -> dict[str, Any]:
+    """Time both methods on one scenario's operating point (``native``: the controller's kernel, else its class)."""
     sc = load_scenario(name, vibration)
     t_op = sc.duration if t_op is None else t_op
-    loop = ClosedLoop.from_scenario(sc)
+    loop = ClosedLoop.from_scenario(sc, native_controller=native)
     op = loop.advance(loop.initial(), t_op)
     res, _ = loop.run(op, loop.dt)
     surface = loop.sim.surfaces[0].name
     smap = ClosedLoopStepMap(loop, op)
     x0 = smap.state()
-    out: dict[str, Any] = {"scenario": name, "vibration": vibration, "t_op_s": t_op, "states": int(x0.size),
+    out: dict[str, Any] = {"scenario": name, "vibration": vibration, "native_controller": native,
+                           "t_op_s": t_op, "states": int(x0.size),
                            "in_contact": bool(res.arrays[f"contact.{surface}.normal_force"][0] > 0),
                            "friction": bool(np.any(res.arrays[f"contact.{surface}.friction"][0] != 0))}
     a = {}
@@ -97,8 +102,9 @@ def run(quick: bool = False, repeats: int | None = None) -> dict[str, Any]:
     """Measure; returns the JSON-ready report."""
     repeats = repeats or (1 if quick else 5)
     cases = CASES[:2] if quick else CASES
-    out_cases = {f"{name}-{vib}": case(name, vib, repeats, t_op=3.0 if quick and name == "spatial" else None)
-                 for name, vib in cases}
+    out_cases = {f"{name}-{vib}" + ("" if native else "-python"):
+                 case(name, vib, repeats, t_op=3.0 if quick and name == "spatial" else None, native=native)
+                 for name, vib, native in cases}
     command = modes_command(QUICK_MODES_ARGV if quick else MODES_ARGV, 1 if quick else 3)
     return {"benchmark": "bench_linearise", "quick": quick, "repeats": repeats, "cases": out_cases,
             "modes_command": command, "versions": bs.versions(), "machine": bs.machine(), "source": bs.source()}
@@ -107,11 +113,11 @@ def run(quick: bool = False, repeats: int | None = None) -> dict[str, Any]:
 def format_table(report: dict[str, Any]) -> str:
     """The report as plain text."""
     lines = [f"time per closed-loop Jacobian (best of {report['repeats']}), central differences of the map (fd) "
-             "against exact", f"{'case':<14}{'t_op':>6}{'states':>7}{'fd [ms]':>9}{'exact [ms]':>11}{'fd/exact':>9}"
+             "against exact", f"{'case':<20}{'t_op':>6}{'states':>7}{'fd [ms]':>9}{'exact [ms]':>11}{'fd/exact':>9}"
              f"{'CPU fd/ex':>10}{'rel. error':>11}  contact"]
     for key, c in report["cases"].items():
         contact = ("in contact" + (", friction" if c["friction"] else "")) if c["in_contact"] else "free"
-        lines.append(f"{key:<14}{c['t_op_s']:>6g}{c['states']:>7}{c['fd_ms']:>9.2f}{c['exact_ms']:>11.2f}"
+        lines.append(f"{key:<20}{c['t_op_s']:>6g}{c['states']:>7}{c['fd_ms']:>9.2f}{c['exact_ms']:>11.2f}"
                      f"{c['fd_over_exact']:>9.2f}{c['fd_over_exact_cpu']:>10.2f}{c['rel_error']:>11.1e}  {contact}")
     m = report["modes_command"]
     lines.append(f"{' '.join(m['argv'])}: --linearise fd {m['fd_s']:.2f} s, exact {m['exact_s']:.2f} s "

@@ -454,3 +454,23 @@ def test_modes_command_linearise_option(capsys: pytest.CaptureFixture[str]) -> N
 
 def json_of(text: str) -> dict[str, Any]:
     return dict(json.loads(text))
+
+
+@pytest.mark.parametrize(("name", "options"), [("planar", {}), ("spatial", {"endpoint_correction": True})])
+def test_arm_damping_kernel_and_python_class_give_the_same_jacobian(name: str, options: dict[str, Any]) -> None:
+    """The closed loop with arm damping linearised with the native kernel and with the Python controller: the same
+    state vector (the controller's states under the same keys) and the same exact Jacobian, in contact."""
+    sc = load_scenario(name, "arm", duration=2.5 if name == "planar" else 3.5, **options)
+    out = []
+    for native in (True, False):
+        loop = ClosedLoop.from_scenario(sc, native_controller=native)
+        assert (loop.sim._engine.native_controller is not None) == native
+        op = loop.advance(loop.initial(), sc.duration)
+        smap = ClosedLoopStepMap(loop, op)
+        out.append((smap.names, smap.state(), smap.jacobian()))
+    (names_n, x_n, a_n), (names_p, x_p, a_p) = out
+    assert names_n == names_p and "arm_damping.shift[0]" in names_n
+    assert ("endpoint.estimate[0]" in names_n) == bool(options)
+    # the two runs to the operating point differ by rounding (measured: states 1e-10, Jacobians 7e-11 to 2e-10)
+    np.testing.assert_allclose(x_n, x_p, rtol=0, atol=1e-8 * (1 + np.abs(x_p).max()))
+    assert np.linalg.norm(a_n - a_p) <= 1e-8 * np.linalg.norm(a_p)

@@ -57,15 +57,19 @@ class ClosedLoop:
         meta: Metadata passed to every result.
         max_penetration: Divergence bound of the runs [m].
         engine: The simulator's engine, ``"native"`` or ``"reference"`` (the same map to rounding).
+        native_controller: Run a built-in controller as its native kernel (default); False runs its Python class
+            (``fbmm.Simulator``'s option: the same map to rounding, slower; for comparing the two).
     """
 
     def __init__(self, robot: Robot, *, controller: Any = None, surface: PlaneContact | None = None,
                  sensors: Sensors | None = None, dt: float = 1e-3, control_period: float | None = None,
                  q0: np.ndarray | None = None, v0: np.ndarray | None = None, avee: bool = True,
-                 meta: dict[str, Any] | None = None, max_penetration: float = 0.1, engine: str = "native") -> None:
+                 meta: dict[str, Any] | None = None, max_penetration: float = 0.1, engine: str = "native",
+                 native_controller: bool = True) -> None:
         self.robot = robot
         self.sim = fbmm.Simulator(robot, () if surface is None else surface, controller, sensors, dt, control_period,
-                                  avee=avee, meta=meta, max_penetration=max_penetration, engine=engine)
+                                  avee=avee, meta=meta, max_penetration=max_penetration, engine=engine,
+                                  native_controller=native_controller)
         self.q0 = robot.q0.copy() if q0 is None else np.array(q0, dtype=float)
         self.v0 = robot.v0.copy() if v0 is None else np.array(v0, dtype=float)
 
@@ -85,11 +89,12 @@ class ClosedLoop:
         return self.sim.control_period
 
     @classmethod
-    def from_scenario(cls, scenario: Any, engine: str = "native") -> ClosedLoop:
+    def from_scenario(cls, scenario: Any, engine: str = "native", *, native_controller: bool = True) -> ClosedLoop:
         """The closed loop of a ``sims.scenario.Scenario`` (its controller is the template, never stepped)."""
         return cls(scenario.robot, controller=scenario.controller, surface=scenario.surface,
                    sensors=scenario.sensors, dt=scenario.dt, control_period=scenario.params["control_period"],
-                   q0=scenario.q0, v0=scenario.v0, avee=True, meta=scenario.meta(), engine=engine)
+                   q0=scenario.q0, v0=scenario.v0, avee=True, meta=scenario.meta(), engine=engine,
+                   native_controller=native_controller)
 
     def initial(self) -> State:
         """The start of a run: ``(q0, v0)``, a fresh controller copy, no sensor history."""
