@@ -209,7 +209,13 @@ class State:
 
     @property
     def controller(self) -> Any:
-        """The controller instance of this state (None: a passive run)."""
+        """The controller instance of this state (None: a passive run).
+
+        When the native engine runs the controller as a native kernel (the built-in controllers, by default), this
+        is the state's copy of the Python object and is not stepped: its ``state()`` and filters keep their values
+        from before the run. The run's controller states are ``sim.controller_state(state)``
+        (:meth:`Simulator.controller_state`), which reads them wherever they live.
+        """
         if self._controller_blob is not None:
             raise SimulationError("this state was unpickled: its controller is restored when a Simulator steps it "
                                   "(or call sim.attach(state))")
