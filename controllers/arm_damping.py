@@ -87,8 +87,12 @@ class ArmDamping:
         self.refresh_period = check_positive("refresh_period", refresh_period, "s")
         self.flexible = np.zeros(0, dtype=np.intp)
 
-    def bind(self, robot: Robot) -> None:
-        """Bind to ``robot``: private copies of its springs (nothing shared with the simulator)."""
+    def ratios(self, robot: Robot) -> np.ndarray:
+        """The damping ratio ``ζ_j`` of each flexible coordinate of ``robot`` (``robot.flexible`` order).
+
+        Raises:
+            ParameterError: a robot without flexible coordinates, or one with a kind that has no ratio.
+        """
         if robot.flexible.size == 0:
             raise ParameterError("robot", robot.name, "a robot with flexible coordinates")
         kinds = flexible_kinds(robot)
@@ -96,7 +100,11 @@ class ArmDamping:
         if missing:
             raise ParameterError("zeta", self.zeta_by_kind, f"a damping ratio for every flexible coordinate of "
                                  f"{robot.name!r} (kinds {kinds}; missing {missing})")
-        self.zeta = np.array([self.zeta_by_kind[k] for k in kinds])
+        return np.array([self.zeta_by_kind[k] for k in kinds])
+
+    def bind(self, robot: Robot) -> None:
+        """Bind to ``robot``: private copies of its springs (nothing shared with the simulator)."""
+        self.zeta = self.ratios(robot)
         self.model = robot.model
         self.flexible = robot.flexible
         self.actuated = robot.actuated

@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from controllers.arm_damping import ArmDamping, flexible_kinds
+from controllers.arm_damping import ArmDamping
 from fbmm.controller import NativeController
 from fbmm.errors import ParameterError
 from fbmm.native import engine
@@ -28,9 +28,9 @@ if TYPE_CHECKING:
 
 __all__ = ["native_part", "native_kind", "composite_kernel"]
 
-#: What a native part is: the C++ part, its logged signals (key, shape) and its continuous states (key, size),
-#: the states first in its state layout.
-NativePart = tuple[Any, list[tuple[str, tuple[int, ...]]], list[tuple[str, int]]]
+#: What a native part is: the C++ part and its logged signals (key, shape). Its continuous states are the ones its
+#: own state layout marks (``Composite.slots()``), under the keys of the Python class's ``state()``.
+NativePart = tuple[Any, list[tuple[str, tuple[int, ...]]]]
 
 
 def _kernels() -> Any:
@@ -55,21 +55,17 @@ def native_kind(ctrl: Any) -> str | None:
 def _arm_damping_options(damping: ArmDamping, robot: Any) -> dict[str, Any] | None:
     """The numbers of an :class:`~controllers.arm_damping.ArmDamping` for the task kernel, or None.
 
-    None where its ``bind`` would raise (no flexible coordinates, a kind without a ratio): the task then runs in
-    Python, whose reset names the error.
+    None where its ``bind`` would raise (:meth:`~controllers.arm_damping.ArmDamping.ratios`: no flexible
+    coordinates, a kind without a ratio): the task then runs in Python, whose reset names the error.
     """
-    if robot.flexible.size == 0:
-        return None
     try:
-        kinds = flexible_kinds(robot)
+        zeta = damping.ratios(robot)
     except ParameterError:
         return None
-    if any(k not in damping.zeta_by_kind for k in kinds):
-        return None
-    return {"zeta": np.array([damping.zeta_by_kind[k] for k in kinds], dtype=float),
-            "actuated": [int(i) for i in robot.actuated], "reaction_threshold": damping.reaction_threshold,
-            "max_damping": damping.max_damping, "washout_omega": damping.washout_omega,
-            "highpass": damping.highpass, "refresh_period": damping.refresh_period}
+    return {"zeta": zeta.astype(float), "actuated": [int(i) for i in robot.actuated],
+            "reaction_threshold": damping.reaction_threshold, "max_damping": damping.max_damping,
+            "washout_omega": damping.washout_omega, "highpass": damping.highpass,
+            "refresh_period": damping.refresh_period}
 
 
 def _task_part(ctrl: Any, spec: KernelSpec) -> NativePart | None:
@@ -98,26 +94,21 @@ def _task_part(ctrl: Any, spec: KernelSpec) -> NativePart | None:
                "endpoint": None if endpoint is None else {"omega": endpoint.omega, "gain": endpoint.gain,
                                                           "ramp": endpoint.ramp,
                                                           "contact_only": endpoint.contact_only}}
-    d, n_f, n_act = ctrl.dim, robot.flexible.size, robot.actuated.size
-    # logged signals and continuous states, in TaskSpaceController's order
+    d, n_f = ctrl.dim, robot.flexible.size
+    # the logged signals, in TaskSpaceController's order
     info: list[tuple[str, tuple[int, ...]]] = [(k, (d,)) for k in ("x", "x_d", "e", "e_f", "F_d")]
-    states: list[tuple[str, int]] = []
     if damping is not None:
         info += [("rho_des", (n_f,)), ("rho_arm", (n_f,)), ("coupling_sv_min", ())]
-        states += [("arm_damping.shift", n_act), ("arm_damping.shift_vel", n_act), ("arm_damping.a_damp", n_act)]
-        states += [("arm_damping.slow_rate", n_f)] if damping["highpass"] > 0.0 else []
     if endpoint is not None:
         info.append(("x_ref", (d,)))
-        states += [("endpoint.estimate", d), ("endpoint.engaged", 1)]
     if native_kind(ctrl) == "smic":
         g = ctrl.gains
         gains = {"F1": g.F1, "F2": g.F2, "F2_inv": np.linalg.inv(g.F2), "A": g.A, "K1": g.K1, "K2": g.K2,
                  "K3": g.K3, "k": g.k, "alpha": g.alpha, "beta": g.beta, "phi": g.phi, "z0": ctrl.z0}
         part = _kernels().smic(spec.robot_fields(), options, gains)
-        law = [("Z", d), ("s_int", d), ("z_dot", d), ("s", d)]
-        return part, [*info, ("s", (d,)), ("Z", (d,))], law + states
+        return part, [*info, ("s", (d,)), ("Z", (d,))]
     gains = {"M_m": ctrl.M_m, "B_m": ctrl.B_m, "K_m": ctrl.K_m, "K_f": ctrl.K_f}
-    return _kernels().impedance(spec.robot_fields(), options, gains), info, states
+    return _kernels().impedance(spec.robot_fields(), options, gains), info
 
 
 def native_part(ctrl: Any, spec: KernelSpec) -> NativePart | None:
@@ -137,14 +128,14 @@ def native_part(ctrl: Any, spec: KernelSpec) -> NativePart | None:
         g = ctrl.gains
         part = _kernels().avee(spec.robot_fields(), ctrl.normal, traj, [int(r) for r in rows], g.K_I, g.K_D, g.K_P,
                                spec.actuators["avee"][0])
-        return part, [("y_e", ())], []
+        return part, [("y_e", ())]
     if kind == "avcb":
         if "avcb" not in spec.actuators:
             return None
         g = ctrl.gains
         n = len(spec.robot.suspension_frames)
         part = _kernels().avcb(spec.robot_fields(), g.K_I, g.K_D, g.K_P, spec.actuators["avcb"][0], ctrl.reference_q)
-        return part, [("y_b", (n,))], []
+        return part, [("y_b", (n,))]
     return None
 
 

@@ -348,6 +348,24 @@ void TaskSpace::ensure_data(const fbmm::Model& model) {
     stiffness_data_ = fbmm::Data(model);
 }
 
+void TaskSpace::mass_blocks(const fbmm::Model& model, const Vec& q) {
+  // CRBA's upper triangle mirrored, and its flexible rows: M_ff and M_fa (columns in act_ order)
+  pinocchio::crba(model, own_, Eigen::Ref<const Vec>(q), pinocchio::Convention::WORLD);
+  Mat& mass = w_.mass;
+  mass = own_.M;
+  mass.triangularView<Eigen::StrictlyLower>() = mass.transpose().triangularView<Eigen::StrictlyLower>();
+  const auto nf = static_cast<Eigen::Index>(robot_.flexible.size());
+  const auto nact = static_cast<Eigen::Index>(act_.size());
+  Mat &m_ff = w_.m_ff, &m_fa = w_.m_fa;
+  m_ff.resize(nf, nf);
+  m_fa.resize(nf, nact);
+  for (Eigen::Index i = 0; i < nf; ++i) {
+    const int fi = robot_.flexible[static_cast<std::size_t>(i)];
+    for (Eigen::Index j = 0; j < nf; ++j) m_ff(i, j) = mass(fi, robot_.flexible[static_cast<std::size_t>(j)]);
+    for (Eigen::Index j = 0; j < nact; ++j) m_fa(i, j) = mass(fi, act_[static_cast<std::size_t>(j)]);
+  }
+}
+
 void TaskSpace::damped_pinv(const Mat& mat, double eps, double max_damping, Eigen::JacobiSVD<Mat>& svd,
                             Mat& out) const {
   // TaskSpaceController._damped_pinv: damped when the smallest singular value is below eps
@@ -577,24 +595,17 @@ void TaskSpace::compute(const Kinematics& k, const fbmm::Measurement& m, double*
     const fbmm::StepContext ctx{model, k.data, q, v, t, 0.0};
     for (const auto& el : robot_.passive) el->compute(ctx, tau_pass);
     const Eigen::Ref<const Vec> qr(q), vr(v);
-    pinocchio::crba(model, own_, qr, pinocchio::Convention::WORLD);
-    Mat& mass = w_.mass;
-    mass = own_.M;
-    mass.triangularView<Eigen::StrictlyLower>() = mass.transpose().triangularView<Eigen::StrictlyLower>();
+    mass_blocks(model, q);
+    const Mat &mass = w_.mass, &m_ff = w_.m_ff, &m_fa = w_.m_fa;
     Vec& h = w_.h;
     h = pinocchio::nonLinearEffects(model, own_, qr, vr);
     Vec& b_all = w_.b_all;
     b_all = tau_pass + tau_ext - h;
     const auto nact = static_cast<Eigen::Index>(act_.size());
-    Mat &m_ff = w_.m_ff, &rhs = w_.rhs;
-    m_ff.resize(nf, nf);
+    Mat& rhs = w_.rhs;
     rhs.resize(nf, nact + 1);
-    for (Eigen::Index i = 0; i < nf; ++i) {
-      const int fi = robot_.flexible[static_cast<std::size_t>(i)];
-      for (Eigen::Index j = 0; j < nf; ++j) m_ff(i, j) = mass(fi, robot_.flexible[static_cast<std::size_t>(j)]);
-      for (Eigen::Index j = 0; j < nact; ++j) rhs(i, j) = mass(fi, act_[static_cast<std::size_t>(j)]);
-      rhs(i, nact) = b_all[fi];
-    }
+    rhs.leftCols(nact) = m_fa;
+    for (Eigen::Index i = 0; i < nf; ++i) rhs(i, nact) = b_all[robot_.flexible[static_cast<std::size_t>(i)]];
     w_.lu.compute(m_ff);
     Mat& gen = w_.gen;
     gen = w_.lu.solve(rhs);
@@ -618,8 +629,6 @@ void TaskSpace::compute(const Kinematics& k, const fbmm::Measurement& m, double*
     solve_arm(q, v, j_arm, rhs_task, s, a_arm);
     for (Eigen::Index i = 0; i < na; ++i) a[robot_.arm[static_cast<std::size_t>(i)]] = a_arm[i];
     if (opt_.arm_damping) {
-      Mat& m_fa = w_.m_fa;
-      m_fa = rhs.leftCols(nact);
       damping_correction(model, q, v, t, j_star, m_ff, m_fa, s, w_.a_d);
       for (Eigen::Index j = 0; j < nact; ++j) a[act_[static_cast<std::size_t>(j)]] += w_.a_d[j];
     }
@@ -644,21 +653,11 @@ void TaskSpace::compute(const Kinematics& k, const fbmm::Measurement& m, double*
     if (opt_.arm_damping) {
       // the slow model (no flexible accelerations) for the task; the reaction on the base from the full mass
       const auto nact = static_cast<Eigen::Index>(act_.size());
-      pinocchio::crba(model, own_, Eigen::Ref<const Vec>(q), pinocchio::Convention::WORLD);
-      Mat& mass = w_.mass;
-      mass = own_.M;
-      mass.triangularView<Eigen::StrictlyLower>() = mass.transpose().triangularView<Eigen::StrictlyLower>();
-      Mat &m_ff = w_.m_ff, &m_fa = w_.m_fa, &j_act = w_.j_act;
-      m_ff.resize(nf, nf);
-      m_fa.resize(nf, nact);
+      mass_blocks(model, q);
+      Mat& j_act = w_.j_act;
       j_act.resize(dim_, nact);
-      for (Eigen::Index i = 0; i < nf; ++i) {
-        const int fi = robot_.flexible[static_cast<std::size_t>(i)];
-        for (Eigen::Index j = 0; j < nf; ++j) m_ff(i, j) = mass(fi, robot_.flexible[static_cast<std::size_t>(j)]);
-        for (Eigen::Index j = 0; j < nact; ++j) m_fa(i, j) = mass(fi, act_[static_cast<std::size_t>(j)]);
-      }
       for (Eigen::Index j = 0; j < nact; ++j) j_act.col(j) = kin.jac.col(act_[static_cast<std::size_t>(j)]);
-      damping_correction(model, q, v, t, j_act, m_ff, m_fa, s, w_.a_d);
+      damping_correction(model, q, v, t, j_act, w_.m_ff, w_.m_fa, s, w_.a_d);
       for (Eigen::Index j = 0; j < nact; ++j) a[act_[static_cast<std::size_t>(j)]] += w_.a_d[j];
     }
     const Eigen::Ref<const Vec> qr(q), vr(v), ar(a);

@@ -135,6 +135,7 @@ class TaskSpace final : public Part {
   void reset_law(const Vec& e, const Vec& e_dot, View& s) const;
   void ensure_data(const fbmm::Model& model);
   void build_layout();
+  void mass_blocks(const fbmm::Model& model, const Vec& q);  ///< w_.mass, w_.m_ff, w_.m_fa at q (CRBA in own_)
   void advance_washout(const Vec& q, double dt, View& s) const;
   void damping_correction(const fbmm::Model& model, const Vec& q, const Vec& v, double t, const Mat& j_task,
                           const Mat& m_ff, const Mat& m_fa, View& s, Vec& a_d);
