@@ -2,7 +2,9 @@
 
 A *baseline* is a folder holding an older fbmm source tree, for example the 0.1.0 release::
 
-    git worktree add ../fbmm-0.1.0 v0.1.0
+    git worktree add ../fbmm-0.1.0 5920ed5
+
+(``5920ed5`` is the commit of the release; a clone that fetched the tag can name it ``v0.1.0``.)
 
 It must be pure Python (fbmm 0.1.x): a checkout with a compiled part would need its own build. Its code runs in a
 fresh interpreter of this virtualenv (the same numpy, Pinocchio and scipy), with this checkout's editable install
@@ -41,7 +43,7 @@ def check_baseline(path: str | Path) -> Path:
         raise SystemExit(f"--baseline {path}: not an fbmm source tree (no fbmm/__init__.py and sims/)")
     if (root / "fbmm" / "native").is_dir():
         raise SystemExit(f"--baseline {path}: has a compiled part (fbmm/native/); a baseline must be pure Python "
-                         "(fbmm 0.1.x, e.g. `git worktree add ../fbmm-0.1.0 v0.1.0`)")
+                         "(fbmm 0.1.x, e.g. `git worktree add ../fbmm-0.1.0 5920ed5`)")
     return root
 
 

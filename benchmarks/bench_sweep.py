@@ -17,7 +17,7 @@ and the table writes share the cores with the workers, so 1.0 is out of reach.
 
 baseline
     ``--baseline DIR`` also measures the 1-worker throughput of another, pure-Python fbmm tree (e.g. the 0.1.0
-    release, ``git worktree add ../fbmm-0.1.0 v0.1.0``; see ``baseline.py``) on the same cases, in a fresh
+    release, ``git worktree add ../fbmm-0.1.0 5920ed5``; see ``baseline.py``) on the same cases, in a fresh
     interpreter, in the same run, and reports the ratio.
 
 Usage::
