@@ -14,6 +14,8 @@ from types import ModuleType
 
 import pytest
 
+from sims.reproduce import reproduce
+
 BENCHMARKS = Path(__file__).resolve().parent.parent / "benchmarks"
 
 
@@ -225,8 +227,34 @@ def test_bench_reproduce_quick_writes_json(tmp_path: Path) -> None:
     report = json.loads(out.read_text())
     assert report["benchmark"] == "reproduce" and report["quick"] is True
     assert len(report["current"]["runs_s"]) == 1 and report["baseline"] is None
+    # the job without its studies ran to its end (run_timed raises otherwise) and printed its loading time
+    assert len(report["current"]["without_studies_s"]) == 1 and report["current"]["results_load_s"][0] > 0
+    assert report["speedup_without_studies"] is None
     assert {"planar/runs_and_metrics", "planar/started", "planar/save", "spatial/started", "figures_and_replays",
             "report"} <= set(report["phases_s"])
+
+
+def test_the_job_without_its_studies_is_the_same_job(tmp_path: Path) -> None:
+    """The bound's job (studies replaced by their loaded results) writes the figures and tables of the real job."""
+    bench = load_bench("bench_reproduce")
+    reproduce(tmp_path / "job", quick=True)
+    done = bench.save_studies(tmp_path / "studies.pickle", quick=True)
+    got = bench.run_timed(bench.without_studies_command(done, tmp_path / "bare", quick=True))
+    assert got["json"]["load_s"] > 0
+    figures = sorted(p.name for p in (tmp_path / "job" / "figures").glob("*.png"))
+    assert len(figures) == 9
+    for name in figures:
+        assert (tmp_path / "bare" / "figures" / name).read_bytes() == (tmp_path / "job" / "figures" / name).read_bytes()
+
+    def tables(root: Path) -> dict:  # comparison.json less what differs by design: the command and the runs' times
+        doc = json.loads((root / "comparison.json").read_text())
+        doc.pop("command")
+        for study in doc["studies"].values():
+            for case in study["cases"].values():
+                case.pop("wall_time_s")
+        return doc
+
+    assert tables(tmp_path / "bare") == tables(tmp_path / "job")
 
 
 def test_baseline_runs_the_other_tree_not_this_one(tmp_path: Path) -> None:
