@@ -198,27 +198,47 @@ def test_zero_gains_are_the_option_off_bit_for_bit(name: str) -> None:
         np.testing.assert_allclose(native_off.arrays[key], off.arrays[key], rtol=0, atol=1e-9 * scale, err_msg=key)
 
 
-#: SHA-256 (first 16 hex digits) of q, v, tau, contact_normal_force of short runs, recorded on ``main`` at
-#: 3ae4328 (before the arm damping existed, when the Python engine was the only one; unchanged at 9dab67e) with
-#: numpy 2.4.6, pin 4.1.0, scipy 1.17.1. Checked on the reference engine, which runs the same Python step.
-MAIN_FINGERPRINTS = {
-    ("planar", "none"): "27bbeff4fc1719a8", ("planar", "avcb"): "ccfb17a5e5992b1d",
-    ("planar", "avee"): "9540fb289b3aab0f", ("spatial", "none"): "27cb06510e6ac94a",
-    ("ur5-wall", "none"): "b62d090c91b29643",
+#: SHA-256 (first 16 hex digits) of q, v, tau, contact_normal_force of short runs of ``main`` at 3ae4328 (before
+#: the arm damping existed, when the Python engine was the only one; unchanged at 9dab67e) with numpy 2.4.6,
+#: pin 4.1.0, scipy 1.17.1, per CPU (``/proc/cpuinfo``'s model name): the last bits of a run depend on the SIMD
+#: kernels numpy and OpenBLAS pick for the CPU at run time, so one set of digests cannot hold on every machine.
+#: The Intel set was recorded with 3ae4328 itself; the AMD set by running 3ae4328's code on that machine (in a
+#: fresh interpreter with the compiled modules off the path, as ``benchmarks/baseline.py`` runs a baseline), where
+#: it also equals this tree's. Checked on the reference engine, which runs the same Python step. A CPU with no
+#: recorded set skips the test; record one the same way.
+MAIN_FINGERPRINTS: dict[str, dict[tuple[str, str], str]] = {
+    "Intel(R) Xeon(R) Processor": {
+        ("planar", "none"): "27bbeff4fc1719a8", ("planar", "avcb"): "ccfb17a5e5992b1d",
+        ("planar", "avee"): "9540fb289b3aab0f", ("spatial", "none"): "27cb06510e6ac94a",
+        ("ur5-wall", "none"): "b62d090c91b29643"},
+    "AMD EPYC": {
+        ("planar", "none"): "c7e5c61fb07e8700", ("planar", "avcb"): "9d8b476b623c9880",
+        ("planar", "avee"): "b29614fd2029a061", ("spatial", "none"): "ba2eed11768c910c",
+        ("ur5-wall", "none"): "49696c48f9a50d20"},
 }
 DURATIONS = {"planar": 2.0, "spatial": 2.5, "ur5-wall": 2.0}
 
 
+def _cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as fh:
+            return next((line.split(":", 1)[1].strip() for line in fh if line.startswith("model name")), "")
+    except OSError:
+        return ""
+
+
 @pytest.mark.skipif((np.__version__, pin.__version__) != ("2.4.6", "4.1.0"),
                     reason="fingerprints recorded with numpy 2.4.6 and pin 4.1.0")
-@pytest.mark.parametrize("case", sorted(MAIN_FINGERPRINTS))
+@pytest.mark.skipif(_cpu_model() not in MAIN_FINGERPRINTS,
+                    reason=f"fingerprints recorded on {sorted(MAIN_FINGERPRINTS)} only, not on {_cpu_model()!r}")
+@pytest.mark.parametrize("case", sorted(next(iter(MAIN_FINGERPRINTS.values()))))
 def test_option_off_is_todays_result_bit_for_bit(case: tuple[str, str]) -> None:
     name, vibration = case
     r = sims.run(sims.load_scenario(name, vibration, duration=DURATIONS[name]), engine="reference")
     h = hashlib.sha256()
     for key in ("q", "v", "tau", "contact_normal_force"):
         h.update(np.ascontiguousarray(r.arrays[key]).tobytes())
-    assert h.hexdigest()[:16] == MAIN_FINGERPRINTS[case]
+    assert h.hexdigest()[:16] == MAIN_FINGERPRINTS[_cpu_model()][case]
 
 
 # ------------------------------------------------------------------------------------------------
