@@ -217,6 +217,9 @@ def test_bench_sweep_quick_writes_json(tmp_path: Path) -> None:
     report = json.loads(out.read_text())
     assert report["benchmark"] == "sweep" and report["quick"] is True and report["cases"] == 4
     assert report["one_worker"]["runs_per_s"] > 0 and report["two_workers"]["runs_per_s"] > 0
+    assert report["repeats"] == 1 and len(report["two_workers"]["elapsed_each_s"]) == 1
+    assert [len(e) for e in report["two_processes"]["elapsed_each_s"]] == [1, 1]
+    assert report["two_processes"]["efficiency"] > 0
     assert report["baseline"] is None and report["throughput_vs_baseline"] is None
     assert {"commit", "uncommitted"} <= set(report["source"])
 
