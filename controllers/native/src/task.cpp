@@ -225,7 +225,9 @@ void TaskSpace::base_accelerations(double t, const Vec& q, const Vec& v, const V
   base_coordinates(q, b);
   Vec& vel_world = w_.vel_world;
   vel_world.resize(b.size());
-  Eigen::Matrix3d rot;
+  // set on every path (the identity without a free-flyer base, where it is not used): the wheel's optimised
+  // build otherwise warns that the free-flyer branch below may read it uninitialised (-Wmaybe-uninitialized)
+  Eigen::Matrix3d rot = Eigen::Matrix3d::Identity();
   if (robot_.free_flyer) {
     rot = rotation_of(q);
     const Vec3 lin = rot * v.segment<3>(0);
