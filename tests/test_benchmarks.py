@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import pickle
 import sys
 from pathlib import Path
 from types import ModuleType
@@ -242,6 +243,13 @@ def test_the_job_without_its_studies_is_the_same_job(tmp_path: Path) -> None:
     bench = load_bench("bench_reproduce")
     reproduce(tmp_path / "job", quick=True)
     done = bench.save_studies(tmp_path / "studies.pickle", quick=True)
+    with done.open("rb") as fh:  # mark the saved runs, to see below that the job used them instead of running
+        saved = pickle.load(fh)
+    for comparison, _ in saved.values():
+        for entry in comparison["cases"].values():
+            entry["wall_time_s"] = 1234.5
+    with done.open("wb") as fh:
+        pickle.dump(saved, fh)
     got = bench.run_timed(bench.without_studies_command(done, tmp_path / "bare", quick=True))
     assert got["json"]["load_s"] > 0
     figures = sorted(p.name for p in (tmp_path / "job" / "figures").glob("*.png"))
@@ -258,6 +266,9 @@ def test_the_job_without_its_studies_is_the_same_job(tmp_path: Path) -> None:
         return doc
 
     assert tables(tmp_path / "bare") == tables(tmp_path / "job")
+    # and the studies were not run again: the runs' wall times are the marked ones of the pickle
+    bare = json.loads((tmp_path / "bare" / "comparison.json").read_text())
+    assert {e["wall_time_s"] for study in bare["studies"].values() for e in study["cases"].values()} == {1234.5}
 
 
 def test_baseline_runs_the_other_tree_not_this_one(tmp_path: Path) -> None:
