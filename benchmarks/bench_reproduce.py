@@ -81,11 +81,16 @@ sys.exit(code)
 """
 
 
+def _study_overrides(quick: bool) -> dict[str, dict[str, float]]:
+    """Each study's overrides of the job (``fbmm reproduce`` or ``--quick``): its shortened duration, or none."""
+    return {n: {"duration": d} if quick else {} for n, d in QUICK_DURATIONS.items()}
+
+
 def save_studies(path: Path, *, quick: bool = False) -> Path:
     """Run both studies here and pickle their results (comparison and runs, per study) to ``path``; returns it."""
-    overrides = {n: {"duration": d} if quick else {} for n, d in QUICK_DURATIONS.items()}
     with path.open("wb") as fh:
-        pickle.dump({n: sims.reproduce._compare_with_results(n, None, o) for n, o in overrides.items()}, fh)
+        pickle.dump({n: sims.reproduce._compare_with_results(n, None, o) for n, o in _study_overrides(quick).items()},
+                    fh)
     return path
 
 
@@ -115,8 +120,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         ap.error("--repeats >= 1")
     base = check_baseline(args.baseline) if args.baseline else None
     extra = ["--quick"] if args.quick else []
-    studies_code = _STUDIES.format(studies={n: ({"duration": d} if args.quick else {})
-                                            for n, d in QUICK_DURATIONS.items()})
+    studies_code = _STUDIES.format(studies=_study_overrides(args.quick))
     runs: dict[str, list[dict[str, Any]]] = {"current": [], "baseline": []}
     studies: dict[str, list[dict[str, float]]] = {"current": [], "baseline": []}
     bare: list[dict[str, Any]] = []  # this tree's job without its studies

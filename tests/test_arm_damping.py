@@ -227,10 +227,13 @@ def _cpu_model() -> str:
         return ""
 
 
+CPU_MODEL = _cpu_model()
+
+
 @pytest.mark.skipif((np.__version__, pin.__version__) != ("2.4.6", "4.1.0"),
                     reason="fingerprints recorded with numpy 2.4.6 and pin 4.1.0")
-@pytest.mark.skipif(_cpu_model() not in MAIN_FINGERPRINTS,
-                    reason=f"fingerprints recorded on {sorted(MAIN_FINGERPRINTS)} only, not on {_cpu_model()!r}")
+@pytest.mark.skipif(CPU_MODEL not in MAIN_FINGERPRINTS,
+                    reason=f"fingerprints recorded on {sorted(MAIN_FINGERPRINTS)} only, not on {CPU_MODEL!r}")
 @pytest.mark.parametrize("case", sorted(next(iter(MAIN_FINGERPRINTS.values()))))
 def test_option_off_is_todays_result_bit_for_bit(case: tuple[str, str]) -> None:
     name, vibration = case
@@ -238,7 +241,7 @@ def test_option_off_is_todays_result_bit_for_bit(case: tuple[str, str]) -> None:
     h = hashlib.sha256()
     for key in ("q", "v", "tau", "contact_normal_force"):
         h.update(np.ascontiguousarray(r.arrays[key]).tobytes())
-    assert h.hexdigest()[:16] == MAIN_FINGERPRINTS[_cpu_model()][case]
+    assert h.hexdigest()[:16] == MAIN_FINGERPRINTS[CPU_MODEL][case]
 
 
 # ------------------------------------------------------------------------------------------------
