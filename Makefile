@@ -23,7 +23,7 @@ PRINT_REQUIRES := import sys, build; b = build.ProjectBuilder("."); \
 	r = b.get_requires_for_build("editable") if sys.argv[1] == "editable" else b.build_system_requires; \
 	print("\n".join(sorted(r)))
 
-.PHONY: demo test lint bench clean venv
+.PHONY: demo test fuzz lint bench clean venv
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -56,6 +56,12 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(BYTECODE)
 	$(BIN)/python -m pytest
+
+# Random exploration: every Hypothesis test (pytest's `hypothesis` marker) with new random examples,
+# FBMM_FUZZ_SCALE (default 10) times as many as `make test` runs (tests/hypothesis_profiles.py).
+fuzz: $(STAMP)
+	$(BYTECODE)
+	FBMM_HYPOTHESIS_PROFILE=fuzz $(BIN)/python -m pytest -m hypothesis
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

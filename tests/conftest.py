@@ -1,7 +1,8 @@
 """Shared test configuration.
 
-Hypothesis explores new random examples on a developer's machine; under CI (``CI`` set) it runs a fixed,
-derandomised set of examples so that a CI result can be reproduced and does not depend on the draw.
+Hypothesis runs a fixed, derandomised set of examples everywhere (``make test``, CI): the same examples on every
+machine and run. ``make fuzz`` (``FBMM_HYPOTHESIS_PROFILE=fuzz``) explores new random examples, more of them
+(``tests/hypothesis_profiles.py``).
 """
 
 import atexit
@@ -11,6 +12,7 @@ import tempfile
 
 import pytest
 from hypothesis import settings
+from hypothesis_profiles import PROFILE
 
 # fbmm keeps recomputable verdicts on disk (fbmm.description.cache_dir); the suite, and every process it starts,
 # uses a folder of its own instead of the user's cache.
@@ -18,9 +20,9 @@ if "FBMM_CACHE_DIR" not in os.environ:
     os.environ["FBMM_CACHE_DIR"] = tempfile.mkdtemp(prefix="fbmm-test-cache-")
     atexit.register(shutil.rmtree, os.environ["FBMM_CACHE_DIR"], ignore_errors=True)
 
-settings.register_profile("ci", derandomize=True, print_blob=True)
-if os.environ.get("CI"):
-    settings.load_profile("ci")
+# Loaded before any test module is imported, so every test's @settings inherits it; pytest's
+# --hypothesis-profile=NAME still overrides it.
+settings.load_profile(PROFILE)
 
 
 @pytest.fixture(params=["native", "reference"])

@@ -12,6 +12,7 @@ import pinocchio as pin
 import pytest
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
+from hypothesis_profiles import examples
 
 import fbmm
 import sims
@@ -26,7 +27,7 @@ ODD_NUMBERS = st.one_of(
     st.sampled_from([0, -1, 1e-12, 1e12, "abc", None, True, [1, 2]]),
 )
 PLANAR_KEYS = sorted(SCENARIO_PARAMS["planar"])
-FUZZ = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+FUZZ = settings(max_examples=examples(60), deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 
 def accepted(value, kind):

@@ -7,6 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
+from hypothesis_profiles import examples
 from scipy.integrate import solve_ivp
 
 from controllers.gains import (
@@ -72,7 +73,7 @@ def _assert_coefficients_match(got: tuple[np.ndarray, ...], want: tuple[np.ndarr
 # algebra
 
 
-@settings(max_examples=100, deadline=None)
+@settings(max_examples=examples(100), deadline=None)
 @given(gain_set())
 def test_corrected_gains_reproduce_target_impedance(g: dict[str, np.ndarray]) -> None:
     K1, K2, K3 = derive_compensator_gains(g["M_m"], g["B_m"], g["K_m"], g["K_f"], g["F1"], g["F2"], g["A"])
