@@ -9,23 +9,39 @@ from __future__ import annotations
 
 import hashlib
 import io
+import math
 import os
+import re
 import xml.etree.ElementTree as ET
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from importlib import metadata, resources
 from pathlib import Path
 
+import numpy as np
+
 from fbmm.errors import ModelError
 from fbmm.files import atomic_write
+from fbmm.validation import PARAM_MAX
 
 __all__ = [
     "URDF_DIR",
+    "package_dirs",
+    "INERTIA_FLOOR",
+    "INERTIA_RTOL",
+    "MASS_MAX",
+    "MAX_MESH_BYTES",
+    "MESH_SUFFIXES",
     "ForceTag",
     "builtin_xacro",
     "cache_dir",
+    "check_mesh_file",
+    "check_urdf",
+    "description_dirs",
+    "mesh_roots",
     "process_xacro",
     "read_description",
+    "resolve_meshes",
     "parse_force_tags",
     "strip_force_tags",
     "validate_urdf",
@@ -135,10 +151,50 @@ def read_description(path: str | Path, args: Mapping[str, object] | None = None)
     return path.read_text()
 
 
-#: URDF texts that passed :func:`validate_urdf` (the last 64): the checks are a function of the text alone.
-_VALID_TEXTS: dict[str, None] = {}
+#: URDF texts that passed :func:`validate_urdf` (the last 64), with the root they were checked for: the checks are
+#: a function of the text and the root alone.
+_VALID_TEXTS: dict[tuple[str, str | None], None] = {}
+#: The same for :func:`check_urdf` alone (fbmm's own checks, without yourdfpy's).
+_CHECKED_TEXTS: dict[tuple[str, str | None], None] = {}
 #: Bumped when the checks of :func:`validate_urdf` change, so that an older verdict kept on disk is not reused.
-_VALIDATOR_VERSION = "1"
+_VALIDATOR_VERSION = "2"
+
+#: Largest mass of one link [kg]: the bound of every parameter table (:data:`fbmm.validation.PARAM_MAX`), so that a
+#: mass a robot's parameters accept is accepted in its URDF too; far above any mobile manipulator's link, far below
+#: where products of masses and lengths overflow.
+MASS_MAX = PARAM_MAX
+#: Smallest nonzero diagonal moment of inertia (``ixx``, ``iyy``, ``izz``) [kg·m²]: 1e-12 kg·m² is a 1 mg body of
+#: 1 mm radius (m·r²), lighter and smaller than any part of a robot; a value below it (2.2e-308, a subnormal 1e-320)
+#: is a typing or rounding accident, and it leaves the mass matrix singular to rounding. Zero stays allowed (a rod's
+#: axial moment), the bound of the parameter tables (:data:`MASS_MAX`, in kg·m²) caps it from above.
+INERTIA_FLOOR = 1e-12
+#: Tolerance of the inertia matrix checks, relative to its trace: an eigenvalue above ``-INERTIA_RTOL·trace`` counts
+#: as non-negative, and a principal moment may exceed the sum of the other two by ``INERTIA_RTOL·trace`` (inertias
+#: printed with six or seven significant digits by CAD tools, a thin rod's ``I, I, 0``).
+INERTIA_RTOL = 1e-6
+
+#: Numeric attributes of the URDF elements Pinocchio (urdfdom) reads, with how many numbers each holds. urdfdom
+#: drops an element whose number it cannot parse (``inf``, ``nan``, ``1e400``, a missing component) with only a
+#: line on stderr, so fbmm refuses them first (:func:`check_urdf`).
+_NUMERIC_ATTRIBUTES: dict[str, dict[str, int]] = {
+    "origin": {"xyz": 3, "rpy": 3},
+    "mass": {"value": 1},
+    "inertia": {k: 1 for k in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")},
+    "axis": {"xyz": 3},
+    "limit": {"lower": 1, "upper": 1, "effort": 1, "velocity": 1},
+    "dynamics": {"damping": 1, "friction": 1},
+    "safety_controller": {"soft_lower_limit": 1, "soft_upper_limit": 1, "k_position": 1, "k_velocity": 1},
+    "calibration": {"rising": 1, "falling": 1, "reference_position": 1},
+    "mimic": {"multiplier": 1, "offset": 1},
+    "box": {"size": 3},
+    "cylinder": {"radius": 1, "length": 1},
+    "capsule": {"radius": 1, "length": 1},
+    "sphere": {"radius": 1},
+    "mesh": {"scale": 3},
+    "color": {"rgba": 4},
+}
+#: Numeric attributes of fbmm's own tags (read with ``float``, which takes ``inf`` and ``nan``).
+_FORCE_TAG_NUMBERS = {"fbmm_suspension": ("k", "c"), "fbmm_tyre": ("x", "y", "z", "K1", "K2", "c")}
 
 
 def cache_dir() -> Path | None:
@@ -167,12 +223,14 @@ def _verdict_path(text: str) -> Path | None:
     return folder / "urdf-valid" / digest
 
 
-def validate_urdf(text: str, source: str) -> None:
-    """Check URDF text before Pinocchio sees it; errors name ``source`` and the element.
+def _remember(cache: dict[tuple[str, str | None], None], key: tuple[str, str | None]) -> None:
+    if len(cache) >= _XACRO_CACHE_SIZE:
+        cache.pop(next(iter(cache)))
+    cache[key] = None
 
-    Checks: well-formed XML with a ``<robot>`` root, links and joints named, every joint's parent and
-    child links exist, every ``<inertial>`` has a ``<mass>`` and an ``<inertia>``, masses positive and
-    inertia diagonals non-negative. yourdfpy's validator adds its own checks.
+
+def validate_urdf(text: str, source: str, *, root: str | None = None) -> None:
+    """Check URDF text before Pinocchio sees it: :func:`check_urdf`, then yourdfpy's validator.
 
     A text that passed is remembered, so validating it again (the same robot loaded for every case of a sweep)
     costs a dictionary lookup. yourdfpy's verdict is also kept on disk (:func:`cache_dir`, an empty file named by
@@ -180,52 +238,19 @@ def validate_urdf(text: str, source: str) -> None:
     has accepted before runs fbmm's own checks and skips importing yourdfpy and trimesh (about 0.4 s). Only
     acceptances are kept; a text that fails is checked again every time.
 
+    Args:
+        text: The URDF text.
+        source: How the errors name it (a file name, a robot name).
+        root: The model's root joint as :class:`fbmm.Robot` builds it (``"free_flyer"`` or ``"fixed"``; None: a
+            free flyer when the text has ``<fbmm_tyre>`` tags), which decides which links move.
+
     Raises:
         ModelError: the first problem found.
     """
-    if isinstance(text, str) and text in _VALID_TEXTS:
+    key = (text, root)
+    if isinstance(text, str) and key in _VALID_TEXTS:
         return
-    try:
-        root = ET.fromstring(text.encode() if isinstance(text, str) else text)
-    except ET.ParseError as exc:
-        raise ModelError(f"{source}: malformed XML ({exc})") from exc
-    if root.tag != "robot":
-        raise ModelError(f"{source}: root element is <{root.tag}>, expected <robot>")
-    links = set()
-    for link in root.findall("link"):
-        name = link.get("name")
-        if not name:
-            raise ModelError(f"{source}: a <link> has no name")
-        links.add(name)
-        inertial = link.find("inertial")
-        if inertial is None:
-            continue
-        # urdfdom requires both children of <inertial>, but on a missing one it only logs an error and
-        # Pinocchio builds the link without mass: the robot would silently lose a body's inertia.
-        mass, inertia = inertial.find("mass"), inertial.find("inertia")
-        if mass is None or inertia is None:
-            missing = "mass" if mass is None else "inertia"
-            raise ModelError(f"{source}: link {name!r} has an <inertial> without <{missing}>")
-        m = _float_attr(mass, "value", source, f"link {name!r} <mass>")
-        if not m > 0:
-            raise ModelError(f"{source}: link {name!r} has mass {m}; masses must be > 0")
-        for key in ("ixx", "iyy", "izz"):
-            val = _float_attr(inertia, key, source, f"link {name!r} <inertia>")
-            if val < 0:
-                raise ModelError(f"{source}: link {name!r} has {key} = {val}; inertias must be >= 0")
-    if not links:
-        raise ModelError(f"{source}: no <link> elements")
-    for joint in root.findall("joint"):
-        jname = joint.get("name")
-        if not jname:
-            raise ModelError(f"{source}: a <joint> has no name")
-        for role in ("parent", "child"):
-            el = joint.find(role)
-            if el is None or el.get("link") is None:
-                raise ModelError(f"{source}: joint {jname!r} has no <{role} link=...>")
-            if el.get("link") not in links:
-                raise ModelError(f"{source}: joint {jname!r} names {role} link {el.get('link')!r}, "
-                                 f"which does not exist (links: {sorted(links)})")
+    check_urdf(text, source, root=root)
     verdict = _verdict_path(text) if isinstance(text, str) else None
     if verdict is None or not verdict.is_file():
         _validate_with_yourdfpy(text, source)
@@ -236,9 +261,167 @@ def validate_urdf(text: str, source: str) -> None:
             except OSError:  # a read-only or full cache only costs the next process the check
                 pass
     if isinstance(text, str):
-        if len(_VALID_TEXTS) >= _XACRO_CACHE_SIZE:
-            _VALID_TEXTS.pop(next(iter(_VALID_TEXTS)))
-        _VALID_TEXTS[text] = None
+        _remember(_VALID_TEXTS, key)
+
+
+def check_urdf(text: str, source: str, *, root: str | None = None) -> None:
+    """Run fbmm's own checks of URDF text (no yourdfpy): what Pinocchio would silently get wrong, refused by name.
+
+    * Structure: well-formed XML with a ``<robot>`` root, links and joints named, every joint's parent and child
+      links exist, every ``<inertial>`` has a ``<mass>`` and an ``<inertia>`` (urdfdom only logs a missing one).
+    * Numbers: every numeric attribute of the elements Pinocchio reads (origins ``xyz``/``rpy``, masses,
+      inertias, joint axes, limits, dynamics, mimic, safety controller, calibration, geometry sizes, mesh scales,
+      colours) and of fbmm's ``<fbmm_*>`` tags is the right count of finite numbers: urdfdom drops an element
+      whose number it cannot read (``mass="inf"``, a NaN in an origin) and the model silently becomes another.
+    * Physics of every ``<inertial>``: a mass in ``(0, MASS_MAX]`` kg; diagonal moments ``>= 0``, zero or at
+      least :data:`INERTIA_FLOOR`, at most :data:`MASS_MAX` kg·m²; an inertia matrix that is positive
+      semi-definite and whose principal moments satisfy the triangle inequality (each at most the sum of the other
+      two), both to :data:`INERTIA_RTOL`; and not all zero on a link that moves (the model's root link of a free
+      flyer, or any link behind a joint that is not fixed).
+
+    A text that passed is remembered (the last 64, with ``root``). :class:`fbmm.Robot` runs these checks on every
+    text, also with ``validate=False`` (a result's URDF), which skips only yourdfpy's.
+
+    Args:
+        text: The URDF text.
+        source: How the errors name it.
+        root: As for :func:`validate_urdf`.
+
+    Raises:
+        ModelError: the first problem found, naming ``source``, the link or joint and the attribute.
+    """
+    key = (text, root)
+    if isinstance(text, str) and key in _CHECKED_TEXTS:
+        return
+    try:
+        doc = ET.fromstring(text.encode() if isinstance(text, str) else text)
+    except ET.ParseError as exc:
+        raise ModelError(f"{source}: malformed XML ({exc})") from exc
+    if doc.tag != "robot":
+        raise ModelError(f"{source}: root element is <{doc.tag}>, expected <robot>")
+    links = set()
+    for link in doc.findall("link"):
+        name = link.get("name")
+        if not name:
+            raise ModelError(f"{source}: a <link> has no name")
+        links.add(name)
+        _check_numbers(link, source, f"link {name!r}")
+    if not links:
+        raise ModelError(f"{source}: no <link> elements")
+    kinds: dict[str, tuple[str, str]] = {}  # child link -> (parent link, joint type)
+    for joint in doc.findall("joint"):
+        jname = joint.get("name")
+        if not jname:
+            raise ModelError(f"{source}: a <joint> has no name")
+        for role in ("parent", "child"):
+            el = joint.find(role)
+            if el is None or el.get("link") is None:
+                raise ModelError(f"{source}: joint {jname!r} has no <{role} link=...>")
+            if el.get("link") not in links:
+                raise ModelError(f"{source}: joint {jname!r} names {role} link {el.get('link')!r}, "
+                                 f"which does not exist (links: {sorted(links)})")
+        _check_numbers(joint, source, f"joint {jname!r}")
+        kinds[str(joint.find("child").get("link"))] = (str(joint.find("parent").get("link")),  # type: ignore[union-attr]
+                                                       joint.get("type") or "")
+    for el in doc:
+        if isinstance(el.tag, str) and el.tag in _FORCE_TAG_NUMBERS:
+            for attr in _FORCE_TAG_NUMBERS[el.tag]:
+                if el.get(attr) is not None:
+                    _numbers(el, attr, 1, source, f"<{el.tag}> {el.get('name') or el.get('joint') or ''}".rstrip())
+    floating = (root == "free_flyer" if root is not None
+                else any(isinstance(el.tag, str) and el.tag == "fbmm_tyre" for el in doc))
+    for link in doc.findall("link"):
+        inertial = link.find("inertial")
+        if inertial is not None:
+            _check_inertial(inertial, source, str(link.get("name")), _moves(str(link.get("name")), kinds, floating))
+    if isinstance(text, str):
+        _remember(_CHECKED_TEXTS, key)
+
+
+def _moves(link: str, kinds: Mapping[str, tuple[str, str]], floating: bool) -> bool:
+    """Whether ``link`` moves in the world: behind a joint that is not fixed, or welded to a floating root."""
+    seen = set()
+    while link in kinds and link not in seen:  # a loop is yourdfpy's and Pinocchio's to refuse
+        seen.add(link)
+        link, kind = kinds[link]
+        if kind != "fixed":
+            return True
+    return floating
+
+
+def _check_numbers(element: ET.Element, source: str, owner: str) -> None:
+    """Every numeric attribute below ``element`` (a link or a joint) is the right count of finite numbers."""
+    def walk(el: ET.Element, path: str) -> None:
+        for child in el:
+            if not isinstance(child.tag, str):
+                continue
+            here = f"{path}<{child.tag}>"
+            for attr, count in _NUMERIC_ATTRIBUTES.get(child.tag, {}).items():
+                if child.get(attr) is not None:
+                    _numbers(child, attr, count, source, f"{owner} {here}")
+            walk(child, here)
+
+    walk(element, "")
+
+
+def _numbers(el: ET.Element, key: str, count: int, source: str, where: str) -> list[float]:
+    raw = el.get(key) or ""
+    try:
+        values = [float(tok) for tok in raw.split()]
+    except ValueError:
+        values = []
+    finite = all(math.isfinite(v) for v in values)
+    if len(values) != count or not finite:
+        what = ("a" if count == 1 else str(count)) + (" finite" if len(values) == count else "") + \
+            (" number" if count == 1 else " numbers")
+        raise ModelError(f"{source}: {where} attribute {key!r} = {raw!r} is not {what} (urdfdom would drop the "
+                         "element and build another robot)")
+    return values
+
+
+def _check_inertial(inertial: ET.Element, source: str, name: str, moving: bool) -> None:
+    # urdfdom requires both children of <inertial>, but on a missing one it only logs an error and
+    # Pinocchio builds the link without mass: the robot would silently lose a body's inertia.
+    mass, inertia = inertial.find("mass"), inertial.find("inertia")
+    if mass is None or inertia is None:
+        missing = "mass" if mass is None else "inertia"
+        raise ModelError(f"{source}: link {name!r} has an <inertial> without <{missing}>")
+    m = _float_attr(mass, "value", source, f"link {name!r} <mass>")
+    if not 0 < m <= MASS_MAX:
+        raise ModelError(f"{source}: link {name!r} has mass {m}; masses must be > 0 and <= {MASS_MAX:g} kg")
+    values = {key: _float_attr(inertia, key, source, f"link {name!r} <inertia>")
+              for key in ("ixx", "iyy", "izz", "ixy", "ixz", "iyz")}
+    for key in ("ixx", "iyy", "izz"):
+        val = values[key]
+        if val < 0:
+            raise ModelError(f"{source}: link {name!r} has {key} = {val}; inertias must be >= 0")
+        if 0 < val < INERTIA_FLOOR or val > MASS_MAX:
+            raise ModelError(f"{source}: link {name!r} has {key} = {val!r} kg·m²; a moment of inertia must be 0 or "
+                             f"in [{INERTIA_FLOOR:g}, {MASS_MAX:g}] kg·m² (1e-12 kg·m² is a 1 mg body of 1 mm "
+                             "radius)")
+    for key in ("ixy", "ixz", "iyz"):
+        if abs(values[key]) > MASS_MAX:
+            raise ModelError(f"{source}: link {name!r} has {key} = {values[key]!r} kg·m²; products of inertia must "
+                             f"be within +-{MASS_MAX:g} kg·m²")
+    ixx, iyy, izz, ixy, ixz, iyz = (values[k] for k in ("ixx", "iyy", "izz", "ixy", "ixz", "iyz"))
+    matrix = np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])
+    trace = ixx + iyy + izz
+    if not np.any(matrix):
+        if moving:
+            raise ModelError(f"{source}: link {name!r} moves but its inertia is all zero (a point mass of {m} kg); "
+                             "give its moments of inertia (a body of any size has them)")
+        return
+    moments = np.linalg.eigvalsh(matrix)  # ascending principal moments
+    tol = INERTIA_RTOL * trace
+    shown = ", ".join(f"{x:.6g}" for x in moments)
+    if moments[0] < -tol:
+        raise ModelError(f"{source}: link {name!r} has an inertia matrix that is not positive semi-definite "
+                         f"(principal moments {shown} kg·m²); no body has a negative moment of inertia")
+    if moments[2] > moments[0] + moments[1] + tol:
+        raise ModelError(f"{source}: link {name!r} has principal moments of inertia {shown} kg·m² that violate the "
+                         f"triangle inequality: the largest exceeds the sum of the other two "
+                         f"({moments[0] + moments[1]:.6g}), which no rigid body can (tolerance {INERTIA_RTOL:g} of "
+                         "the trace)")
 
 
 def _validate_with_yourdfpy(text: str, source: str) -> None:
@@ -256,9 +439,275 @@ def _validate_with_yourdfpy(text: str, source: str) -> None:
 def _float_attr(el: ET.Element, key: str, source: str, where: str) -> float:
     raw = el.get(key)
     try:
-        return float(raw)  # type: ignore[arg-type]
+        value = float(raw)  # type: ignore[arg-type]
     except (TypeError, ValueError):
         raise ModelError(f"{source}: {where} attribute {key!r} = {raw!r} is not a number") from None
+    if not math.isfinite(value):
+        raise ModelError(f"{source}: {where} attribute {key!r} = {raw!r} is not a finite number")
+    return value
+
+
+
+# --------------------------------------------------------------------------------------------------
+# Meshes: where they may be read from, and that they are meshes
+#: Mesh formats fbmm reads (a replay embeds the file itself, as meshcat does): Collada, Wavefront OBJ, STL.
+MESH_SUFFIXES = (".dae", ".obj", ".stl")
+#: Largest mesh or texture file fbmm reads [bytes]: 64 MiB, twice example-robot-data's largest mesh (29 MB).
+MAX_MESH_BYTES = 64 * 2**20
+#: The first bytes of the texture images a Collada mesh may name (PNG, JPEG, GIF, BMP).
+_IMAGE_MAGIC = (b"\x89PNG\r\n\x1a\n", b"\xff\xd8\xff", b"GIF87a", b"GIF89a", b"BM")
+_OBJ_STATEMENTS = frozenset(
+    "v vt vn vp f l p g o s mg mtllib usemtl maplib usemap cstype deg bmat step curv curv2 surf parm trim hole "
+    "scrv sp end con bevel c_interp d_interp lod shadow_obj trace_obj ctech stech call csh".split())
+_STL_STATEMENTS = frozenset(("facet", "outer", "vertex", "endloop", "endfacet"))
+#: Files already found to be meshes: (path, modification time, size) -> the same key (a replay of a sweep's runs).
+_MESHES_CHECKED: dict[tuple[str, int, int], None] = {}
+
+
+def package_dirs() -> list[str]:
+    """Folders that resolve ``package://`` URIs.
+
+    example-robot-data's ``share`` folder, found through the installed distribution (v6 ships robot
+    files only, under ``cmeel.prefix/share``, and no Python module).
+    """
+    dirs = []
+    try:
+        dist = metadata.distribution("example-robot-data")
+        share = Path(str(dist.locate_file("cmeel.prefix/share")))
+        if share.is_dir():
+            dirs.append(str(share))
+    except metadata.PackageNotFoundError:  # pragma: no cover - it is a runtime dependency
+        pass
+    return dirs
+
+
+def description_dirs(path: str | Path) -> tuple[Path, ...]:
+    """The folders whose meshes a description file may use: its own, and its package's in ROS's layout.
+
+    A file in a folder named ``urdf`` (``my_robot/urdf/my_robot.urdf`` naming ``../meshes/base.stl``, as ROS
+    packages are laid out) may use its package folder ``my_robot/``; any other file its own folder. Its own
+    folder comes first: relative mesh paths are resolved from there.
+    """
+    folder = Path(path).resolve().parent
+    return (folder, folder.parent) if folder.name == "urdf" else (folder,)
+
+
+def mesh_roots(extra: Iterable[str | Path] = ()) -> list[Path]:
+    """The folders a mesh may be read from (resolved, existing ones only).
+
+    fbmm's own :data:`URDF_DIR`, example-robot-data's ``robots`` folder (located through the installed
+    distribution, :func:`package_dirs`), and ``extra``. ``package_dirs()`` is the whole ``cmeel.prefix/share``
+    folder that every cmeel wheel installs into; only its ``example-robot-data/robots`` part holds robots, so
+    only that part is a root.
+    """
+    roots = [URDF_DIR, *(Path(d) / "example-robot-data" / "robots" for d in package_dirs()), *map(Path, extra)]
+    out: list[Path] = []
+    for r in roots:
+        real = r.resolve()
+        if real.is_dir() and real not in out:
+            out.append(real)
+    return out
+
+
+def resolve_meshes(text: str, source: str, mesh_dirs: Iterable[str | Path] = ()) -> tuple[str, list[Path]]:
+    """The URDF text with every visual mesh replaced by the checked, absolute path of its file.
+
+    A mesh URI is resolved as Pinocchio would (``package://`` and ``model://`` in ``mesh_dirs`` then
+    :func:`package_dirs`, ``file://`` and absolute paths as they are, relative paths in ``mesh_dirs`` then
+    :func:`package_dirs`), symbolic links followed, and the file must then lie inside :func:`mesh_roots`
+    ``(mesh_dirs)`` and be a mesh (:func:`check_mesh_file`). Anything else is refused before Pinocchio or meshcat
+    opens a file: a result that names ``/home/you/.ssh/id_rsa`` as a mesh must not carry it into a replay.
+
+    Args:
+        text: URDF text (already checked by :func:`check_urdf`).
+        source: How the errors name the description.
+        mesh_dirs: Further folders meshes may come from: the folder of the URDF file a robot was loaded from, the
+            folder of the result a robot was rebuilt from.
+
+    Returns:
+        The text to give Pinocchio (``text`` itself when it names no mesh) and the mesh files it names.
+
+    Raises:
+        ModelError: a mesh that is not found, lies outside the roots, or is not a mesh.
+    """
+    extra = [Path(d) for d in mesh_dirs]
+    allowed = mesh_roots(extra)
+    search = [*(r.resolve() for r in extra), *map(Path, package_dirs())]
+    doc = ET.fromstring(text.encode())
+    files: list[Path] = []
+    for link in doc.findall("link"):
+        for visual in link.findall("visual"):
+            for mesh in visual.iter("mesh"):
+                raw = mesh.get("filename")
+                where = f"{source}: link {link.get('name')!r} has a visual mesh {raw!r}"
+                if not raw:
+                    raise ModelError(f"{source}: link {link.get('name')!r} has a visual <mesh> without a filename")
+                real = _locate_mesh(raw, search, where).resolve()
+                if not any(real.is_relative_to(r) for r in allowed):
+                    raise ModelError(f"{where}, which is {str(real)!r}: outside the folders fbmm reads meshes from "
+                                     f"({', '.join(str(r) for r in allowed)}); meshes come only from fbmm's robots, "
+                                     "example-robot-data and the description's (or result's) own folder")
+                check_mesh_file(real, where, allowed)
+                mesh.set("filename", str(real))
+                files.append(real)
+    if not files:
+        return text, []
+    return ET.tostring(doc, encoding="unicode"), files
+
+
+def _locate_mesh(raw: str, search: list[Path], where: str) -> Path:
+    rest = raw
+    if "://" in raw:
+        scheme, rest = raw.split("://", 1)
+        if scheme == "file" and Path(rest).is_absolute():
+            return Path(rest)
+        if scheme not in ("package", "model", "file"):
+            raise ModelError(f"{where}: URI scheme {scheme!r} is not one fbmm reads (package://, model://, file://, "
+                             "or a path)")
+    elif Path(raw).is_absolute():
+        return Path(raw)
+    for folder in search:
+        candidate = folder / rest
+        if candidate.exists():
+            return candidate
+    raise ModelError(f"{where}, which is not found (looked in {', '.join(str(f) for f in search) or 'no folder'})")
+
+
+def check_mesh_file(path: str | Path, where: str = "", roots: Iterable[str | Path] | None = None) -> None:
+    """Check that ``path`` is a mesh of one of :data:`MESH_SUFFIXES`, read as such, before anything parses it.
+
+    The suffix names the format (as meshcat decides): ``.stl`` a binary STL (84 + 50·n bytes, n > 0 triangles) or
+    an ASCII one (``solid`` ... ``endsolid``, only STL statements, finite vertices); ``.obj`` UTF-8 text of OBJ
+    statements with at least three finite vertices and a face; ``.dae`` UTF-8 XML whose root is ``<COLLADA>``,
+    every texture image it names (``<library_images>``, which Pinocchio's viewer embeds) a PNG, JPEG, GIF or BMP
+    file inside ``roots``. Every file read is at most :data:`MAX_MESH_BYTES`.
+
+    Args:
+        path: The mesh file (resolved).
+        where: How the error names the mesh (the description and link).
+        roots: The folders textures may come from (default :func:`mesh_roots`).
+
+    Raises:
+        ModelError: what is wrong, naming the file.
+    """
+    path = Path(path)
+    where = where or f"mesh {str(path)!r}"
+    suffix = path.suffix.lower()
+    if suffix not in MESH_SUFFIXES:
+        raise ModelError(f"{where}: {path.name!r} is not a mesh format fbmm reads (valid: "
+                         f"{', '.join(MESH_SUFFIXES)})")
+    try:
+        st = path.stat()
+        key: tuple[str, int, int] | None = (str(path), st.st_mtime_ns, st.st_size)
+    except OSError:
+        key = None
+    if key is not None and key in _MESHES_CHECKED:
+        return
+    data = _read_limited(path, where)
+    allowed = mesh_roots() if roots is None else [Path(r).resolve() for r in roots]
+    problem = {".stl": _stl_problem, ".obj": _obj_problem, ".dae": _dae_problem}[suffix](data, path, allowed, where)
+    if problem:
+        article = "an" if suffix in (".obj", ".stl") else "a"
+        raise ModelError(f"{where}: {path.name!r} is not {article} {suffix[1:].upper()} mesh ({problem})")
+    if key is not None:
+        if len(_MESHES_CHECKED) >= 4 * _XACRO_CACHE_SIZE:
+            _MESHES_CHECKED.pop(next(iter(_MESHES_CHECKED)))
+        _MESHES_CHECKED[key] = None
+
+
+def _read_limited(path: Path, where: str) -> bytes:
+    if not path.is_file():
+        raise ModelError(f"{where}: {str(path)!r} is not a file")
+    size = path.stat().st_size
+    if size > MAX_MESH_BYTES:
+        raise ModelError(f"{where}: {path.name!r} has {size} bytes; fbmm reads mesh and texture files of at most "
+                         f"{MAX_MESH_BYTES} bytes (MAX_MESH_BYTES)")
+    try:
+        return path.read_bytes()
+    except OSError as exc:
+        raise ModelError(f"{where}: {path.name!r} cannot be read ({exc.strerror or exc})") from exc
+
+
+def _finite_floats(tokens: list[str], count: int) -> bool:
+    try:
+        values = [float(t) for t in tokens[:count]]
+    except ValueError:
+        return False
+    return len(values) == count and all(math.isfinite(v) for v in values)
+
+
+def _stl_problem(data: bytes, path: Path, roots: list[Path], where: str) -> str | None:
+    if len(data) >= 84:
+        n = int.from_bytes(data[80:84], "little")
+        if n > 0 and len(data) == 84 + 50 * n:
+            return None  # binary: the size three.js' loader also decides by
+    try:
+        lines = [ln.strip() for ln in data.decode("ascii").splitlines() if ln.strip()]
+    except UnicodeDecodeError:
+        return "neither a binary STL of 84 + 50·n bytes nor ASCII text"
+    if not lines or lines[0].split()[0] != "solid" or lines[-1].split()[0] != "endsolid":
+        return "an ASCII STL begins with 'solid' and ends with 'endsolid'"
+    vertices = 0
+    for number, line in enumerate(lines[1:-1], start=2):
+        words = line.split()
+        if words[0] not in _STL_STATEMENTS:
+            return f"line {number} is not an STL statement"
+        if words[0] == "vertex":
+            if not _finite_floats(words[1:], 3) or len(words) != 4:
+                return f"line {number}: a vertex is three finite numbers"
+            vertices += 1
+    return None if vertices >= 3 else "it has no triangle"
+
+
+def _obj_problem(data: bytes, path: Path, roots: list[Path], where: str) -> str | None:
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError:
+        return "it is not UTF-8 text"
+    vertices = faces = 0
+    for number, line in enumerate(text.splitlines(), start=1):
+        words = line.split()
+        if not words or words[0].startswith("#"):
+            continue
+        if words[0] not in _OBJ_STATEMENTS:
+            return f"line {number} is not an OBJ statement"
+        if words[0] == "v":
+            if not _finite_floats(words[1:], 3):
+                return f"line {number}: a vertex is three finite numbers"
+            vertices += 1
+        elif words[0] == "f":
+            faces += 1
+    return None if vertices >= 3 and faces >= 1 else "it has no face"
+
+
+def _dae_problem(data: bytes, path: Path, roots: list[Path], where: str) -> str | None:
+    try:
+        doc = ET.fromstring(data.decode("utf-8"))
+    except UnicodeDecodeError:
+        return "it is not UTF-8 text"
+    except ET.ParseError as exc:
+        return f"malformed XML: {exc}"
+    if re.sub(r"^\{.*\}", "", doc.tag) != "COLLADA":
+        return f"its root element is <{doc.tag}>, not <COLLADA>"
+    for library in doc.iter():
+        if not (isinstance(library.tag, str) and library.tag.endswith("library_images")):
+            continue
+        for el in library.iter():
+            if not (isinstance(el.tag, str) and "init_from" in el.tag):
+                continue
+            if el.text is None:
+                return "an <init_from> of its <library_images> is empty"
+            image = Path(el.text)  # as Pinocchio's viewer reads it: relative to the mesh's folder
+            real = (image if image.is_absolute() else path.parent / image).resolve()
+            if not any(real.is_relative_to(r) for r in roots):
+                raise ModelError(f"{where}: {path.name!r} names the texture {el.text!r}, which is {str(real)!r}: "
+                                 "outside the folders fbmm reads meshes from")
+            picture = _read_limited(real, f"{where}: texture {el.text!r} of {path.name!r}")
+            if not picture.startswith(_IMAGE_MAGIC):
+                raise ModelError(f"{where}: {path.name!r} names the texture {el.text!r}, which is not a PNG, JPEG, "
+                                 "GIF or BMP image")
+    return None
+
 
 
 def parse_force_tags(text: str) -> list[ForceTag]:

@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-from fbmm.description import read_description
+from fbmm.description import description_dirs, read_description
 from fbmm.errors import ModelError, ParameterError
 from fbmm.robot import Robot, package_dirs, register_robot
 from fbmm.validation import check_array, check_bool, check_nonnegative, check_positive
@@ -429,7 +429,8 @@ def mount(arm: str | Path, base: FlexibleBase | None = None, *, ee_frame: str | 
         ee = _deepest_leaf(urdf)
     ee = renamed.get(ee, ee)
     params: dict[str, Any] = {**base.params(), "mount_height": float(mount_height)}
-    robot = Robot(f"{name}_fbmm", urdf, params=params, source=path.name, ee_frame=ee, root="free_flyer")
+    robot = Robot(f"{name}_fbmm", urdf, params=params, source=path.name, ee_frame=ee, root="free_flyer",
+                  mesh_dirs=() if spec is not None else description_dirs(path))
     names = arm_joint_names(robot)
     if arm_q0 is not None:
         pose = check_array("arm_q0", arm_q0, f"{len(names)} finite numbers (joints {names}) [rad or m]",
@@ -449,6 +450,7 @@ def mount(arm: str | Path, base: FlexibleBase | None = None, *, ee_frame: str | 
     # unilateral tyres (zero force, zero stiffness) the root solver can wander to a tipped-over balance.
     q[2] = -robot.total_mass * 9.81 / (4.0 * base.suspension.K2)
     robot.q0 = robot.static_equilibrium(q)
+    robot.check_mass_matrix()
     values = robot.element_values(robot.q0)
     lifted = [name for name, ch in values.items() if float(ch["compression"][0]) <= 0.0]
     if lifted:

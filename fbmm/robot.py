@@ -6,9 +6,8 @@ import copy
 import functools
 import math
 import xml.etree.ElementTree as ET
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
-from importlib import metadata
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -17,14 +16,30 @@ import numpy.typing as npt
 import pinocchio as pin
 from scipy import optimize
 
-from fbmm.description import builtin_xacro, parse_force_tags, process_xacro, read_description, validate_urdf
+from fbmm.description import (
+    builtin_xacro,
+    check_urdf,
+    description_dirs,
+    package_dirs,
+    parse_force_tags,
+    process_xacro,
+    read_description,
+    resolve_meshes,
+    validate_urdf,
+)
 from fbmm.errors import ModelError, ParameterError
 from fbmm.forces import Actuator, ForceElement, JointActuator, LinearSuspension, PointActuator, Tyre
 from fbmm.native import available, engine
 from fbmm.validation import PARAM_MAX, check_finite_vector, check_params
 
 __all__ = ["Robot", "load_robot", "register_robot", "robot_names", "RobotLoader", "ParamSpec", "BUILTIN_PARAMS",
-           "FREE_FLYER_NAMES", "PARAM_MAX", "package_dirs"]
+           "FREE_FLYER_NAMES", "PARAM_MAX", "MASS_MATRIX_RCOND", "package_dirs"]
+
+#: Smallest ratio of the smallest to the largest eigenvalue of the mass matrix M(q0) fbmm accepts (a condition number
+#: of at most 1e12): below it M is singular to rounding (the fuzz test's Ib_z = 2.2e-308 gave a smallest eigenvalue of
+#: -8.6e-15) and the accelerations of the step would be noise. The arms of example-robot-data on their base are at
+#: 6.5e-5 (panda) and 2.4e-4 (ur5), the paper's models at 6.7e-4 and 1.1e-2.
+MASS_MATRIX_RCOND = 1e-12
 
 #: Names of a free-flyer's six velocity coordinates (Pinocchio's LOCAL frame: body-axis rates).
 FREE_FLYER_NAMES = ["x_b", "y_b", "z_b", "roll_b", "pitch_b", "yaw_b"]
@@ -86,23 +101,6 @@ BUILTIN_PARAMS: dict[str, dict[str, ParamSpec]] = {
 }
 
 
-def package_dirs() -> list[str]:
-    """Folders that resolve ``package://`` URIs.
-
-    example-robot-data's ``share`` folder, found through the installed distribution (v6 ships robot
-    files only, under ``cmeel.prefix/share``, and no Python module).
-    """
-    dirs = []
-    try:
-        dist = metadata.distribution("example-robot-data")
-        share = Path(str(dist.locate_file("cmeel.prefix/share")))
-        if share.is_dir():
-            dirs.append(str(share))
-    except metadata.PackageNotFoundError:  # pragma: no cover - it is a runtime dependency
-        pass
-    return dirs
-
-
 def validate_params(robot: str, params: Mapping[str, Any]) -> dict[str, float | bool]:
     """Check parameter names and values of a built-in robot; returns the full set with defaults."""
     specs = BUILTIN_PARAMS[robot]
@@ -125,17 +123,30 @@ class Robot:
         actuators: The active vibration actuators the robot carries (``"avcb"`` on the base).
         suspension_frames: Frames at the base suspension points (accelerometers, AVCB).
         q0, v0: Default initial state.
+        mesh_dirs: Folders besides fbmm's and example-robot-data's that the visual meshes may come from
+            (:func:`fbmm.description.resolve_meshes`): the folder of the file the robot was loaded from.
+
+    Every URDF text is checked by fbmm before Pinocchio reads it (:func:`fbmm.description.check_urdf`: finite
+    numbers, physical inertias), and the model's mass matrix at ``q0`` must be positive definite
+    (:data:`MASS_MATRIX_RCOND`); ``validate`` adds yourdfpy's validator (a result's robot skips it).
     """
 
     def __init__(self, name: str, urdf: str, *, params: Mapping[str, Any] | None = None, source: str = "",
                  ee_frame: str = "ee", root: str | None = None, q0: np.ndarray | None = None,
-                 validate: bool = True) -> None:
+                 validate: bool = True, mesh_dirs: Iterable[str | Path] = ()) -> None:
         self.name = name
         self.urdf = urdf
         self.params = dict(params or {})
         self.source = source
+        self.mesh_dirs = tuple(Path(d) for d in mesh_dirs)
+        if not isinstance(urdf, str):
+            raise ModelError(f"{source or name}: the URDF is a {type(urdf).__name__}, not text")
+        if root not in (None, "free_flyer", "fixed"):
+            raise ParameterError("root", root, "'free_flyer' or 'fixed'")
         if validate:
-            validate_urdf(urdf, source or name)
+            validate_urdf(urdf, source or name, root=root)
+        else:
+            check_urdf(urdf, source or name, root=root)
         tags = parse_force_tags(urdf)
         if root is None:
             root = "free_flyer" if any(t.kind == "tyre" for t in tags) else "fixed"
@@ -165,7 +176,30 @@ class Robot:
         self.data = self.model.createData()
         self.q0 = pin.neutral(self.model) if q0 is None else np.array(q0, dtype=float)
         self.v0 = np.zeros(self.model.nv)
+        self.check_mass_matrix()
         self.task_rows = self._ee_task_rows()
+
+    def check_mass_matrix(self, q: npt.ArrayLike | None = None) -> None:
+        """Refuse a model whose mass matrix at ``q`` (default ``q0``) is not positive definite.
+
+        The smallest eigenvalue of M(q) must exceed :data:`MASS_MATRIX_RCOND` times the largest: a body too light
+        or too thin for the joints that move it (a moment of inertia of 1e-308, an arm link's all-zero inertia
+        about its own axis with nothing beyond it) leaves M singular to rounding, and every step would divide by it.
+
+        Raises:
+            ModelError: naming the robot and both eigenvalues.
+        """
+        if self.model.nv == 0:
+            return
+        qq = self.q0 if q is None else np.asarray(q, dtype=float)
+        M = pin.crba(self.model, self.model.createData(), qq)
+        M = np.triu(M) + np.triu(M, 1).T
+        w = np.linalg.eigvalsh(M) if np.all(np.isfinite(M)) else np.array([np.nan])
+        if not (np.all(np.isfinite(w)) and w[0] > MASS_MATRIX_RCOND * w[-1]):
+            raise ModelError(f"{self.source or self.name}: the mass matrix M(q0) is not positive definite "
+                             f"(eigenvalues {w[0]:.3g} to {w[-1]:.3g}; fbmm needs the smallest above "
+                             f"{MASS_MATRIX_RCOND:g} times the largest): a body has too little mass or inertia for "
+                             "the joints that move it")
 
     # ----------------------------------------------------------------------------------------------
     def _coordinate_names(self) -> list[str]:
@@ -254,7 +288,7 @@ class Robot:
         for q in [pin.neutral(self.model), *(rng.uniform(np.maximum(lo, -3), np.minimum(hi, 3)) for _ in range(3))]:
             jac = pin.computeFrameJacobian(self.model, data, q, self.ee_frame_id,
                                            pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
-            if np.max(np.abs(jac[1])) > 1e-12:
+            if np.any(np.abs(jac[1]) > 1e-12):
                 return [0, 1, 2]
         return [0, 2]
 
@@ -281,10 +315,27 @@ class Robot:
 
     @property
     def visual_model(self) -> pin.GeometryModel:
-        """Visual geometry (boxes, cylinders, meshes of example-robot-data arms), built on first use."""
+        """Visual geometry (boxes, cylinders, meshes of example-robot-data arms), built on first use.
+
+        Meshes are read only from fbmm's robots, example-robot-data's and :attr:`mesh_dirs`, and only files that are
+        meshes (:func:`fbmm.description.resolve_meshes`); Pinocchio is given their checked absolute paths.
+
+        Raises:
+            ModelError: a mesh outside those folders, missing, or not a mesh.
+        """
         if self._visual_model is None:
-            self._visual_model = pin.buildGeomFromUrdfString(self.model, self.urdf, pin.GeometryType.VISUAL,
-                                                            package_dirs=package_dirs())
+            text, files = resolve_meshes(self.urdf, self.source or self.name, self.mesh_dirs)
+            try:
+                visual = pin.buildGeomFromUrdfString(self.model, text, pin.GeometryType.VISUAL, package_dirs=[])
+            except Exception as exc:  # Pinocchio (coal, assimp) raises RuntimeError/ValueError on a bad mesh
+                raise ModelError(f"{self.source or self.name}: Pinocchio cannot build the visual model "
+                                 f"({exc})") from exc
+            checked = set(files)
+            for g in visual.geometryObjects:  # every file Pinocchio opened is one fbmm checked
+                if g.meshPath and Path(g.meshPath).suffix and Path(g.meshPath).resolve() not in checked:
+                    raise ModelError(f"{self.source or self.name}: geometry {g.name!r} reads {g.meshPath!r}, "
+                                     "which is not a mesh fbmm resolved")
+            self._visual_model = visual
         return self._visual_model
 
     def frame_id(self, name: str) -> int:
@@ -548,6 +599,7 @@ def _load_builtin(name: str, *, ee_frame: str, root: str | None, **params: Any) 
     urdf = process_xacro(builtin_xacro(name), values)
     robot = Robot(name, urdf, params=values, source=f"{name}.urdf.xacro", ee_frame=ee_frame, root=root)
     robot.q0 = _default_q0(name, robot.model)
+    robot.check_mass_matrix()
     return robot
 
 
@@ -556,13 +608,16 @@ for _name in BUILTIN_PARAMS:
 
 
 def load_robot(name_or_path: str | Path, *, ee_frame: str = "ee", root: str | None = None,
-               **params: Any) -> Robot:
+               mesh_dirs: Iterable[str | Path] = (), **params: Any) -> Robot:
     """Load a robot by name (:func:`robot_names`: ``"planar"``, ``"spatial"``, ``"ur5"``, ...) or from a file.
 
     Args:
         name_or_path: A registered name (:func:`register_robot`) or a path to a ``.urdf`` / ``.urdf.xacro``.
         ee_frame: End-effector frame name.
         root: ``"free_flyer"`` or ``"fixed"``; default: free flyer when the file has tyre tags.
+        mesh_dirs: Further folders the robot's visual meshes may come from (:attr:`Robot.mesh_dirs`); a robot
+            loaded from a file may always use the file's own folder, or its package's
+            (:func:`fbmm.description.description_dirs`).
         **params: Xacro arguments (built-in robots: validated against :data:`BUILTIN_PARAMS`; the arms of
             :mod:`fbmm.mount`: the base's parameters).
 
@@ -572,8 +627,11 @@ def load_robot(name_or_path: str | Path, *, ee_frame: str = "ee", root: str | No
     """
     key = str(name_or_path)
     loader = _ROBOTS.get(key)
+    extra = tuple(Path(d) for d in mesh_dirs)
     if loader is not None:
-        return loader(ee_frame=ee_frame, root=root, **params)
+        robot = loader(ee_frame=ee_frame, root=root, **params)
+        robot.mesh_dirs = (*robot.mesh_dirs, *extra)
+        return robot
     path = Path(key)
     if not (path.suffix == ".urdf" or path.name.endswith(".urdf.xacro")):
         raise ParameterError("robot", key, f"one of {robot_names()} or a path to a .urdf/.urdf.xacro file")
@@ -582,4 +640,5 @@ def load_robot(name_or_path: str | Path, *, ee_frame: str = "ee", root: str | No
         rname = ET.fromstring(urdf.encode()).get("name") or path.stem
     except ET.ParseError:
         rname = path.stem
-    return Robot(rname, urdf, params=params, source=path.name, ee_frame=ee_frame, root=root)
+    return Robot(rname, urdf, params=params, source=path.name, ee_frame=ee_frame, root=root,
+                 mesh_dirs=(*description_dirs(path), *extra))

@@ -67,11 +67,17 @@ def _model_masses(name: str, params: dict) -> float:
     return sum(params[k] for k in keys)
 
 
+ROBOT_PARAMETERS = st.sampled_from(["planar", "spatial"]).flatmap(lambda name: st.tuples(
+    st.just(name), st.dictionaries(st.sampled_from(sorted(BUILTIN_PARAMS[name])), ODD_NUMBERS, max_size=3)))
+
+
 @FUZZ
-@given(st.sampled_from(["planar", "spatial"]), st.data())
-def test_robot_parameters_load_or_raise_fbmm_error(name, data):
+@given(ROBOT_PARAMETERS)
+# Drawn on a fresh clone (issue #28): a subnormal base inertia loaded, and M(q0) had a smallest eigenvalue of -8.6e-15.
+@example(("spatial", {"Ib_z": 2.2250738585072014e-308}))
+def test_robot_parameters_load_or_raise_fbmm_error(case):
+    name, params = case
     specs = BUILTIN_PARAMS[name]
-    params = data.draw(st.dictionaries(st.sampled_from(sorted(specs)), ODD_NUMBERS, max_size=3))
     try:
         robot = fbmm.load_robot(name, **params)
     except fbmm.FbmmError:
