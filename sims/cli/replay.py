@@ -18,7 +18,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     """Make a standalone HTML replay from a saved result."""
     output_file(args.html, "--html", create=False)  # the library creates it
     path = replay_from_result(load_result(args.result), Path(args.html), fps=args.fps,
-                              progress=Progress(f"replay {Path(args.html).name}"))
+                              progress=Progress(f"replay {Path(args.html).name}"), mesh_dirs=args.mesh_dir)
     print(f"wrote {path}")
     return 0
 
@@ -29,4 +29,7 @@ def register(sub: Any) -> None:
     s.add_argument("result", help="a run.npz written by fbmm run")
     s.add_argument("--html", required=True, help="output HTML file")
     s.add_argument("--fps", type=float, default=30.0, help="frames per second of simulated time")
+    s.add_argument("--mesh-dir", action="append", default=[], metavar="DIR",
+                   help="a further folder the robot's meshes may be read from (repeatable); by default only fbmm's "
+                        "robots, example-robot-data and the result's own folder")
     s.set_defaults(func=cmd_replay)
