@@ -1,7 +1,10 @@
 """Every row of docs/errors.md is executed: it must raise the named exception with the quoted text."""
 
+import io
+import json
 import re
 import shlex
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -65,6 +68,34 @@ class _Returns:
         return self.value
 
 
+def _planar_result(path: str, mesh: str | None = None, drop: tuple[str, ...] = ()) -> Path:
+    """A short planar run saved at ``path``, its vehicle given a visual ``mesh``, the series ``drop`` left out."""
+    saved = fbmm.simulate(fbmm.load_robot("planar"), duration=0.01).save(path)
+    meta_path = saved.with_suffix(".json")
+    meta = json.loads(meta_path.read_text())
+    if mesh is not None:
+        meta["urdf"] = meta["urdf"].replace(
+            '<link name="vehicle">', f'<link name="vehicle"><visual><geometry><mesh filename="{mesh}"/></geometry>'
+            '</visual>', 1)
+    meta_path.write_text(json.dumps(meta))
+    with np.load(saved) as npz:
+        arrays = {k: npz[k] for k in npz.files if k not in drop}
+    np.savez(saved, **arrays)
+    return saved
+
+
+def _forged_npz(path: str, **claims: tuple[int, ...]) -> Path:
+    """A result at ``path`` with a time series and members whose .npy headers claim the shapes ``claims``."""
+    out = Path(path)
+    out.with_suffix(".json").write_text(json.dumps({"schema": "fbmm-result/1"}))
+    with zipfile.ZipFile(out, "w") as zf:
+        for name, shape in {"t": (1,), **claims}.items():
+            buf = io.BytesIO()
+            np.lib.format.write_array_header_1_0(buf, {"descr": "<f8", "fortran_order": False, "shape": shape})
+            zf.writestr(f"{name}.npy", buf.getvalue() + bytes(8))
+    return out
+
+
 @pytest.mark.parametrize("row", _rows(), ids=lambda r: f"{r[0]}-{r[1]}")
 def test_row(row, tmp_path, monkeypatch, capsys):
     _, _, code, exc_name, text = row
@@ -82,7 +113,7 @@ def test_row(row, tmp_path, monkeypatch, capsys):
         "VibrationGains": VibrationGains, "AVEE": AVEE, "Composite": Composite, "MinimumJerk": MinimumJerk,
         "planar": fbmm.load_robot("planar"), "traj2": MinimumJerk([0.0, 0.0], [0.1, 0.1], 0.0, 1.0),
         "nan_controller": _NaNController(), "huge_controller": _HugeController(), "cli": cli,
-        "returns": _Returns, "Path": Path,
+        "returns": _Returns, "Path": Path, "planar_result": _planar_result, "forged_npz": _forged_npz,
     }
     expected = CliError if exc_name == "CliError" else getattr(fbmm, exc_name)
     with pytest.raises(expected) as info:
