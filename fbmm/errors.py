@@ -14,6 +14,8 @@ __all__ = [
     "ParameterError",
     "SimulationError",
     "SimulationDiverged",
+    "StateError",
+    "ConcurrentUseError",
     "ResultFileError",
     "ControllerError",
 ]
@@ -57,6 +59,7 @@ class SimulationDiverged(SimulationError):
         step: index of the failing step.
         coordinate: name of the offending coordinate (or element), if known.
         result: the partial :class:`fbmm.Result` up to the last good step (may be ``None``).
+        partial_result: the same (the name :meth:`fbmm.Simulator.run` gives it on any exception that stops a run).
     """
 
     def __init__(self, message: str, *, time: float, step: int, coordinate: str | None = None,
@@ -65,7 +68,27 @@ class SimulationDiverged(SimulationError):
         self.step = step
         self.coordinate = coordinate
         self.result = result
+        self.partial_result = result
         super().__init__(message)
+
+
+class StateError(SimulationError):
+    """A :class:`fbmm.State`'s numbers do not fit the simulator that steps it, or are not a state at all.
+
+    Raised before anything is stepped: an array of the wrong shape or dtype (a pickle edited by hand, a write
+    through ``state.core``), a non-finite ``q``/``v``/held command, a non-unit quaternion, a negative step index,
+    a noise generator with all-zero words, a native controller's run state of another size. Also raised by the
+    native helpers with array arguments (``Robot.static_equilibria``) for arrays whose shapes disagree.
+    """
+
+
+class ConcurrentUseError(SimulationError):
+    """A :class:`fbmm.State` stepped by two threads at once, or a simulator stepped from a callback of its own step.
+
+    A State is stepped by one thread at a time (copy it for another thread); one Simulator may be shared by
+    threads (their steps take turns; docs/design.md, "Threads"), but a controller, force element, observer or
+    progress hook must not step the simulator that is calling it.
+    """
 
 
 class ResultFileError(FbmmError):

@@ -126,9 +126,8 @@ class NativeEngine:
         eng.set_sensors(list(setup.accel_ids), setup.alpha, noise.q, noise.v, noise.force, noise.accel)
         eng.set_ee(setup.ee_id, list(setup.ee_surfaces))
         eng.set_mask(setup.mask)
-        eng.set_limits(setup.max_penetration, setup.max_kinetic_energy)
+        eng.set_limits(setup.max_penetration, setup.max_kinetic_energy, setup.max_speed)
         self._eng = eng
-        self._state: State | None = None
         self.native_controller: NativeController | None = None
         self._python_parts: list[int] | None = None  # parts of a Composite run in Python (None: the whole)
         if setup.controller is not None:
@@ -180,13 +179,11 @@ class NativeEngine:
                 self._record_python(state, recorder, row)
 
         obs = None if observer is None else (lambda t, q: observer(t, np.asarray(q)))
-        self._state = state
         try:
-            status = self._eng.advance(state.core._s, n, native_rec, final_record, progress, obs, hook)
+            status = self._eng.advance(state.core._s, n, native_rec, final_record, progress, obs, hook, state)
         finally:
-            self._state = None
             if recorder is not None and native_rec is not None:
-                recorder.filled = max(recorder.filled, int(native_rec.filled))
+                recorder.filled = int(native_rec.filled)
         if status[0] != 0:
             raise _diverged(self.setup, state, status)
 
@@ -289,9 +286,8 @@ class NativeEngine:
                            base_acceleration=accel[1:], surface_forces=surface_forces,
                            surface_contacts=np.array(surface_contacts, dtype=bool))
 
-    def _control_parts(self, first: bool, *args: Any) -> tuple[Any, Any]:
-        state = self._state
-        assert state is not None and self._python_parts is not None
+    def _control_parts(self, state: State, first: bool, *args: Any) -> tuple[Any, Any]:
+        assert self._python_parts is not None
         s = self.setup
         meas = self._measurement(*args)
         tau = np.zeros(s.model.nv)
@@ -310,10 +306,11 @@ class NativeEngine:
         state.info = info
         return tau, active
 
-    def _control(self, first: bool, t: float, q: np.ndarray, v: np.ndarray, ee_force: np.ndarray, in_contact: bool,
-                 accel: np.ndarray, surface_forces: np.ndarray, surface_contacts: list[bool]) -> tuple[Any, Any]:
-        state = self._state
-        assert state is not None
+    def _control(self, state: State, first: bool, t: float, q: np.ndarray, v: np.ndarray, ee_force: np.ndarray,
+                 in_contact: bool, accel: np.ndarray, surface_forces: np.ndarray,
+                 surface_contacts: list[bool]) -> tuple[Any, Any]:
+        # `state` is the fbmm.State being stepped (the engine hands it to the callback: the engine itself keeps no
+        # per-call state, so two threads stepping two states of one simulator each see their own)
         s = self.setup
         meas = self._measurement(t, q, v, ee_force, in_contact, accel, surface_forces, surface_contacts)
         ctrl = state.controller
@@ -425,6 +422,13 @@ def _diverged(setup: Setup, state: State, status: tuple[int, int, float, int, fl
         return SimulationDiverged(f"kinetic energy {value:.3g} J exceeds max_kinetic_energy = "
                                   f"{setup.max_kinetic_energy:g} J at t = {time:.6g} s (step {step}); fastest "
                                   f"coordinate {name!r}", time=time, step=step, coordinate=name)
+    if code == 5:
+        name = setup.robot.ee_frame if index < 0 else setup.model.names[index]
+        what = f"the EE frame {name!r}" if index < 0 else f"the origin of joint {name!r}"
+        return SimulationDiverged(f"{what} moves at {value:.3g} m/s, above max_speed = "
+                                  f"{setup.max_speed:g} m/s, at t = {time:.6g} s (step {step}): the state has left the "
+                                  "physics the model holds (an element too stiff for dt?)", time=time, step=step,
+                                  coordinate=name)
     srf = setup.surfaces[index]
     return SimulationDiverged(f"penetration into {srf.name!r} of {value:.3g} m exceeds max_penetration = "
                               f"{setup.max_penetration:g} m at t = {time:.6g} s (step {step})", time=time, step=step,

@@ -23,6 +23,8 @@ from typing import Any
 
 import numpy as np
 
+from fbmm.errors import ControllerError
+
 __all__ = ["Recorder", "record_rows"]
 
 
@@ -67,9 +69,21 @@ class Recorder:
         for key, signal in info.items():
             name = f"info.{key}"
             arr = self.arrays.get(name)
-            if arr is None:
-                arr = self.arrays[name] = np.zeros((self.n_rows, *np.shape(signal)))
-            arr[row] = signal
+            try:
+                value = np.asarray(signal)
+                if value.dtype.kind not in "biuf":
+                    raise TypeError
+                if arr is None:
+                    arr = self.arrays[name] = np.zeros((self.n_rows, *value.shape))
+                if value.shape != arr.shape[1:]:
+                    raise ValueError
+                arr[row] = value
+            except (TypeError, ValueError):
+                shape = "the same shape at every call" if arr is None else f"shape {arr.shape[1:]} (its first shape)"
+                text = repr(signal)
+                raise ControllerError("the controller", f"logged Command.info[{key!r}] = {type(signal).__name__} "
+                                      f"{text if len(text) <= 60 else text[:57] + '...'}",
+                                      f"a real number or array of {shape}") from None
 
     def q_row(self, row: int) -> np.ndarray:
         """The recorded ``q`` of a row."""

@@ -24,16 +24,17 @@ The operations are those of fbmm 0.1's loop in the same order, so its results ar
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pinocchio as pin
 
-from fbmm.errors import SimulationDiverged
+from fbmm.errors import ConcurrentUseError, SimulationDiverged
 from fbmm.forces.friction import solve_friction
 from fbmm.sensors import SensorState
-from fbmm.state import ReferenceCore, State
+from fbmm.state import ReferenceCore, State, check_core
 
 if TYPE_CHECKING:
     from fbmm.recorder import Recorder
@@ -42,6 +43,7 @@ if TYPE_CHECKING:
 __all__ = ["ReferenceEngine"]
 
 RF = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+_CLAIM = threading.Lock()  # makes a state's "being stepped" check-and-set atomic
 
 
 class ReferenceEngine:
@@ -56,6 +58,9 @@ class ReferenceEngine:
     def __init__(self, setup: Setup) -> None:
         self.setup = setup
         self.data = setup.model.createData()
+        # one simulator steps one state at a time (self.data is its workspace); threads take turns
+        self._lock = threading.Lock()
+        self._owner: int | None = None
         self._point_vel = np.zeros((len(setup.accel_ids), 3))
 
     @property
@@ -91,13 +96,50 @@ class ReferenceEngine:
         With ``final_record``, step ``k0 + n`` is also evaluated and recorded without being integrated (the state
         is then left with that step sensed).
         """
+        s = self.setup
+        check_core(state.core.to_dict(), s.layout, s.model)  # as the native engine's Engine::check_fits
+        core = state.core
+        me = threading.get_ident()
+        if self._owner == me:
+            raise ConcurrentUseError("a Simulator was stepped from a callback of its own step (a controller, force "
+                                     "element, observer or progress hook); step it after the call returns")
+        with _CLAIM:  # one thread at a time per state, whichever simulator steps it
+            if getattr(core, "stepped_by", None) is not None:
+                raise ConcurrentUseError("this state is being stepped by another thread; a State is stepped by one "
+                                         "thread at a time (copy it: state.copy())")
+            core.stepped_by = me
+        try:
+            with self._lock:  # another thread stepping another state of this simulator: take turns
+                self._owner = me
+                try:
+                    self._advance(state, n, recorder, final_record, progress, observer)
+                finally:
+                    self._owner = None
+        finally:
+            core.stepped_by = None
+
+    def _advance(self, state: State, n: int, recorder: Recorder | None, final_record: bool,
+                 progress: Callable[[float], None] | None, observer: Callable[[float, np.ndarray], None] | None
+                 ) -> None:
         total = n + (1 if final_record else 0)
         progress_every = max(1, n // 100)
         k0 = state.core.k
         for i in range(total):
             last = final_record and i == n
             row = recorder.row_for(i) if recorder is not None else None
-            self.process_step(state, row, recorder, integrate=not last)
+            # A step that raises half-way (a callback, Ctrl-C) is undone: the state stays at the last completed
+            # step, as in the native engine. A divergence leaves the state where it was found.
+            undo, info, filled = state.core.copy(), state.info, recorder.filled if recorder is not None else 0
+            try:
+                self.process_step(state, row, recorder, integrate=not last)
+            except SimulationDiverged:
+                raise
+            except BaseException:
+                state.core.load_dict(undo.to_dict())
+                state.info = info
+                if recorder is not None:
+                    recorder.filled = filled
+                raise
             if row is not None and recorder is not None and observer is not None:
                 observer(state.t if last else (k0 + i) * self.setup.dt, state.core.q if last else recorder.q_row(row))
             if progress is not None and (i % progress_every == 0 or i == total - 1):
@@ -171,6 +213,17 @@ class ReferenceEngine:
             raise SimulationDiverged(f"kinetic energy {kinetic:.3g} J exceeds max_kinetic_energy = "
                                      f"{s.max_kinetic_energy:g} J at t = {t:.6g} s (step {k}); fastest coordinate "
                                      f"{name!r}", time=t, step=k, coordinate=name)
+        # as Engine::check_state: no joint frame's origin, nor the EE, moves faster than max_speed
+        speeds = [(f"the origin of joint {s.model.names[j]!r}", s.model.names[j],
+                   float(np.linalg.norm(self.data.v[j].linear))) for j in range(1, s.model.njoints)]
+        ee_speed = float(np.linalg.norm(pin.getFrameVelocity(s.model, self.data, s.ee_id, pin.LOCAL).linear))
+        speeds.append((f"the EE frame {s.robot.ee_frame!r}", s.robot.ee_frame, ee_speed))
+        for what, name, speed in speeds:
+            if not speed <= s.max_speed:
+                raise SimulationDiverged(f"{what} moves at {speed:.3g} m/s, above max_speed = "
+                                         f"{s.max_speed:g} m/s, at t = {t:.6g} s (step {k}): the state has left the "
+                                         "physics the model holds (an element too stiff for dt?)", time=t, step=k,
+                                         coordinate=name)
         for c in s.surfaces:
             depth = c.penetration(self.data.oMf[c.frame_id].translation)
             if depth > s.max_penetration:

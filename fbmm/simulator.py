@@ -23,7 +23,14 @@ import numpy as np
 import pinocchio as pin
 
 from fbmm.controller import Command, Controller
-from fbmm.errors import ControllerError, ParameterError, SimulationDiverged, SimulationError
+from fbmm.errors import (
+    ConcurrentUseError,
+    ControllerError,
+    ParameterError,
+    SimulationDiverged,
+    SimulationError,
+    StateError,
+)
 from fbmm.forces import Actuator, ForceElement, LinearSuspension, PlaneContact, PointActuator, Tyre
 from fbmm.native_engine import NativeEngine
 from fbmm.recorder import Recorder, record_rows
@@ -31,16 +38,18 @@ from fbmm.reference import ReferenceEngine
 from fbmm.result import Result
 from fbmm.robot import Robot
 from fbmm.sensors import Sensors
-from fbmm.state import State, StateLayout, _copy_controller, _load_controller, _PendingCore
+from fbmm.state import State, StateLayout, _copy_controller, _load_controller, _PendingCore, check_core
 from fbmm.validation import check_positive
 from fbmm.version import __version__
 
 __all__ = ["Simulator", "Setup", "simulate", "make_avee", "stability_estimate", "StabilityWarning", "ENGINES",
-           "MAX_STEPS", "MAX_RECORDS"]
+           "MAX_STEPS", "MAX_RECORDS", "MAX_SPEED"]
 
 #: Largest number of integration steps of one run, and of recorded samples (memory bound, ~1 GB of logs).
 MAX_STEPS = 100_000_000
 MAX_RECORDS = 2_000_000
+#: Default divergence bound on the speed of a joint frame's origin or the EE [m/s] (``max_speed``).
+MAX_SPEED = 50.0
 #: The engines a :class:`Simulator` can step with.
 ENGINES = ("native", "reference")
 
@@ -77,6 +86,7 @@ class Setup:
         layout: The shape of a state.
         max_penetration: Divergence bound on the penetration [m].
         max_kinetic_energy: Divergence bound on the kinetic energy [J].
+        max_speed: Divergence bound on the speed of every joint frame's origin and of the EE [m/s].
         controller: The template controller (each state steps its own copy) or None.
         controller_name: How errors and results name the controller.
     """
@@ -98,6 +108,7 @@ class Setup:
     layout: StateLayout
     max_penetration: float
     max_kinetic_energy: float
+    max_speed: float
     controller: Any
     controller_name: str
     elements: list[ForceElement] = field(default_factory=list)
@@ -233,6 +244,9 @@ class Simulator:
         max_penetration: A penetration deeper than this [m] is a divergence.
         max_kinetic_energy: A kinetic energy above this [J] is a divergence (the default is ~60× the energy of
             the 35 kg spatial robot moving at 10 m/s).
+        max_speed: A joint frame's origin or the EE moving faster than this [m/s] is a divergence: no point of a
+            mobile manipulator moves at 50 m/s (180 km/h), but an element far too stiff for ``dt`` can throw one
+            there with its kinetic energy still below ``max_kinetic_energy``.
         meta: Extra metadata for every result (the scenario, ...).
         native_controller: With the native engine, run a built-in controller's native kernel (``False``: call
             it back in Python, e.g. to compare the two).
@@ -244,7 +258,7 @@ class Simulator:
     def __init__(self, robot: Robot, surfaces: PlaneContact | Sequence[PlaneContact] | None = (),
                  controller: Controller | None = None, sensors: Sensors | None = None, dt: float = 1e-3,
                  control_period: float | None = None, *, engine: str = "native", avee: bool = True,
-                 max_penetration: float = 0.1, max_kinetic_energy: float = 1e5,
+                 max_penetration: float = 0.1, max_kinetic_energy: float = 1e5, max_speed: float = MAX_SPEED,
                  meta: dict[str, Any] | None = None, native_controller: bool = True) -> None:
         if not isinstance(robot, Robot):
             raise ParameterError("robot", robot, "a fbmm.Robot (fbmm.load_robot or fbmm.mount)")
@@ -262,6 +276,7 @@ class Simulator:
             ctrl_every = int(round(ratio))
         max_penetration = check_positive("max_penetration", max_penetration, "m")
         max_kinetic_energy = check_positive("max_kinetic_energy", max_kinetic_energy, "J")
+        max_speed = check_positive("max_speed", max_speed, "m/s")
         if controller is not None:
             _check_controller(controller)
         given = _surfaces(surfaces)
@@ -292,7 +307,7 @@ class Simulator:
                            ee_surfaces=[i for i, srf in enumerate(own) if srf.frame_id == robot.ee_frame_id],
                            surface_index={srf.name: i for i, srf in enumerate(own)}, mask=mask, dt=dt, layout=layout,
                            max_penetration=max_penetration, max_kinetic_energy=max_kinetic_energy,
-                           controller=controller, controller_name=_describe_controller(controller),
+                           max_speed=max_speed, controller=controller, controller_name=_describe_controller(controller),
                            elements=[*passive, *own], native_controller=bool(native_controller))
         self.engine_name = engine
         self._engine = self._make_engine(engine)
@@ -374,7 +389,9 @@ class Simulator:
                 f"it cannot continue {'in Python' if not native_here else 'in a native kernel'} (keep the engine and "
                 "native_controller setting it started with, or start from a state before its first controller call)")
         if isinstance(state.core, _PendingCore) or state.engine != self.engine_name:
-            state._core = self._engine.core_from_dict(state.core.to_dict())
+            numbers = state.core.to_dict()
+            check_core(numbers, self.setup.layout, self.setup.model)
+            state._core = self._engine.core_from_dict(numbers)
             state.engine = self.engine_name
         if state._controller_blob is not None:
             state._controller = _load_controller(state._controller_blob, self.robot)
@@ -390,10 +407,18 @@ class Simulator:
     def step(self, state: State, n: int = 1) -> State:
         """Advance ``state`` by ``n`` steps in place (and return it).
 
+        Whatever else stops the steps — an exception from a Python controller or force element, Ctrl-C
+        (``KeyboardInterrupt``, answered within about 10 ms of wall time) — leaves ``state`` at the last step
+        completed: stepping it again continues exactly as an uninterrupted run would.
+
         Raises:
-            SimulationDiverged: the state became non-finite, the kinetic energy or a penetration exceeded its
-                bound (the state is left where the divergence was found).
+            SimulationDiverged: the state became non-finite, the kinetic energy, a speed or a penetration exceeded
+                its bound (the state is left where the divergence was found).
             SimulationError: the controller returned a bad command (named).
+            StateError: the state's numbers do not fit this simulator (an edited pickle, a write through
+                ``state.core``).
+            ConcurrentUseError: the state is being stepped by another thread, or this is a step from a callback
+                of a step of this simulator.
         """
         n = _count("n", n)
         self.attach(state)
@@ -429,6 +454,12 @@ class Simulator:
         Raises:
             ParameterError: a bad argument (named).
             SimulationDiverged: see :meth:`step`; ``.result`` holds the samples up to the last good step.
+            StateError, ConcurrentUseError: see :meth:`step` (nothing is run).
+
+        Any other exception that stops the run (a Python callback's, ``KeyboardInterrupt`` from Ctrl-C) leaves the
+        state at the last completed step, as :meth:`step` does, and carries the samples recorded up to it as
+        ``exc.partial_result`` (a :class:`~fbmm.result.Result` whose ``meta["status"]`` is ``"interrupted"`` or
+        ``"failed"``); a divergence carries it as ``exc.result`` (and ``exc.partial_result``).
         """
         duration = check_positive("duration", duration, "s")
         if duration < self.dt * (1 - 1e-9):
@@ -451,13 +482,25 @@ class Simulator:
                 self._engine.advance(state, n_steps, recorder=recorder, record_every=int(record_every),
                                      final_record=bool(final_sample), progress=progress, observer=observer)
             except SimulationDiverged as exc:
-                exc.result = Result(recorder.view(), {**base_meta, "status": "diverged"}, robot=self.robot)
+                exc.result = exc.partial_result = Result(recorder.view(), {**base_meta, "status": "diverged"},
+                                                         robot=self.robot)
                 raise
             except FloatingPointError as exc:
+                partial = Result(recorder.view(), {**base_meta, "status": "diverged"}, robot=self.robot)
                 raise SimulationDiverged(f"floating-point {exc} at t = {state.t:.6g} s (step {state.k})",
-                                         time=state.t, step=state.k,
-                                         result=Result(recorder.view(), {**base_meta, "status": "diverged"},
-                                                       robot=self.robot)) from exc
+                                         time=state.t, step=state.k, result=partial) from exc
+            except (StateError, ConcurrentUseError):
+                raise  # refused before the first step: nothing was computed
+            except BaseException as exc:
+                # A callback raised, or Ctrl-C: the state is at the last completed step, and what was recorded up
+                # to it is kept on the exception (whatever its type).
+                status = "interrupted" if isinstance(exc, KeyboardInterrupt) else "failed"
+                try:
+                    setattr(exc, "partial_result",  # noqa: B010 - an attribute of an exception of any type
+                            Result(recorder.view(), {**base_meta, "status": status}, robot=self.robot))
+                except AttributeError:  # an exception type with __slots__: nothing can be attached
+                    pass
+                raise
         return Result(recorder.view(recorder.n_rows), {**base_meta, "status": "ok"}, robot=self.robot)
 
     def controller_state(self, state: State) -> dict[str, np.ndarray]:
@@ -558,11 +601,16 @@ def _state_vector(name: str, value: Any, default: np.ndarray, size: int) -> np.n
     if value is None:
         return default.copy()
     try:
-        return np.array(value, dtype=float).reshape(-1)
+        arr = np.asarray(value)
+        if arr.dtype.kind not in "fiu":  # complex, strings, objects: no silent truncation or parsing
+            raise TypeError
     except (TypeError, ValueError):
         hint = " (a controller goes in controller=...: simulate(robot, q0, v0, duration, dt, controller))" \
             if callable(value) or hasattr(value, "reset") else ""
         raise _bad(name, value, f"a vector of {size} numbers{hint}") from None
+    if arr.ndim != 1:
+        raise _bad(name, value, f"a vector of {size} numbers (got an array of shape {arr.shape})")
+    return np.array(arr, dtype=float)
 
 
 def _check_state(robot: Robot, q0: Any, v0: Any) -> tuple[np.ndarray, np.ndarray]:
@@ -590,7 +638,8 @@ def simulate(robot: Robot, q0: np.ndarray | None = None, v0: np.ndarray | None =
              sensors: Sensors | None = None, control_period: float | None = None, record_every: int = 1,
              avee: bool = True, progress: Callable[[float], None] | None = None,
              meta: dict[str, Any] | None = None, max_penetration: float = 0.1, max_kinetic_energy: float = 1e5,
-             observer: Callable[[float, np.ndarray], None] | None = None, engine: str = "native") -> Result:
+             observer: Callable[[float, np.ndarray], None] | None = None, engine: str = "native",
+             max_speed: float = MAX_SPEED) -> Result:
     """Simulate ``robot`` from ``(q0, v0)`` for ``duration`` seconds: ``Simulator(...)``, ``reset``, ``run``.
 
     Unlike :meth:`Simulator.reset`, the controller object passed here is the one stepped (as in fbmm 0.1), so
@@ -613,6 +662,7 @@ def simulate(robot: Robot, q0: np.ndarray | None = None, v0: np.ndarray | None =
         max_kinetic_energy: A kinetic energy above this [J] is reported as divergence.
         observer: Called with ``(t, q)`` at every recorded sample (live views).
         engine: ``"native"`` or ``"reference"`` (see :class:`Simulator`).
+        max_speed: A joint frame's origin or the EE faster than this [m/s] is reported as divergence.
 
     Returns:
         the :class:`~fbmm.result.Result`.
@@ -630,7 +680,8 @@ def simulate(robot: Robot, q0: np.ndarray | None = None, v0: np.ndarray | None =
         if period > duration:
             raise ParameterError("control_period", control_period, f"a period <= duration = {duration:g} s")
     sim = Simulator(robot, surface, controller, sensors, dt, control_period, engine=engine, avee=avee,
-                    max_penetration=max_penetration, max_kinetic_energy=max_kinetic_energy, meta=meta)
+                    max_penetration=max_penetration, max_kinetic_energy=max_kinetic_energy, max_speed=max_speed,
+                    meta=meta)
     state = sim._reset(q0, v0, copy_controller=False)
     return sim.run(state, duration, record_every, progress, observer)
 

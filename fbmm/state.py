@@ -29,13 +29,17 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import pinocchio as pin
 
-from fbmm.errors import SimulationError
+from fbmm.errors import ParameterError, SimulationError, StateError
 from fbmm.noise import NoiseGenerator
 from fbmm.robot import Robot
 from fbmm.validation import check_array
 
-__all__ = ["State", "StateLayout", "ReferenceCore"]
+__all__ = ["State", "StateLayout", "ReferenceCore", "check_core"]
+
+#: How far from 1 a quaternion's norm may be in a state's ``q`` (as :meth:`fbmm.Simulator.reset` requires).
+QUATERNION_TOLERANCE = 1e-6
 
 
 @dataclass(frozen=True)
@@ -85,6 +89,7 @@ class ReferenceCore:
         # a native controller kernel's run state and held signals (empty: the controller runs in Python)
         self.ctrl = np.zeros(0)
         self.ctrl_info = np.zeros(0)
+        self.stepped_by: int | None = None  # the thread stepping this state (not a number of the state)
 
     def to_dict(self) -> dict[str, Any]:
         """Engine-neutral copy of every field (plain numbers and arrays)."""
@@ -110,6 +115,7 @@ class ReferenceCore:
     def copy(self) -> ReferenceCore:
         """An independent copy."""
         out = copy.copy(self)
+        out.stepped_by = None
         out.load_dict(self.to_dict())
         out.rng = NoiseGenerator(0)
         out.rng.set_state(self.rng.get_state())
@@ -120,12 +126,84 @@ _ARRAYS = ("q", "v", "tau_cmd", "active_cmd", "sensor_prev", "sensor_acc", "fric
            "ctrl_info")
 
 
+def check_core(d: dict[str, Any], layout: StateLayout, model: pin.Model | None = None) -> None:
+    """Check a state's numbers (:meth:`State.to_dict` form) against ``layout``: every key, type, shape and value.
+
+    This is what a State restored from bytes (a pickle, a dict) must pass before an engine reads it; the native
+    engine checks the sizes again in C++ each time it is given a state (``Engine::check_fits``), so a write
+    through ``state.core`` cannot reach its memory either.
+
+    Raises:
+        StateError: a missing key, a value of the wrong type, dtype or shape, a non-finite number, a negative
+            step index, a non-unit quaternion (with ``model``), or a noise generator with all-zero words.
+    """
+    if not isinstance(d, dict):
+        raise StateError(f"a state's numbers are a dict (State.to_dict), not {type(d).__name__}")
+    missing = [key for key in _REQUIRED if key not in d]
+    if missing:
+        raise StateError(f"the state's numbers lack {missing}; valid: the keys of State.to_dict()")
+    k = d["k"]
+    if isinstance(k, bool | np.bool_) or not isinstance(k, int | np.integer) or k < 0:
+        raise StateError(f"state.k = {k!r} is invalid; valid: an integer step index >= 0")
+    shapes = {"q": (layout.nq,), "v": (layout.nv,), "tau_cmd": (layout.nv,), "active_cmd": (layout.n_active,),
+              "sensor_prev": (layout.n_points, 3), "sensor_acc": (layout.n_points, 3),
+              "friction_prev": (layout.n_surfaces, 3), "avee_prev": (3,), "ctrl": (None,), "ctrl_info": (None,)}
+    for name, shape in shapes.items():
+        if name not in d:
+            continue  # ctrl, ctrl_info: optional (empty)
+        arr = _real_array(name, d[name])
+        if arr.ndim != len(shape) or any(n is not None and m != n for m, n in zip(arr.shape, shape, strict=True)):
+            want = "(n,)" if shape == (None,) else str(shape)
+            raise StateError(f"state.{name} has shape {arr.shape}; this simulator's states have shape {want}")
+        if not np.isfinite(arr).all():
+            raise StateError(f"state.{name} is not finite")
+    for name in ("ctrl_ready", "sensor_has_prev", "sensed"):
+        if name in d and not isinstance(d[name], bool | np.bool_):
+            raise StateError(f"state.{name} = {d[name]!r} is invalid; valid: True or False")
+    rng = d["rng"]
+    ok = isinstance(rng, tuple | list) and len(rng) == 6 and all(
+        not isinstance(w, bool | np.bool_) and isinstance(w, int | np.integer) and 0 <= w < 2**64 for w in rng[:4]) \
+        and isinstance(rng[4], bool | np.bool_) and isinstance(rng[5], float | int | np.floating) \
+        and np.isfinite(rng[5])
+    if not ok:
+        raise StateError("state.rng is invalid; valid: (s0, s1, s2, s3, has_spare, spare), four integers in "
+                         "[0, 2**64), a bool and a finite float (NoiseGenerator.get_state())")
+    if not any(rng[:4]):
+        raise StateError("state.rng has all four generator words zero (xoshiro256++ would return zeros forever); "
+                         "valid: a state from Simulator.reset or State.to_dict")
+    if model is not None and not pin.isNormalized(model, np.asarray(d["q"], dtype=float), QUATERNION_TOLERANCE):
+        raise StateError(f"state.q holds a quaternion that is not of unit norm (within {QUATERNION_TOLERANCE:g}); "
+                         "valid: unit quaternions, as Simulator.reset requires")
+
+
+_REQUIRED = ("k", "q", "v", "tau_cmd", "active_cmd", "ctrl_ready", "sensor_prev", "sensor_has_prev", "sensor_acc",
+             "rng", "friction_prev", "avee_prev")
+
+
+def _real_array(name: str, value: Any) -> np.ndarray:
+    """``value`` as a float array, refusing what a float conversion would truncate or reinterpret."""
+    try:
+        arr = np.asarray(value)
+    except (TypeError, ValueError):
+        raise StateError(f"state.{name} is not an array of numbers") from None
+    if arr.dtype.kind not in "fiu":
+        raise StateError(f"state.{name} has dtype {arr.dtype}; valid: real numbers (float64)")
+    return arr.astype(float, copy=False)
+
+
 class State:
     """A run's complete state before step ``k`` (see the module docstring). Made by :meth:`fbmm.Simulator.reset`.
 
     ``t`` [s], ``q`` (nq,) and ``v`` (nv,) read as a float and arrays; ``q`` and ``v`` may also be assigned
-    (a copy is taken, shapes checked). Everything else is readable by name (:meth:`to_dict`).
+    (a copy is taken; the shape, finiteness and, for ``q``, unit quaternions are checked: a non-unit quaternion is
+    refused, as :meth:`fbmm.Simulator.reset` refuses it). Everything else is readable by name (:meth:`to_dict`).
+    A State has no other attributes (assigning one, e.g. ``state.tau_cmd = ...``, is an ``AttributeError``).
+
+    Threads: a State is stepped by one thread at a time; a second thread stepping it meanwhile gets a
+    :class:`fbmm.errors.ConcurrentUseError` (use :meth:`copy` for another thread).
     """
+
+    __slots__ = ("_core", "_robot", "layout", "_controller", "_controller_blob", "info", "engine", "__weakref__")
 
     def __init__(self, core: Any, layout: StateLayout, controller: Any = None, info: dict[str, Any] | None = None,
                  engine: str = "reference", robot: Any = None) -> None:
@@ -155,7 +233,11 @@ class State:
 
     @q.setter
     def q(self, value: Any) -> None:
-        self._core.q = _checked("q", value, (self.layout.nq,))
+        q = _checked("q", value, (self.layout.nq,))
+        if self._robot is not None and not pin.isNormalized(self._robot.model, q, QUATERNION_TOLERANCE):
+            raise ParameterError("state.q", value, f"a configuration whose quaternions have unit norm (within "
+                                 f"{QUATERNION_TOLERANCE:g}), as Simulator.reset requires (normalise it first)")
+        self._core.q = q
 
     @property
     def v(self) -> np.ndarray:
@@ -273,6 +355,9 @@ class State:
                 "engine": self.engine}
 
     def __setstate__(self, d: dict[str, Any]) -> None:
+        if not isinstance(d, dict) or not {"core", "layout", "controller", "info", "engine"} <= set(d) \
+                or not isinstance(d["layout"], StateLayout) or not isinstance(d["core"], dict):
+            raise StateError("not a pickled fbmm.State (its keys are core, layout, controller, info, engine)")
         self.layout = d["layout"]
         self.engine = d["engine"]
         self.info = d["info"]
@@ -289,23 +374,25 @@ class _PendingCore:
     """An unpickled core's numbers, turned into an engine core by :meth:`fbmm.Simulator.attach`."""
 
     def __init__(self, d: dict[str, Any]) -> None:
+        # the numbers are checked against a layout when a simulator attaches the state (check_core)
         self.d = d
-        self.k = d["k"]
-        self.ctrl_ready = d["ctrl_ready"]
+        self.k = d.get("k")
+        self.ctrl_ready = d.get("ctrl_ready", False)
         self.sensed = d.get("sensed", False)
         for name in _ARRAYS:
-            setattr(self, name, np.array(d.get(name, ()), dtype=float))
+            setattr(self, name, d.get(name, np.zeros(0)))
 
     def to_dict(self) -> dict[str, Any]:
         out = dict(self.d)
         for name in _ARRAYS:
-            out[name] = np.array(getattr(self, name), dtype=float)
-        out["k"] = int(self.k)
-        out["sensed"] = bool(self.sensed)
+            if name in self.d or name in ("ctrl", "ctrl_info"):
+                out[name] = getattr(self, name)
+        out["k"] = self.k
+        out["sensed"] = self.sensed
         return out
 
     def copy(self) -> _PendingCore:
-        return _PendingCore(self.to_dict())
+        return _PendingCore(copy.deepcopy(self.to_dict()))
 
 
 def _readonly(arr: np.ndarray) -> np.ndarray:
@@ -315,7 +402,10 @@ def _readonly(arr: np.ndarray) -> np.ndarray:
 
 
 def _checked(name: str, value: Any, shape: tuple[int, ...]) -> np.ndarray:
-    return check_array(f"state.{name}", value, f"finite numbers of shape {shape}", shape=shape)
+    valid = f"finite real numbers of shape {shape}"
+    if np.asarray(value).dtype.kind not in "fiu":  # complex, strings, objects: no truncation or parsing
+        raise ParameterError(f"state.{name}", value, valid)
+    return check_array(f"state.{name}", value, valid, shape=shape)
 
 
 def _robot_of(controller: Any) -> Any:

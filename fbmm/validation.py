@@ -53,7 +53,8 @@ def check_real(name: str, value: Any, valid: str, ok: Callable[[float], bool] | 
         valid: The valid range as the error states it (``"a finite number > 0 [m]"``).
         ok: An extra condition on the number (default: none).
     """
-    if isinstance(value, bool):
+    # a bool, a string ("1") or a complex number is refused, not converted: float() would parse or truncate it
+    if isinstance(value, bool | str | bytes | complex | np.complexfloating):
         raise ParameterError(name, value, valid)
     try:
         x = float(value)
@@ -128,6 +129,8 @@ def check_array(name: str, value: Any, valid: str, *, shape: Sequence[int | None
             entry. Arrays of more than 16 elements are described by their shape in the error, not quoted.
     """
     try:
+        if np.asarray(value).dtype.kind not in "biuf":  # complex, strings, objects: refused, not truncated or parsed
+            raise TypeError
         arr = np.array(value, dtype=float)
     except (TypeError, ValueError):
         raise ParameterError(name, value, valid) from None

@@ -84,7 +84,7 @@ def test_diverged_run_keeps_its_partial_result(tmp_path):
     assert "Traceback" not in proc.stderr
     lines = proc.stderr.strip().splitlines()
     assert lines[0].startswith("fbmm: warning: dt = 0.08 s is above the stability estimate")
-    assert lines[-1].startswith("fbmm: error: kinetic energy") or "diverged" in lines[-1]
+    assert lines[-1].startswith("fbmm: error: kinetic energy") or "max_speed" in lines[-1] or "diverged" in lines[-1]
     partial = load_result(out / "run.npz")
     assert partial.meta["status"] == "diverged" and 1 < len(partial) < 51
 

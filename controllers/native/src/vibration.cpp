@@ -119,10 +119,15 @@ void Composite::reset(const fbmm::StepContext& ctx, const fbmm::Measurement& m, 
 
 void Composite::compute(const fbmm::StepContext& ctx, const fbmm::Measurement& m, fbmm::State& state,
                         fbmm::Command& out) {
-  if (state.ctrl.size() != state_size_ || state.ctrl_info.size() != info_size_)
-    throw std::invalid_argument("the state's native controller state has " + std::to_string(state.ctrl.size()) +
-                                " values, this kernel keeps " + std::to_string(state_size_) +
-                                " (a state of another controller?)");
+  // Engine::check_fits has checked both sizes when the state was given to the engine; this is the kernel's own guard.
+  if (state.ctrl.size() != state_size_)
+    throw fbmm::StateError("state.ctrl (the native controller's run state) has " + std::to_string(state.ctrl.size()) +
+                           " values; this kernel keeps " + std::to_string(state_size_) +
+                           " (a state of another controller?)");
+  if (state.ctrl_info.size() != info_size_)
+    throw fbmm::StateError("state.ctrl_info (the native controller's logged signals) has " +
+                           std::to_string(state.ctrl_info.size()) + " values; this kernel logs " +
+                           std::to_string(info_size_) + " (a state of another controller?)");
   const Kinematics k = shared(ctx, m);
   for (std::size_t i = 0; i < parts_.size(); ++i)
     parts_[i]->compute(k, m, state.ctrl.data() + state_offset_[i], out, state.ctrl_info.data() + info_offset_[i]);

@@ -5,6 +5,8 @@
 // takes it back.
 #include <cstdint>
 #include <memory>
+#include <mutex>
+#include <optional>
 #include <string>
 #include <utility>
 #include <vector>
@@ -51,29 +53,32 @@ class PyForceElement final : public fbmm::ForceElement {
   }
   std::vector<fbmm::Channel> channels() const override { return {}; }  // recorded by the Python hook
   const double* values() const override { return nullptr; }
+  bool calls_python() const override { return true; }
 
  private:
   nb::callable cb_;
 };
 
-/// A controller written in Python: callback(first, t, q, v, ee_force, in_contact, accel, surface_forces,
-/// surface_contacts) -> (tau (nv,), active (n_active,)); `first` asks it to reset before its first command.
+/// A controller written in Python: callback(owner, first, t, q, v, ee_force, in_contact, accel, surface_forces,
+/// surface_contacts) -> (tau (nv,), active (n_active,)); `owner` is the Python object of the State being stepped
+/// (State::owner), `first` asks it to reset before its first command.
 class PyController final : public fbmm::ControllerKernel {
  public:
   explicit PyController(nb::callable callback) : cb_(std::move(callback)) {}
   void reset(const fbmm::StepContext&, const fbmm::Measurement&, fbmm::State&) override { first_ = true; }
-  void compute(const fbmm::StepContext&, const fbmm::Measurement& m, fbmm::State&, fbmm::Command& out) override {
+  void compute(const fbmm::StepContext&, const fbmm::Measurement& m, fbmm::State& state, fbmm::Command& out) override {
     nb::gil_scoped_acquire gil;
     std::vector<bool> contacts(m.surface_contacts.begin(), m.surface_contacts.end());
-    const bool first = first_;
-    first_ = false;
-    nb::object r = cb_(first, m.t, m.q, m.v, m.ee_force, m.in_contact, m.accel, m.surface_forces, contacts);
+    nb::handle owner = state.owner != nullptr ? nb::handle(static_cast<PyObject*>(state.owner)) : nb::none();
+    nb::object r = cb_(owner, first_, m.t, m.q, m.v, m.ee_force, m.in_contact, m.accel, m.surface_forces, contacts);
     auto pair = nb::cast<std::pair<Vec, Vec>>(r);
     if (pair.first.size() != out.tau.size() || pair.second.size() != out.active.size())
       throw std::length_error("Python controller callback returned arrays of the wrong size");
+    first_ = false;  // only once the call succeeded: a retry after an exception resets the controller again
     out.tau = std::move(pair.first);
     out.active = std::move(pair.second);
   }
+  bool calls_python() const override { return true; }
 
  private:
   nb::callable cb_;
@@ -82,9 +87,11 @@ class PyController final : public fbmm::ControllerKernel {
 
 /// The output buffers of one run, and the Python arrays they point into (kept alive here).
 /// The static equilibrium of a robot's flexible coordinates for many configurations (fbmm.Robot.static_equilibria).
+/// Its Data is a workspace: one call at a time (others wait on the mutex).
 struct EquilibriumSolver {
   fbmm::Model model;
   fbmm::Data data;
+  std::mutex mutex;
   std::vector<std::shared_ptr<fbmm::ForceElement>> elements;
   std::vector<int> flexible;
   int ee_frame;
@@ -97,6 +104,7 @@ struct EquilibriumSolver {
 struct Kinematics {
   fbmm::Model model;
   fbmm::Data data;
+  std::mutex mutex;  ///< its Data is a workspace: one call at a time
   explicit Kinematics(fbmm::Model m) : model(std::move(m)), data(model) {}
 };
 
@@ -171,6 +179,11 @@ void fbmm_bind_elements(nb::module_& m) {
 }
 
 void fbmm_bind_engine(nb::module_& m) {
+  // The engine's boundary errors are fbmm's own exception types (fbmm.errors, a module that imports nothing of
+  // fbmm's), so that Python code catches them as it catches every other fbmm error.
+  const nb::module_ errors = nb::module_::import_("fbmm.errors");
+  nb::exception<fbmm::StateError>(m, "StateError", errors.attr("StateError"));
+  nb::exception<fbmm::ConcurrentUse>(m, "ConcurrentUseError", errors.attr("ConcurrentUseError"));
   fbmm_bind_trajectories(m);
   fbmm_bind_elements(m);
   m.def("det_log", &fbmm::det_log, "x"_a, "The noise generator's logarithm (the twin of fbmm.noise.det_log).");
@@ -216,9 +229,20 @@ void fbmm_bind_engine(nb::module_& m) {
           [](EquilibriumSolver& e, const fbmm::RowMat& qs, nb::object forces) {
             const bool loaded = !forces.is_none();
             const fbmm::Points f = loaded ? nb::cast<fbmm::Points>(forces) : fbmm::Points();
+            if (qs.cols() != e.model.nq)
+              throw fbmm::StateError("qs has " + std::to_string(qs.cols()) + " columns; valid: nq = " +
+                                     std::to_string(e.model.nq) + " (one configuration per row)");
+            if (loaded && f.rows() != qs.rows())
+              throw fbmm::StateError("ee_forces has " + std::to_string(f.rows()) + " rows for " +
+                                     std::to_string(qs.rows()) + " configurations; valid: one (3,) force per row of qs");
+            for (Eigen::Index i = 0; i < qs.size(); ++i)
+              if (!std::isfinite(qs.data()[i])) throw fbmm::StateError("qs is not finite");
+            for (Eigen::Index i = 0; i < f.size(); ++i)
+              if (!std::isfinite(f.data()[i])) throw fbmm::StateError("ee_forces is not finite");
             fbmm::RowMat out(qs.rows(), qs.cols());
             {
               nb::gil_scoped_release release;
+              std::lock_guard<std::mutex> lock(e.mutex);
               fbmm::Mat jacobian;  // handed from row to row with the root: nearby rows, nearby roots
               Vec previous;
               for (Eigen::Index i = 0; i < qs.rows(); ++i) {
@@ -246,7 +270,15 @@ void fbmm_bind_engine(nb::module_& m) {
       .def(
           "frame_translations",
           [](Kinematics& k, const std::vector<int>& frames, const fbmm::RowMat& qs) {
+            if (qs.cols() != k.model.nq)
+              throw fbmm::StateError("qs has " + std::to_string(qs.cols()) + " columns; valid: nq = " +
+                                     std::to_string(k.model.nq) + " (one configuration per row)");
+            for (const int f : frames)
+              if (f < 0 || f >= static_cast<int>(k.model.nframes))
+                throw fbmm::StateError("frame index " + std::to_string(f) + " is not a frame of the model; valid: 0 to " +
+                                       std::to_string(k.model.nframes - 1));
             nb::gil_scoped_release release;
+            std::lock_guard<std::mutex> lock(k.mutex);
             return fbmm::RowMat(fbmm::frame_translations(k.model, k.data, frames, qs));
           },
           "frames"_a, "qs"_a,
@@ -399,10 +431,10 @@ void fbmm_bind_engine(nb::module_& m) {
       .def("set_mask", &fbmm::Engine::set_mask, "mask"_a)
       .def(
           "set_limits",
-          [](fbmm::Engine& e, double max_penetration, double max_kinetic_energy) {
-            e.set_limits(fbmm::Limits{max_penetration, max_kinetic_energy});
+          [](fbmm::Engine& e, double max_penetration, double max_kinetic_energy, double max_speed) {
+            e.set_limits(fbmm::Limits{max_penetration, max_kinetic_energy, max_speed});
           },
-          "max_penetration"_a, "max_kinetic_energy"_a)
+          "max_penetration"_a, "max_kinetic_energy"_a, "max_speed"_a)
       .def(
           "set_python_controller",
           [](fbmm::Engine& e, nb::callable cb) { e.set_controller(std::make_shared<PyController>(std::move(cb))); },
@@ -432,7 +464,7 @@ void fbmm_bind_engine(nb::module_& m) {
       .def(
           "advance",
           [](fbmm::Engine& e, fbmm::State& state, std::int64_t n, PyRecorder* rec, bool final_record,
-             nb::object progress, nb::object observer, nb::object record_hook) {
+             nb::object progress, nb::object observer, nb::object record_hook, nb::handle owner) {
             fbmm::Hooks hooks;
             if (!progress.is_none()) {
               hooks.progress = [progress](double f) {
@@ -452,14 +484,27 @@ void fbmm_bind_engine(nb::module_& m) {
                 record_hook(row);
               };
             }
+            // Ctrl-C: Python runs its signal handlers only when asked, with the GIL. Between two steps (every
+            // Engine::kInterruptPoll of wall time) the loop asks; the handler's exception (KeyboardInterrupt, or
+            // whatever a user's handler raised) is kept and raised once the loop has stopped at that step.
+            std::optional<nb::python_error> raised;
+            hooks.interrupted = [&raised]() {
+              nb::gil_scoped_acquire gil;
+              if (PyErr_CheckSignals() == 0) return false;
+              raised.emplace();  // takes the error indicator the handler set
+              return true;
+            };
             fbmm::Status st;
             {
               nb::gil_scoped_release release;
-              st = e.advance(state, n, rec != nullptr ? &rec->rec : nullptr, final_record, hooks);
+              st = e.advance(state, n, rec != nullptr ? &rec->rec : nullptr, final_record, hooks,
+                             owner.is_none() ? nullptr : owner.ptr());
             }
+            if (raised) throw std::move(*raised);
             return status_tuple(st);
           },
           "state"_a, "n"_a, "recorder"_a.none(), "final_record"_a, "progress"_a.none(), "observer"_a.none(),
-          "record_hook"_a.none(),
-          "Process n steps of state (see Engine::advance); returns (code, step, time, index, value).");
+          "record_hook"_a.none(), "owner"_a.none(),
+          "Process n steps of state (see Engine::advance); returns (code, step, time, index, value). owner: the "
+          "Python object a Python controller's callback receives first (the fbmm.State).");
 }

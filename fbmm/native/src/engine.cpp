@@ -3,7 +3,9 @@
 
 #include <Eigen/Eigenvalues>
 #include <algorithm>
+#include <chrono>
 #include <cmath>
+#include <sstream>
 #include <stdexcept>
 
 #include <pinocchio/algorithm/aba.hpp>
@@ -52,7 +54,10 @@ Engine::Engine(Model model, double dt, int ctrl_every)
   q_next_ = Vec::Zero(model_.nq);
 }
 
-void Engine::add_element(std::shared_ptr<ForceElement> element) { elements_.push_back(std::move(element)); }
+void Engine::add_element(std::shared_ptr<ForceElement> element) {
+  python_elements_ = python_elements_ || element->calls_python();
+  elements_.push_back(std::move(element));
+}
 
 PlaneContact* Engine::add_contact(std::shared_ptr<PlaneContact> contact) {
   PlaneContact* raw = contact.get();
@@ -99,13 +104,140 @@ State Engine::new_state(const Vec& q, const Vec& v, std::uint64_t seed) const {
   return s;
 }
 
-Status Engine::advance(State& state, std::int64_t n, Recorder* rec, bool final_record, const Hooks& hooks) {
+namespace {
+
+/// Releases what it claimed when the call ends, however it ends.
+class Claimed {
+ public:
+  explicit Claimed(InUse& flag) : flag_(flag) {}
+  ~Claimed() { flag_.release(); }
+  Claimed(const Claimed&) = delete;
+  Claimed& operator=(const Claimed&) = delete;
+
+ private:
+  InUse& flag_;
+};
+
+template <class Derived>
+bool all_finite(const Eigen::MatrixBase<Derived>& x) {
+  for (Eigen::Index i = 0; i < x.size(); ++i)
+    if (!std::isfinite(x.derived().data()[i])) return false;
+  return true;
+}
+
+std::string shape_of(Eigen::Index rows, Eigen::Index cols) {
+  return "(" + std::to_string(rows) + ", " + std::to_string(cols) + ")";
+}
+
+}  // namespace
+
+void Engine::check_fits(const State& s) const {
+  const auto nq = static_cast<Eigen::Index>(model_.nq), nv = static_cast<Eigen::Index>(model_.nv);
+  auto vector = [](const char* name, const Vec& x, Eigen::Index size, bool finite) {
+    if (x.size() != size)
+      throw StateError(std::string("state.") + name + " has " + std::to_string(x.size()) + " values; this simulator's " +
+                       "states have " + std::to_string(size));
+    if (finite && !all_finite(x)) throw StateError(std::string("state.") + name + " is not finite");
+  };
+  auto points = [](const char* name, const Points& x, Eigen::Index rows, const char* what, bool finite) {
+    if (x.rows() != rows)
+      throw StateError(std::string("state.") + name + " has shape " + shape_of(x.rows(), 3) +
+                       "; this simulator's states have " + shape_of(rows, 3) + " (one row per " + what + ")");
+    if (finite && !all_finite(x)) throw StateError(std::string("state.") + name + " is not finite");
+  };
+  if (s.k < 0) throw StateError("state.k = " + std::to_string(s.k) + " is negative; valid: a step index >= 0");
+  vector("q", s.q, nq, true);
+  vector("v", s.v, nv, true);
+  if (!pinocchio::isNormalized(model_, s.q, 1e-6))
+    throw StateError("state.q holds a quaternion that is not of unit norm (within 1e-6); valid: unit quaternions, as "
+                     "Simulator.reset requires");
+  vector("tau_cmd", s.tau_cmd, nv, true);
+  vector("active_cmd", s.active_cmd, n_active_, true);
+  points("sensor_prev", s.sensor_prev, n_points(), "accelerometer point", true);
+  points("sensor_acc", s.sensor_acc, n_points(), "accelerometer point", true);
+  points("friction_prev", s.friction_prev, n_contacts(), "surface", true);
+  if (!all_finite(s.avee_prev)) throw StateError("state.avee_prev is not finite");
+  const auto w = s.rng.words();
+  if (w[0] == 0 && w[1] == 0 && w[2] == 0 && w[3] == 0)
+    throw StateError("state.rng has all four generator words zero (xoshiro256++ would return zeros forever); valid: "
+                     "a state from Simulator.reset or State.to_dict");
+  if (s.ctrl_ready && controller_ != nullptr) {
+    const auto want = static_cast<Eigen::Index>(controller_->state_size());
+    Eigen::Index info = 0;
+    for (const auto& c : controller_->info_channels()) info += c.size;
+    if (s.ctrl.size() != want)
+      throw StateError("state.ctrl (the native controller's run state) has " + std::to_string(s.ctrl.size()) +
+                       " values; this simulator's controller keeps " + std::to_string(want) +
+                       " (a state of another controller?)");
+    if (s.ctrl_info.size() != info)
+      throw StateError("state.ctrl_info (the native controller's logged signals) has " +
+                       std::to_string(s.ctrl_info.size()) + " values; this simulator's controller logs " +
+                       std::to_string(info) + " (a state of another controller?)");
+    if (!all_finite(s.ctrl)) throw StateError("state.ctrl (the native controller's run state) is not finite");
+  }
+}
+
+Status Engine::advance(State& state, std::int64_t n, Recorder* rec, bool final_record, const Hooks& hooks,
+                       void* owner) {
+  if (stepping_.held_here())
+    throw ConcurrentUse("a Simulator was stepped from a callback of its own step (a controller, force element, "
+                        "observer or progress hook); step it after the call returns");
+  if (!state.in_use.try_claim())
+    throw ConcurrentUse(state.in_use.held_here()
+                            ? "this state is already being stepped by this thread (a step from a callback of its own step)"
+                            : "this state is being stepped by another thread; a State is stepped by one thread at a "
+                              "time (copy it: state.copy())");
+  Claimed state_claim(state.in_use);
+  std::unique_lock<std::mutex> lock(mutex_);  // another thread stepping another state of this engine: wait
+  if (!stepping_.try_claim()) throw ConcurrentUse("the engine is already being stepped");
+  Claimed engine_claim(stepping_);
+  check_fits(state);
+  if (n < 0) throw std::invalid_argument("n = " + std::to_string(n) + " steps; valid: n >= 0");
+  struct Owner {  // State::owner for this call only
+    State& s;
+    ~Owner() { s.owner = nullptr; }
+  } owned{state};
+  state.owner = owner;
+  return advance_locked(state, n, rec, final_record, hooks);
+}
+
+Status Engine::advance_locked(State& state, std::int64_t n, Recorder* rec, bool final_record, const Hooks& hooks) {
+  using Clock = std::chrono::steady_clock;
   const std::int64_t total = n + (final_record ? 1 : 0);
   const std::int64_t progress_every = std::max<std::int64_t>(1, n / 100);
+  // A step that calls into Python can raise half-way: keep the state it started from (sizes do not change,
+  // so the copy allocates only on the first step).
+  const bool undoable = python_elements_ || (controller_ != nullptr && controller_->calls_python()) ||
+                        static_cast<bool>(hooks.record);
+  const auto poll = std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(kInterruptPoll));
+  auto next_poll = Clock::now() + poll;
   for (std::int64_t i = 0; i < total; ++i) {
+    if (hooks.interrupted && (i & 15) == 0 && Clock::now() >= next_poll) {
+      if (hooks.interrupted()) {
+        Status st;
+        st.code = Status::kInterrupted;
+        st.step = state.k;
+        st.time = static_cast<double>(state.k) * dt_;
+        return st;
+      }
+      next_poll = Clock::now() + poll;
+    }
     const bool last = final_record && i == n;
     const std::int64_t row = rec != nullptr ? rec->row_for(i) : -1;
-    const Status st = process_step(state, rec, row, !last, hooks);
+    Status st;
+    if (undoable) {
+      undo_ = state;
+      const std::int64_t filled = rec != nullptr ? rec->filled : 0;
+      try {
+        st = process_step(state, rec, row, !last, hooks);
+      } catch (...) {
+        state = undo_;
+        if (rec != nullptr) rec->filled = filled;
+        throw;
+      }
+    } else {
+      st = process_step(state, rec, row, !last, hooks);
+    }
     if (st.code != Status::kOk) return st;
     if (row >= 0 && hooks.observer) {
       if (last) {
@@ -122,6 +254,13 @@ Status Engine::advance(State& state, std::int64_t n, Recorder* rec, bool final_r
 }
 
 Vec Engine::passive_forces(const Vec& q, const Vec& v, double t) {
+  if (stepping_.held_here()) throw ConcurrentUse("passive_forces was called from a callback of this engine's step");
+  std::unique_lock<std::mutex> lock(mutex_);
+  if (!stepping_.try_claim()) throw ConcurrentUse("the engine is already being stepped");
+  Claimed engine_claim(stepping_);
+  if (q.size() != model_.nq || v.size() != model_.nv)
+    throw StateError("passive_forces: q has " + std::to_string(q.size()) + " values and v " + std::to_string(v.size()) +
+                     "; valid: nq = " + std::to_string(model_.nq) + " and nv = " + std::to_string(model_.nv));
   pinocchio::forwardKinematics(model_, data_, q, v);
   pinocchio::updateFramePlacements(model_, data_);
   pinocchio::computeJointJacobians(model_, data_);
@@ -139,6 +278,15 @@ Status Engine::check_state(const State& state, std::int64_t k, double t) {
     state.v.cwiseAbs().maxCoeff(&fastest);
     return Status{Status::kKineticEnergy, k, t, static_cast<int>(fastest), kinetic};
   }
+  // No point of a mobile manipulator moves at 50 m/s: a state that does has left the physics the model holds
+  // (an element far too stiff for dt throws the robot), even when its kinetic energy is still below the bound.
+  // The origins of the joint frames, then the EE (index -1).
+  for (pinocchio::JointIndex j = 1; j < static_cast<pinocchio::JointIndex>(model_.njoints); ++j) {
+    const double speed = data_.v[j].linear().norm();
+    if (!(speed <= limits_.max_speed)) return Status{Status::kSpeed, k, t, static_cast<int>(j), speed};
+  }
+  const double ee_speed = pinocchio::getFrameVelocity(model_, data_, ee_frame_, pinocchio::LOCAL).linear().norm();
+  if (!(ee_speed <= limits_.max_speed)) return Status{Status::kSpeed, k, t, -1, ee_speed};
   for (std::size_t i = 0; i < contacts_.size(); ++i) {
     const double depth = contacts_[i]->penetration(data_.oMf[contacts_[i]->frame_id()].translation());
     if (depth > limits_.max_penetration) return Status{Status::kPenetration, k, t, static_cast<int>(i), depth};

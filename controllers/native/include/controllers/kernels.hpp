@@ -244,7 +244,8 @@ class Composite final : public fbmm::ControllerKernel {
     bool dynamic;
   };
   const std::vector<Slot>& slots() const { return slots_; }
-  int state_size() const { return state_size_; }
+  int state_size() const override { return state_size_; }
+  bool calls_python() const override { return python_part_ != nullptr && python_part_->calls_python(); }
 
  private:
   Kinematics shared(const fbmm::StepContext& ctx, const fbmm::Measurement& m);

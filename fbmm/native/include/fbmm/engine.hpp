@@ -8,10 +8,14 @@
 #pragma once
 
 #include <Eigen/Core>
+#include <atomic>
 #include <cstdint>
 #include <functional>
 #include <memory>
+#include <mutex>
+#include <stdexcept>
 #include <string>
+#include <thread>
 #include <vector>
 
 #include <pinocchio/multibody.hpp>
@@ -28,6 +32,47 @@ using Mat = Eigen::MatrixXd;
 using RowMat = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
 using Points = Eigen::Matrix<double, Eigen::Dynamic, 3, Eigen::RowMajor>;  // (n, 3), numpy's C order
 using Jacobian = Data::Matrix6x;
+
+/// A State whose numbers do not fit the engine that steps it (a size, a non-finite value, a non-unit quaternion,
+/// a negative step index): fbmm.errors.StateError in Python. Raised before anything is read.
+class StateError : public std::invalid_argument {
+ public:
+  using std::invalid_argument::invalid_argument;
+};
+
+/// A State stepped by two threads at once, or stepped again from a callback of its own step:
+/// fbmm.errors.ConcurrentUseError in Python.
+class ConcurrentUse : public std::runtime_error {
+ public:
+  using std::runtime_error::runtime_error;
+};
+
+/// Marks an object as being stepped, by which thread (not copied: a copy of a State is not in use).
+class InUse {
+ public:
+  InUse() = default;
+  InUse(const InUse&) noexcept {}
+  InUse& operator=(const InUse&) noexcept { return *this; }
+  /// Claim it for this thread; false (and nothing changed) if some thread holds it.
+  bool try_claim() noexcept {
+    bool expected = false;
+    if (!held_.compare_exchange_strong(expected, true, std::memory_order_acquire)) return false;
+    owner_.store(std::this_thread::get_id(), std::memory_order_relaxed);
+    return true;
+  }
+  void release() noexcept {
+    owner_.store(std::thread::id(), std::memory_order_relaxed);
+    held_.store(false, std::memory_order_release);
+  }
+  /// Whether this thread holds it (a re-entrant call from one of its own callbacks).
+  bool held_here() const noexcept {
+    return held_.load(std::memory_order_acquire) && owner_.load(std::memory_order_relaxed) == std::this_thread::get_id();
+  }
+
+ private:
+  std::atomic<bool> held_{false};
+  std::atomic<std::thread::id> owner_{};
+};
 
 /// What an element or a controller may read during a step: the kinematics of (q, v) are in data.
 struct StepContext {
@@ -55,6 +100,8 @@ class ForceElement {
   virtual void compute(const StepContext& ctx, Vec& tau) = 0;
   virtual std::vector<Channel> channels() const = 0;
   virtual const double* values() const = 0;
+  /// Whether compute() calls back into Python (its exceptions can stop a step half-way; see Engine::advance).
+  virtual bool calls_python() const { return false; }
   const std::string& name() const { return name_; }
 
  private:
@@ -204,6 +251,10 @@ class ControllerKernel {
   virtual bool wants_drift() const { return false; }
   /// The signals the kernel logs in State::ctrl_info, in order (recorded as info.<name>).
   virtual std::vector<Channel> info_channels() const { return {}; }
+  /// The size of State::ctrl once the kernel has been reset (checked when a State is stepped).
+  virtual int state_size() const { return 0; }
+  /// Whether the kernel calls back into Python (its exceptions can stop a step half-way; see Engine::advance).
+  virtual bool calls_python() const { return false; }
 };
 
 /// Everything a step reads that an earlier step wrote (the fields of fbmm.State's core).
@@ -220,6 +271,10 @@ struct State {
   Vec3 avee_prev = Vec3::Zero();
   Vec ctrl;       ///< native controller kernels' run state
   Vec ctrl_info;  ///< native controller kernels' logged signals (held between controller calls)
+  /// The Python object that owns this state while it is stepped (a borrowed handle given to Python callbacks;
+  /// null outside Engine::advance). Not part of the state's numbers.
+  void* owner = nullptr;
+  InUse in_use;  ///< claimed by Engine::advance: two threads stepping one State is an error, not a race
 };
 
 /// Output buffers of one run: row-major arrays owned by Python (null pointer = channel not recorded).
@@ -244,7 +299,16 @@ struct Recorder {
 
 /// How a step ended.
 struct Status {
-  enum Code { kOk = 0, kNonFiniteV = 1, kNonFiniteQ = 2, kKineticEnergy = 3, kPenetration = 4 };
+  enum Code {
+    kOk = 0,
+    kNonFiniteV = 1,
+    kNonFiniteQ = 2,
+    kKineticEnergy = 3,
+    kPenetration = 4,
+    kSpeed = 5,        ///< a joint frame's origin or the EE faster than Limits::max_speed (index: the joint, -1
+                       ///< the EE; value: the speed [m/s])
+    kInterrupted = 6,  ///< Hooks::interrupted said stop (between two steps; the state is consistent)
+  };
   int code = kOk;
   std::int64_t step = 0;
   double time = 0.0;
@@ -255,6 +319,7 @@ struct Status {
 struct Limits {
   double max_penetration = 0.1;
   double max_kinetic_energy = 1e5;
+  double max_speed = 50.0;  ///< [m/s], the speed of every joint frame's origin and of the EE
 };
 
 struct NoiseLevels {
@@ -262,11 +327,13 @@ struct NoiseLevels {
   bool any() const { return q != 0.0 || v != 0.0 || force != 0.0 || accel != 0.0; }
 };
 
-/// Hooks into the caller (Python) around the loop: progress fraction, a recorded sample (t, q), a recorded row.
+/// Hooks into the caller (Python) around the loop: progress fraction, a recorded sample (t, q), a recorded row,
+/// and `interrupted`, asked between two steps every Engine::kInterruptPoll of wall time (true: stop there).
 struct Hooks {
   std::function<void(double)> progress;
   std::function<void(double, const Vec&)> observer;
   std::function<void(std::int64_t)> record;
+  std::function<bool()> interrupted;
 };
 
 class Engine {
@@ -295,10 +362,26 @@ class Engine {
   /// A fresh state at (q, v) with the noise generator seeded.
   State new_state(const Vec& q, const Vec& v, std::uint64_t seed) const;
 
+  /// Wall time between two calls of Hooks::interrupted [s] (a Ctrl-C is answered within about this).
+  static constexpr double kInterruptPoll = 0.01;
+
   /// Process n steps of state; with final_record, also evaluate and record step k0 + n without integrating
   /// it (the state is left with that step sensed). Returns how it ended; divergence leaves the state where it
-  /// was found and rec->filled at the rows written.
-  Status advance(State& state, std::int64_t n, Recorder* rec, bool final_record, const Hooks& hooks);
+  /// was found and rec->filled at the rows written, an interrupt (kInterrupted) at the last completed step.
+  ///
+  /// The state is checked first (check_fits: StateError). One engine steps one state at a time (a second
+  /// thread waits for the first; the engine's workspace is shared); a state already being stepped, by another
+  /// thread or from a callback of its own step, is a ConcurrentUse error. An exception from a callback
+  /// (a Python element, controller or record hook) leaves the state at the last completed step: the step it
+  /// interrupted is undone, so that stepping again continues exactly as an uninterrupted run.
+  /// `owner` is set as State::owner for the call (the Python object callbacks receive).
+  Status advance(State& state, std::int64_t n, Recorder* rec, bool final_record, const Hooks& hooks,
+                 void* owner = nullptr);
+
+  /// Throws StateError unless every array of state has this engine's size, q, v and the held commands are
+  /// finite, q's quaternions are unit (within 1e-6), k >= 0, the noise generator's words are not all zero,
+  /// and a started native controller's run state has the kernel's size.
+  void check_fits(const State& state) const;
 
   /// The kinematics pass and every element's compute at (q, v, t): their summed generalised force.
   Vec passive_forces(const Vec& q, const Vec& v, double t);
@@ -308,6 +391,7 @@ class Engine {
 
  private:
   Status check_state(const State& state, std::int64_t k, double t);
+  Status advance_locked(State& state, std::int64_t n, Recorder* rec, bool final_record, const Hooks& hooks);
   void control(State& state, double t);
   void solve_friction(State& state);
   void record(const State& state, Recorder& rec, std::int64_t row, double t);
@@ -330,6 +414,11 @@ class Engine {
   Vec mask_;
   Limits limits_;
   std::shared_ptr<ControllerKernel> controller_;
+  bool python_elements_ = false;  ///< some element calls back into Python
+
+  std::mutex mutex_;  ///< held by advance and passive_forces: the workspace below is one per engine
+  InUse stepping_;    ///< which thread holds mutex_ (a re-entrant advance from a callback is refused)
+  State undo_;        ///< the state before the current step, when a callback may throw half-way
 
   // workspace (no allocation in the loop)
   Vec tau_p_, applied_, tau_total_, a_, v_next_, dq_, q_next_, zero_a_;

@@ -1,0 +1,389 @@
+"""The boundary between Python and the engines: what a State or an argument may hold, threads, interrupts, callbacks.
+
+Each test here stood for a finding of issue #28 that crashed the process (SIGSEGV), read out of bounds, raced
+silently or lost a run; after the fix each is a named fbmm error or a run that continues exactly. The physics is
+not under test: the references are an uninterrupted run of the same simulator (bit for bit) and the sequential run.
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+import signal
+import threading
+import time
+import warnings
+from typing import Any
+
+import numpy as np
+import pytest
+
+import fbmm
+import sims
+from fbmm.errors import ConcurrentUseError, ParameterError, StateError
+
+ENGINES = ("native", "reference")
+
+
+@pytest.fixture(scope="module")
+def planar() -> sims.Scenario:
+    return sims.load_scenario("planar", "avee")
+
+
+@pytest.fixture(scope="module")
+def planar_native(planar: sims.Scenario) -> fbmm.Simulator:
+    return sims.simulator(planar)
+
+
+def _restored(state: fbmm.State, edit: dict[str, Any]) -> fbmm.State:
+    """``state`` through its pickled dict with the core's fields replaced by ``edit``."""
+    d = pickle.loads(pickle.dumps(state)).__getstate__()
+    d["core"].update(edit)
+    out = fbmm.State.__new__(fbmm.State)
+    out.__setstate__(d)
+    return out
+
+
+# -- 1. the State's arrays --------------------------------------------------------------------------------------
+EDITS = {
+    "friction_prev empty": {"friction_prev": np.zeros((0, 3))},
+    "sensor_prev empty": {"sensor_prev": np.zeros((0, 3))},
+    "sensor_acc of 100 rows": {"sensor_acc": np.zeros((100, 3))},
+    "active_cmd empty": {"active_cmd": np.zeros(0)},
+    "tau_cmd too long": {"tau_cmd": np.zeros(40)},
+    "q too short": {"q": np.zeros(2)},
+    "v NaN": {"v": np.full(4, np.nan)},
+    "q complex": {"q": np.zeros(4, dtype=complex)},
+    "q of strings": {"q": np.array(["0"] * 4)},
+    "k negative": {"k": -100},
+    "k a float": {"k": 3.5},
+    "rng all zero": {"rng": (0, 0, 0, 0, False, 0.0)},
+    "rng short": {"rng": (1, 2)},
+    "ctrl_ready a string": {"ctrl_ready": "yes"},
+    "avee_prev of 2": {"avee_prev": np.zeros(2)},
+}
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+@pytest.mark.parametrize("edit", sorted(EDITS))
+def test_an_edited_pickle_is_a_state_error(planar: sims.Scenario, engine: str, edit: str) -> None:
+    sim = sims.simulator(planar, engine=engine) if engine != "native" else sims.simulator(planar)
+    state = sim.reset(planar.q0, planar.v0)
+    sim.step(state, 3)
+    bad = _restored(state, EDITS[edit])
+    with pytest.raises(StateError):
+        sim.step(bad, 1)
+
+
+def test_a_missing_field_and_a_foreign_pickle_are_state_errors(planar_native: fbmm.Simulator,
+                                                                planar: sims.Scenario) -> None:
+    state = planar_native.reset(planar.q0, planar.v0)
+    d = state.__getstate__()
+    del d["core"]["friction_prev"]
+    s = fbmm.State.__new__(fbmm.State)
+    s.__setstate__(d)
+    with pytest.raises(StateError, match="friction_prev"):
+        planar_native.step(s, 1)
+    with pytest.raises(StateError, match="not a pickled fbmm.State"):
+        fbmm.State.__new__(fbmm.State).__setstate__({"core": 1})
+
+
+@pytest.mark.parametrize(("field", "value", "match"), [
+    ("friction_prev", np.zeros((0, 3)), "friction_prev has shape"),
+    ("sensor_acc", np.zeros((100, 3)), "sensor_acc has shape"),
+    ("sensor_prev", np.zeros((0, 3)), "sensor_prev has shape"),
+    ("active_cmd", np.zeros(0), "active_cmd has 0 values"),
+    ("ctrl", np.zeros(3), "ctrl .* has 3 values"),
+    ("ctrl_info", np.zeros(1), "ctrl_info .* has 1 values"),
+    ("k", -100, "negative"),
+])
+def test_writes_through_state_core_are_checked_by_the_native_engine(planar: sims.Scenario, field: str, value: Any,
+                                                                   match: str) -> None:
+    sim = sims.simulator(planar)
+    state = sim.reset(planar.q0, planar.v0)
+    sim.step(state, 2)  # the native controller has started: ctrl and ctrl_info have their sizes
+    setattr(state.core, field, value)
+    with pytest.raises(StateError, match=match):
+        sim.step(state, 1)
+
+
+def test_an_empty_command_with_a_control_period_of_two_steps(planar: sims.Scenario) -> None:
+    sc = sims.load_scenario("planar", "avee", control_period=2e-3)
+    sim = sims.simulator(sc)
+    state = sim.reset(sc.q0, sc.v0)
+    sim.step(state, 1)  # the next step holds the command: it is read, not computed
+    state.core.active_cmd = np.zeros(0)
+    with pytest.raises(StateError, match="active_cmd"):
+        sim.step(state, 1)
+
+
+def test_a_sound_restored_state_continues_exactly(planar_native: fbmm.Simulator, planar: sims.Scenario) -> None:
+    state = planar_native.reset(planar.q0, planar.v0)
+    planar_native.step(state, 50)
+    twin = _restored(state, {})
+    planar_native.step(state, 50)
+    planar_native.step(twin, 50)
+    assert np.array_equal(state.q, twin.q) and np.array_equal(state.v, twin.v)
+
+
+# -- 2. helpers with array arguments ----------------------------------------------------------------------------
+def test_static_equilibria_checks_its_rows() -> None:
+    robot = fbmm.load_robot("spatial")
+    with pytest.raises(StateError, match="ee_forces has 0 rows for 2000"):
+        robot.static_equilibria(np.tile(robot.q0, (2000, 1)), np.zeros((0, 3)))
+    with pytest.raises(StateError, match="ee_forces has 1 rows for 2"):
+        robot.static_equilibria(np.tile(robot.q0, (2, 1)), np.zeros((1, 3)))
+
+
+# -- 3. threads and re-entrance ---------------------------------------------------------------------------------
+def _run_pair(sim: fbmm.Simulator, states: list[fbmm.State], n: int, threaded: bool) -> None:
+    if not threaded:
+        for s in states:
+            sim.step(s, n)
+        return
+    errors: list[BaseException] = []
+
+    def work(s: fbmm.State) -> None:
+        try:
+            for _ in range(n // 50):
+                sim.step(s, 50)
+        except BaseException as exc:  # noqa: BLE001 - reported below
+            errors.append(exc)
+
+    threads = [threading.Thread(target=work, args=(s,)) for s in states]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not errors, errors
+
+
+@pytest.mark.parametrize("native_controller", [True, False], ids=["native kernel", "Python controller"])
+def test_one_simulator_shared_by_two_threads_equals_the_sequential_run(planar: sims.Scenario,
+                                                                      native_controller: bool) -> None:
+    sim = sims.simulator(planar, native_controller=native_controller)
+    ref = [sim.reset(planar.q0, planar.v0) for _ in range(2)]
+    _run_pair(sim, ref, 1000, threaded=False)
+    for _ in range(3):
+        got = [sim.reset(planar.q0, planar.v0) for _ in range(2)]
+        _run_pair(sim, got, 1000, threaded=True)
+        for r, g in zip(ref, got, strict=True):
+            assert g.k == r.k and np.array_equal(g.q, r.q) and np.array_equal(g.v, r.v)
+
+
+class _Gate(fbmm.Controller):
+    """Zero torques; its first call waits (inside the step) until ``release`` is set."""
+
+    def __init__(self) -> None:
+        self.inside = threading.Event()
+        self.release = threading.Event()
+
+    def reset(self, robot: fbmm.Robot, measurement: Any) -> None:
+        pass
+
+    def __call__(self, t: float, measurement: Any) -> fbmm.Command:
+        if not self.inside.is_set():
+            self.inside.set()
+            self.release.wait(10)
+        return fbmm.Command(tau=np.zeros(len(measurement.v)))
+
+    def __deepcopy__(self, memo: dict[int, Any]) -> _Gate:
+        return self  # one gate shared by the test and the state
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_one_state_stepped_by_two_threads_is_refused(engine: str) -> None:
+    gate = _Gate()
+    sim = fbmm.Simulator(fbmm.load_robot("planar"), controller=gate, engine=engine)
+    state = sim.reset()
+    worker = threading.Thread(target=sim.step, args=(state, 5))
+    worker.start()
+    assert gate.inside.wait(10)
+    try:
+        with pytest.raises(ConcurrentUseError, match="another thread"):
+            sim.step(state, 1)
+        other = sim.reset()  # another state of the same simulator takes its turn once the first step is done
+    finally:
+        gate.release.set()
+        worker.join()
+    sim.step(other, 5)
+    assert state.k == 5 and other.k == 5
+
+
+class _Reentrant(fbmm.Controller):
+    """Steps its own simulator from inside its call."""
+
+    def __init__(self) -> None:
+        self.sim: fbmm.Simulator | None = None
+        self.other: fbmm.State | None = None
+
+    def reset(self, robot: fbmm.Robot, measurement: Any) -> None:
+        pass
+
+    def __call__(self, t: float, measurement: Any) -> fbmm.Command:
+        assert self.sim is not None and self.other is not None
+        self.sim.step(self.other, 1)
+        return fbmm.Command(tau=np.zeros(4))
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_stepping_from_a_callback_is_a_named_error(engine: str) -> None:
+    robot = fbmm.load_robot("planar")
+    ctrl = _Reentrant()
+    sim = fbmm.Simulator(robot, controller=ctrl, engine=engine)
+    other = sim.reset()
+    state = sim.reset()
+    state.controller.sim = sim
+    state.controller.other = other
+    with pytest.raises(ConcurrentUseError, match="callback of its own step"):
+        sim.step(state, 1)
+    assert state.k == 0
+
+
+# -- 4. Ctrl-C --------------------------------------------------------------------------------------------------
+@pytest.mark.skipif(os.name != "posix", reason="SIGINT from a thread needs POSIX signals")
+@pytest.mark.parametrize("recorded", [False, True], ids=["step", "run"])
+def test_ctrl_c_stops_a_long_native_step_at_a_consistent_state(planar: sims.Scenario, recorded: bool) -> None:
+    sim = sims.simulator(planar)
+    state = sim.reset(planar.q0, planar.v0)
+    sent: list[float] = []
+
+    def interrupt() -> None:
+        time.sleep(0.3)
+        sent.append(time.perf_counter())
+        os.kill(os.getpid(), signal.SIGINT)
+
+    threading.Thread(target=interrupt).start()
+    with pytest.raises(KeyboardInterrupt) as info:
+        if recorded:
+            sim.run(state, 5000.0, record_every=1000)
+        else:
+            sim.step(state, 5_000_000)
+    latency = time.perf_counter() - sent[0]
+    assert latency < 1.0, latency  # answered within ~10 ms of wall time; generous on a loaded machine
+    k = state.k
+    assert 0 < k < 5_000_000
+    if recorded:
+        partial = info.value.partial_result  # type: ignore[attr-defined]
+        assert partial.meta["status"] == "interrupted" and 0 < len(partial.t)
+        assert partial.t[-1] <= state.t
+    # the state is a completed step: continuing equals an uninterrupted run to the same step
+    sim.step(state, 100)
+    fresh = sim.reset(planar.q0, planar.v0)
+    sim.step(fresh, k + 100)
+    assert np.array_equal(state.q, fresh.q) and np.array_equal(state.v, fresh.v)
+
+
+# -- 5. exceptions in callbacks ---------------------------------------------------------------------------------
+class _Flaky(fbmm.Controller):
+    """A PD hold that raises at its ``fail_at``-th call, once, before changing anything."""
+
+    def __init__(self, fail_at: int) -> None:
+        self.fail_at = fail_at
+        self.calls = 0
+        self.failed = False
+
+    def reset(self, robot: fbmm.Robot, measurement: Any) -> None:
+        self.q_ref = np.array(measurement.q)
+
+    def __call__(self, t: float, measurement: Any) -> fbmm.Command:
+        if self.calls == self.fail_at and not self.failed:
+            self.failed = True
+            raise RuntimeError("sensor dropped out")
+        self.calls += 1
+        tau = -50.0 * (measurement.q - self.q_ref) - 5.0 * measurement.v
+        return fbmm.Command(tau=tau, info={"calls": float(self.calls)})
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_a_callback_that_raises_leaves_the_last_completed_step(engine: str) -> None:
+    robot = fbmm.load_robot("planar")
+    q0 = robot.static_equilibrium(robot.q0)
+    sensors = fbmm.Sensors(noise=fbmm.SensorNoise(q=1e-4, v=1e-3), seed=3)  # the generator must be rewound too
+    sim = fbmm.Simulator(robot, controller=_Flaky(fail_at=10**9), sensors=sensors, engine=engine)
+    ref = sim.reset(q0)
+    sim.step(ref, 60)
+    flaky = fbmm.Simulator(robot, controller=_Flaky(fail_at=25), sensors=sensors, engine=engine)
+    state = flaky.reset(q0)
+    with pytest.raises(RuntimeError, match="sensor dropped out") as info:
+        flaky.run(state, 0.06, final_sample=False)
+    assert state.k == 25
+    partial = info.value.partial_result  # type: ignore[attr-defined]
+    assert partial.meta["status"] == "failed" and len(partial.t) == 25
+    flaky.step(state, 35)  # the retry: the controller's 26th call succeeds
+    assert np.array_equal(state.q, ref.q) and np.array_equal(state.v, ref.v)
+    assert state.to_dict()["rng"] == ref.to_dict()["rng"]
+    assert np.array_equal(state.to_dict()["sensor_acc"], ref.to_dict()["sensor_acc"])
+
+
+# -- 6. coercions and physical bounds ---------------------------------------------------------------------------
+def test_no_silent_coercion() -> None:
+    robot = fbmm.load_robot("planar")
+    sim = fbmm.Simulator(robot)
+    with pytest.raises(ParameterError, match="v0"):
+        sim.reset(v0=np.zeros((2, 2)))
+    with pytest.raises(ParameterError, match="q0"):
+        sim.reset(q0=robot.q0.astype(complex))
+    with pytest.raises(ParameterError, match="duration"):
+        fbmm.simulate(robot, duration="1")  # type: ignore[arg-type]
+    state = sim.reset()
+    with pytest.raises(AttributeError):
+        state.tau_cmd = np.ones(4)  # type: ignore[attr-defined]
+    with pytest.raises(ParameterError, match="state.v"):
+        state.v = np.zeros(4, dtype=complex)
+
+
+def test_state_q_refuses_a_non_unit_quaternion_as_reset_does() -> None:
+    robot = fbmm.load_robot("spatial")
+    sim = fbmm.Simulator(robot)
+    state = sim.reset()
+    q = robot.q0.copy()
+    q[3:7] = [0.0, 0.0, 0.0, 2.0]
+    with pytest.raises(ParameterError, match="q0"):
+        sim.reset(q)
+    with pytest.raises(ParameterError, match="unit norm"):
+        state.q = q
+    d = state.__getstate__()
+    d["core"]["q"] = np.zeros(robot.nq)  # a zero quaternion
+    s = fbmm.State.__new__(fbmm.State)
+    s.__setstate__(d)
+    with pytest.raises(StateError, match="quaternion"):
+        sim.step(s, 1)
+    state.core.q = q  # a write through the native core
+    with pytest.raises(StateError, match="quaternion"):
+        sim.step(state, 1)
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_a_wall_far_too_stiff_for_dt_ends_diverged_not_ok(engine: str) -> None:
+    sc = sims.load_scenario("planar", "avee", wall_stiffness=1e9)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", fbmm.StabilityWarning)
+        sim = sims.simulator(sc, engine=engine) if engine != "native" else sims.simulator(sc)
+        state = sim.reset(sc.q0, sc.v0)
+        with pytest.raises(fbmm.SimulationDiverged, match="max_speed") as info:
+            sim.run(state, 2.5)
+    assert info.value.result.meta["status"] == "diverged"
+
+
+# -- 12. errors that name what is wrong -------------------------------------------------------------------------
+class _Logger(fbmm.Controller):
+    def __init__(self, signal_value: Any) -> None:
+        self.signal_value = signal_value
+        self.calls = 0
+
+    def reset(self, robot: fbmm.Robot, measurement: Any) -> None:
+        pass
+
+    def __call__(self, t: float, measurement: Any) -> fbmm.Command:
+        self.calls += 1
+        value = self.signal_value(self.calls) if callable(self.signal_value) else self.signal_value
+        return fbmm.Command(tau=np.zeros(4), info={"probe": value})
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+@pytest.mark.parametrize("value", [object(), lambda i: np.zeros(1 + (i > 3))], ids=["object", "changing shape"])
+def test_a_bad_logged_signal_is_named(engine: str, value: Any) -> None:
+    robot = fbmm.load_robot("planar")
+    with pytest.raises(fbmm.ControllerError, match=r"Command.info\['probe'\]"):
+        fbmm.simulate(robot, duration=0.01, controller=_Logger(value), engine=engine)
