@@ -7,6 +7,7 @@ The core layer: robots (:func:`load_robot`), force elements, sensors, the semi-i
 
 from fbmm.controller import Command, Controller, Measurement  # noqa: E402
 from fbmm.errors import (  # noqa: E402
+    ConcurrentUseError,
     ControllerError,
     FbmmError,
     ModelError,
@@ -14,6 +15,7 @@ from fbmm.errors import (  # noqa: E402
     ResultFileError,
     SimulationDiverged,
     SimulationError,
+    StateError,
 )
 from fbmm.forces import (  # noqa: E402
     Actuator,
@@ -36,6 +38,7 @@ __all__ = [
     "__version__",
     "Actuator",
     "Command",
+    "ConcurrentUseError",
     "Controller",
     "ControllerError",
     "FbmmError",
@@ -57,6 +60,7 @@ __all__ = [
     "Simulator",
     "StabilityWarning",
     "State",
+    "StateError",
     "Tyre",
     "load_result",
     "load_robot",

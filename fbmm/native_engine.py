@@ -224,7 +224,7 @@ class NativeEngine:
         for el, _ in self._py_elements:
             for ch, val in el.values.items():
                 recorder.put(row, f"force.{el.name}.{ch}", val)
-        recorder.put_info(row, state.info)
+        recorder.put_info(row, state.info, self.setup.controller_name)
 
     # -- Python callbacks (the slow path) ---------------------------------------------------------------
     def _element_callback(self, el: Any) -> Callable[[float, np.ndarray, np.ndarray], np.ndarray]:

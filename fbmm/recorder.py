@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from fbmm.errors import ControllerError
+from fbmm.errors import ControllerError, SimulationError
 
 __all__ = ["Recorder", "record_rows"]
 
@@ -60,12 +60,34 @@ class Recorder:
         return self._row_of.get(i)
 
     def put(self, row: int, name: str, value: Any) -> None:
-        """Write one sample of a channel."""
-        self.arrays[name][row] = value
+        """Write one sample of a channel.
+
+        Raises:
+            SimulationError: a channel the simulator did not set up, or a value of another shape (a force element
+                whose ``values`` gained a key or changed shape after :meth:`~fbmm.ForceElement.bind`).
+        """
+        arr = self.arrays.get(name)
+        try:
+            if arr is None:
+                raise KeyError(name)
+            arr[row] = value
+        except (KeyError, TypeError, ValueError):
+            owner, _, channel = name.removeprefix("force.").rpartition(".")
+            what = f"force element {owner!r} reported values[{channel!r}]" if name.startswith("force.") \
+                else f"channel {name!r}"
+            had = "which it did not have" if arr is None else \
+                f"of shape {np.shape(value)}, not {arr.shape[1:]} as it had"
+            raise SimulationError(f"{what} {had} when the simulator was set up; an element declares every channel "
+                                  "in bind() (or __init__), with its shape, and keeps them") from None
         self.filled = max(self.filled, row + 1)
 
-    def put_info(self, row: int, info: Mapping[str, Any]) -> None:
-        """Write the controller's signals (a new key gets its channel, zero before)."""
+    def put_info(self, row: int, info: Mapping[str, Any], controller: str = "the controller") -> None:
+        """Write the controller's signals (a new key gets its channel, zero before).
+
+        Raises:
+            ControllerError: a signal that is not a real number or array, or whose shape changed (``controller``
+                names the controller in the message).
+        """
         for key, signal in info.items():
             name = f"info.{key}"
             arr = self.arrays.get(name)
@@ -81,7 +103,7 @@ class Recorder:
             except (TypeError, ValueError):
                 shape = "the same shape at every call" if arr is None else f"shape {arr.shape[1:]} (its first shape)"
                 text = repr(signal)
-                raise ControllerError("the controller", f"logged Command.info[{key!r}] = {type(signal).__name__} "
+                raise ControllerError(controller, f"logged Command.info[{key!r}] = {type(signal).__name__} "
                                       f"{text if len(text) <= 60 else text[:57] + '...'}",
                                       f"a real number or array of {shape}") from None
 

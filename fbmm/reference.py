@@ -281,6 +281,6 @@ class ReferenceEngine:
                 rec.put(row, f"force.{el.name}.{ch}", val)
         for name, act in s.actuators.items():
             rec.put(row, f"active.{name}", act.values["force"])
-        rec.put_info(row, state.info)
+        rec.put_info(row, state.info, s.controller_name)
 
 

@@ -30,7 +30,7 @@ from fbmm.description import (
 from fbmm.errors import ModelError, ParameterError
 from fbmm.forces import Actuator, ForceElement, JointActuator, LinearSuspension, PointActuator, Tyre
 from fbmm.native import available, engine
-from fbmm.validation import PARAM_MAX, check_finite_vector, check_params
+from fbmm.validation import PARAM_MAX, check_array, check_finite_vector, check_params
 
 __all__ = ["Robot", "load_robot", "register_robot", "robot_names", "RobotLoader", "ParamSpec", "BUILTIN_PARAMS",
            "FREE_FLYER_NAMES", "PARAM_MAX", "MASS_MATRIX_RCOND", "package_dirs"]
@@ -506,10 +506,18 @@ class Robot:
         row for the rows of a run); otherwise the Python method row by row.
 
         Raises:
+            ParameterError: ``qs`` is not (rows, nq) finite numbers, or ``ee_forces`` not one finite (3,) force per
+                row of ``qs``.
             ModelError: an equilibrium is not found.
         """
-        q_all = np.atleast_2d(np.array(qs, dtype=float))
-        forces = None if ee_forces is None else np.atleast_2d(np.array(ee_forces, dtype=float))
+        q_all = check_array("qs", np.atleast_2d(np.asarray(qs)) if np.ndim(qs) == 1 else qs,
+                            f"configurations: an array of shape (rows, nq = {self.nq}) of finite numbers",
+                            shape=(None, self.nq))
+        forces = None
+        if ee_forces is not None:
+            forces = check_array("ee_forces", np.atleast_2d(np.asarray(ee_forces)) if np.ndim(ee_forces) == 1
+                                 else ee_forces, f"one finite (3,) EE force [N] per row of qs, shape ({len(q_all)}, 3)",
+                                 shape=(len(q_all), 3))
         if self.flexible.size == 0:
             return q_all.copy()
         solver = self._native_equilibrium()

@@ -143,7 +143,10 @@ class Setup:
             raise ControllerError(who(), f"returned {_short(command)}", "a fbmm.Command(tau=..., active=..., info=...)")
         nv = self.model.nv
         try:
-            tau = np.asarray(command.tau, dtype=float)
+            tau = np.asarray(command.tau)
+            if tau.dtype.kind not in "biuf":  # complex, strings, objects: refused, not truncated or parsed
+                raise TypeError
+            tau = tau.astype(float, copy=False)
         except (TypeError, ValueError):
             raise ControllerError(who(), f"returned Command.tau = {_short(command.tau)}",
                                   f"{nv} numbers (one per velocity coordinate)") from None

@@ -129,10 +129,29 @@ def test_a_sound_restored_state_continues_exactly(planar_native: fbmm.Simulator,
 # -- 2. helpers with array arguments ----------------------------------------------------------------------------
 def test_static_equilibria_checks_its_rows() -> None:
     robot = fbmm.load_robot("spatial")
-    with pytest.raises(StateError, match="ee_forces has 0 rows for 2000"):
+    with pytest.raises(ParameterError, match=r"ee_forces.*shape \(2000, 3\).*got shape \(0, 3\)"):
         robot.static_equilibria(np.tile(robot.q0, (2000, 1)), np.zeros((0, 3)))
-    with pytest.raises(StateError, match="ee_forces has 1 rows for 2"):
+    with pytest.raises(ParameterError, match="ee_forces"):
         robot.static_equilibria(np.tile(robot.q0, (2, 1)), np.zeros((1, 3)))
+    with pytest.raises(ParameterError, match="qs"):
+        robot.static_equilibria(np.zeros((2, 3)))
+    # the native solver checks again, for a caller that reaches it directly
+    solver = robot._native_equilibrium()
+    if solver is not None:
+        with pytest.raises(StateError, match="ee_forces has 0 rows for 2000"):
+            solver.solve_many(np.tile(robot.q0, (2000, 1)), np.zeros((0, 3)))
+
+
+def test_a_force_element_that_adds_a_channel_during_the_run_is_named() -> None:
+    class Late(fbmm.ForceElement):
+        def compute(self, model: Any, data: Any, q: Any, v: Any, t: float, tau: np.ndarray) -> None:
+            self.values = {"f": np.array([1.0])}
+
+    for engine in ENGINES:
+        robot = fbmm.load_robot("planar")
+        robot.force_elements.append(Late("late"))
+        with pytest.raises(fbmm.SimulationError, match=r"force element 'late' reported values\['f'\]"):
+            fbmm.simulate(robot, duration=0.01, engine=engine)
 
 
 # -- 3. threads and re-entrance ---------------------------------------------------------------------------------
@@ -387,3 +406,19 @@ def test_a_bad_logged_signal_is_named(engine: str, value: Any) -> None:
     robot = fbmm.load_robot("planar")
     with pytest.raises(fbmm.ControllerError, match=r"Command.info\['probe'\]"):
         fbmm.simulate(robot, duration=0.01, controller=_Logger(value), engine=engine)
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_a_complex_torque_is_refused_not_truncated(engine: str) -> None:
+    robot = fbmm.load_robot("planar")
+    with pytest.raises(fbmm.ControllerError, match="Command.tau"):
+        fbmm.simulate(robot, duration=0.01, controller=_Complex(),
+                      engine=engine)
+
+
+class _Complex(fbmm.Controller):
+    def reset(self, robot: fbmm.Robot, measurement: Any) -> None:
+        pass
+
+    def __call__(self, t: float, measurement: Any) -> fbmm.Command:
+        return fbmm.Command(tau=np.zeros(4, dtype=complex) + 1j)

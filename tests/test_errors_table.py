@@ -96,6 +96,113 @@ def _forged_npz(path: str, **claims: tuple[int, ...]) -> Path:
     return out
 
 
+def _roofed() -> fbmm.Simulator:
+    """A passive planar simulator with a roof above the EE (one surface: one row of friction)."""
+    return fbmm.Simulator(fbmm.load_robot("planar"), fbmm.PlaneContact([0, 0, 2.0], [0, 0, -1], stiffness=1000.0))
+
+
+def _step_edited(**fields: object) -> None:
+    """Step a State restored from a pickle whose core ``fields`` were replaced."""
+    sim = _roofed()
+    d = sim.reset().__getstate__()
+    d["core"].update(fields)
+    state = fbmm.State.__new__(fbmm.State)
+    state.__setstate__(d)
+    sim.step(state, 1)
+
+
+def _core_written(**fields: object) -> None:
+    """Step a native State after writing ``fields`` through ``state.core``."""
+    sim = _roofed()
+    state = sim.reset()
+    for name, value in fields.items():
+        setattr(state.core, name, value)
+    sim.step(state, 1)
+
+
+class _Gate:
+    """Zero torques; its first call waits for ``release`` (so that a second thread meets the step in progress)."""
+
+    def __init__(self) -> None:
+        import threading
+
+        self.inside, self.release = threading.Event(), threading.Event()
+
+    def reset(self, robot, measurement):
+        pass
+
+    def __call__(self, t, measurement):
+        if not self.inside.is_set():
+            self.inside.set()
+            self.release.wait(10)
+        return fbmm.Command(tau=np.zeros(len(measurement.v)))
+
+    def __deepcopy__(self, memo):
+        return self
+
+
+def _two_threads() -> None:
+    """Step one State from a second thread while a first thread is inside its step."""
+    import threading
+
+    gate = _Gate()
+    sim = fbmm.Simulator(fbmm.load_robot("planar"), controller=gate)
+    state = sim.reset()
+    worker = threading.Thread(target=sim.step, args=(state, 2))
+    worker.start()
+    gate.inside.wait(10)
+    try:
+        sim.step(state, 1)
+    finally:
+        gate.release.set()
+        worker.join()
+
+
+class _StepsItself:
+    """A controller that steps the simulator calling it."""
+
+    def reset(self, robot, measurement):
+        pass
+
+    def __call__(self, t, measurement):
+        self.sim.step(self.other, 1)
+        return fbmm.Command(tau=np.zeros(len(measurement.v)))
+
+
+def _reentrant() -> None:
+    sim = fbmm.Simulator(fbmm.load_robot("planar"), controller=_StepsItself())
+    state = sim.reset()
+    state.controller.sim, state.controller.other = sim, sim.reset()
+    sim.step(state, 1)
+
+
+class _Logs:
+    """A controller logging ``probe(i)`` at its i-th call."""
+
+    def __init__(self, probe):
+        self.probe, self.i = probe, 0
+
+    def reset(self, robot, measurement):
+        pass
+
+    def __call__(self, t, measurement):
+        self.i += 1
+        return fbmm.Command(tau=np.zeros(len(measurement.v)), info={"probe": self.probe(self.i)})
+
+
+class _LateElement(fbmm.ForceElement):
+    """A force element that reports a channel only from its first compute on."""
+
+    def compute(self, model, data, q, v, t, tau):
+        self.values = {"f": np.ones(1)}
+
+
+def _late_element() -> None:
+    robot = fbmm.load_robot("planar")
+    robot.force_elements.append(_LateElement("late"))
+    fbmm.simulate(robot, duration=0.01)
+
+
 @pytest.mark.parametrize("row", _rows(), ids=lambda r: f"{r[0]}-{r[1]}")
 def test_row(row, tmp_path, monkeypatch, capsys):
     _, _, code, exc_name, text = row
@@ -114,6 +221,8 @@ def test_row(row, tmp_path, monkeypatch, capsys):
         "planar": fbmm.load_robot("planar"), "traj2": MinimumJerk([0.0, 0.0], [0.1, 0.1], 0.0, 1.0),
         "nan_controller": _NaNController(), "huge_controller": _HugeController(), "cli": cli,
         "returns": _Returns, "Path": Path, "planar_result": _planar_result, "forged_npz": _forged_npz,
+        "step_edited": _step_edited, "core_written": _core_written, "two_threads": _two_threads,
+        "reentrant": _reentrant, "logs": _Logs, "late_element": _late_element,
     }
     expected = CliError if exc_name == "CliError" else getattr(fbmm, exc_name)
     with pytest.raises(expected) as info:

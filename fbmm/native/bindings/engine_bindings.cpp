@@ -85,7 +85,6 @@ class PyController final : public fbmm::ControllerKernel {
   bool first_ = false;
 };
 
-/// The output buffers of one run, and the Python arrays they point into (kept alive here).
 /// The static equilibrium of a robot's flexible coordinates for many configurations (fbmm.Robot.static_equilibria).
 /// Its Data is a workspace: one call at a time (others wait on the mutex).
 struct EquilibriumSolver {
@@ -108,6 +107,7 @@ struct Kinematics {
   explicit Kinematics(fbmm::Model m) : model(std::move(m)), data(model) {}
 };
 
+/// The output buffers of one run, and the Python arrays they point into (kept alive here).
 struct PyRecorder {
   fbmm::Recorder rec;
   std::vector<nb::object> keep;

@@ -142,7 +142,7 @@ void Engine::check_fits(const State& s) const {
   auto points = [](const char* name, const Points& x, Eigen::Index rows, const char* what, bool finite) {
     if (x.rows() != rows)
       throw StateError(std::string("state.") + name + " has shape " + shape_of(x.rows(), 3) +
-                       "; this simulator's states have " + shape_of(rows, 3) + " (one row per " + what + ")");
+                       "; this simulator's states have shape " + shape_of(rows, 3) + " (one row per " + what + ")");
     if (finite && !all_finite(x)) throw StateError(std::string("state.") + name + " is not finite");
   };
   if (s.k < 0) throw StateError("state.k = " + std::to_string(s.k) + " is negative; valid: a step index >= 0");
