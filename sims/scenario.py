@@ -152,7 +152,8 @@ _GAIN_REASON = "SMIC default, see docs/controllers.md (the paper gives no impeda
 def common_params() -> dict[str, ScenarioParam]:
     """The rows every scenario has: integration, SMIC and vibration-control gains, sensors."""
     return {
-        "dt": assume(1e-3, "s", "integration step; 20x below the stiffest period (wall + suspension)"),
+        "dt": assume(1e-3, "s", "integration step; 50-57x inside the explicit-stability limit 2/omega of the "
+                     "stiffest element, the surface (docs/design.md §3.3)"),
         "control_period": assume(1e-3, "s", "1 kHz controller, a common force-control rate"),
         "M_m": assume(float(_SMIC_DEFAULTS.M_m[0, 0]), "kg", _GAIN_REASON),
         "B_m": assume(float(_SMIC_DEFAULTS.B_m[0, 0]), "N·s/m", _GAIN_REASON),
@@ -184,6 +185,10 @@ def common_params() -> dict[str, ScenarioParam]:
         "arm_reaction_threshold": assume(0.5, "kg·m", "arm damping: smallest singular value of the base coupling "
                                          "in the task's null space below which its inverse is damped",
                                          acts=ARM_DAMPING),
+        "arm_max_damping": assume(0.5, "kg·m", "arm damping: damping factor of the coupling's pseudo-inverse "
+                                  "at a singular coupling (ArmDamping's default, the size of the spatial "
+                                  "robot's threshold), so that a vanishing coupling asks for bounded motion",
+                                  "nonnegative", ARM_DAMPING),
         "arm_washout": assume(0.1, "Hz", "arm damping: the base-path and posture PDs leave the damping motion "
                               "alone above this frequency and undo it below (well under the 0.9-3.5 Hz base "
                               "modes)", acts=ARM_DAMPING),
@@ -461,7 +466,7 @@ def build_controller(kind: str, vibration: str, p: dict[str, Any], trajectory: T
         zeta = {k: p[f"arm_zeta_{k}"] for k in ("heave", "roll", "pitch")}
         opts["arm_damping"] = ArmDamping(zeta,
                                          reaction_threshold=p["arm_reaction_threshold"],
-                                         max_damping=p["arm_reaction_threshold"], washout=p["arm_washout"],
+                                         max_damping=p["arm_max_damping"], washout=p["arm_washout"],
                                          highpass=p["arm_highpass"])
     if p["endpoint_correction"]:
         if p["task_feedback"] != "slow":

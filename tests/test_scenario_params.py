@@ -8,6 +8,7 @@ code that uses the parameters, not against a copy of the table.
 
 from __future__ import annotations
 
+import inspect
 import pickle
 from pathlib import Path
 from typing import Any
@@ -19,6 +20,7 @@ import pytest
 import fbmm
 import sims
 import sims.scenario as scenario_module
+from controllers.arm_damping import ArmDamping
 from sims.cli import main
 from sims.reproduce import compare
 from sims.scenario import CONTROLLERS, SCENARIO_PARAMS, VIBRATIONS, check_shared, load_scenario, robot_aliases
@@ -175,3 +177,16 @@ def test_force_feedforward_off_runs_alike_on_both_engines() -> None:
     assert native.metrics()["contact_onset_s"] is not None
     np.testing.assert_allclose(native.tau, reference.tau, rtol=1e-7, atol=1e-7)
     assert not np.allclose(native.tau, default.tau, atol=1e-6)  # and it is not the default run
+
+
+@pytest.mark.parametrize("name", ["planar", "spatial", "ur5-wall", "panda-wall"])
+def test_arm_damping_gets_its_own_max_damping(name: str) -> None:
+    """``arm_max_damping`` is a row of its own, passed to ``ArmDamping`` (issue 27: the planar case got its
+    reaction threshold, 0.02 kg·m, instead of the documented 0.5 kg·m)."""
+    default = inspect.signature(ArmDamping).parameters["max_damping"].default
+    row = SCENARIO_PARAMS[name]["arm_max_damping"]
+    assert row.default == default == 0.5 and row.unit == "kg·m" and row.source
+    damping = load_scenario(name, "arm").controller.arm_damping
+    assert damping.max_damping == default
+    assert damping.reaction_threshold == SCENARIO_PARAMS[name]["arm_reaction_threshold"].default
+    assert load_scenario(name, "arm", arm_max_damping=0.2).controller.arm_damping.max_damping == 0.2
