@@ -9,12 +9,17 @@ definitions below are *the* definitions:
 - **settling time** after ``t_c``: the last sample time at which ``|y − final|`` exceeds 5 % of the largest
   deviation of ``y`` from the final value at or after ``t_c``; an absolute time, measured from ``t = 0``
   (:func:`settling`, :func:`settling_time`). A signal **has settled** only if it then stays inside the band
-  over the **hold** at the end of the record: the last 10 % of the evaluated interval, and at least 0.5 s
-  (twice the final-value window, so that "final" is not just the mean of wherever the signal is at the end).
+  over the **hold** at the end of the record: the longest of 0.5 s (twice the final-value window, so that
+  "final" is not just the mean of wherever the signal is at the end), the last 10 % of the evaluated interval,
+  and one period of the signal's slowest mode (so that a slow oscillation cannot sit between two of its peaks
+  through the whole hold), estimated from the signal by :func:`dominant_period` unless the caller gives it.
   Otherwise the settling time is ``None``, the flag ``settled`` is false and the **residual** (the largest
   ``|y − final|`` over the hold, as a fraction of the largest deviation; settled ⇔ residual ≤ band) says how
   far from settled it is. With the hold at least twice the band (10 % against 5 %) a steady ramp never counts
   as settled, however long: its residual is about the hold fraction;
+- **period of the slowest mode** (:func:`dominant_period`): the period of the largest peak of the amplitude
+  spectrum (Hann window) of the signal after ``t_c``, among the frequencies of which the interval holds at
+  least two periods;
 - **active-control window**: the first and last sample times at which ``|f| > 5 %`` of its peak
   (:func:`active_window`);
 - **peak** of ``|y|`` (:func:`peak_abs`), **RMS** (optionally over a mask such as the contact phase,
@@ -46,6 +51,7 @@ __all__ = [
     "settling",
     "settling_time",
     "Settling",
+    "dominant_period",
     "active_window",
     "peak_abs",
     "rms",
@@ -132,22 +138,74 @@ class Settling(NamedTuple):
         settled: whether it settled (None when there is no start time).
         residual: the largest ``|y − final|`` over the hold at the end of the record as a fraction of the
             largest deviation after the start (settled ⇔ residual ≤ band; None when there is no start time).
+        hold: the hold [s] the verdict was measured over: the longest of the shortest hold, the hold fraction of
+            the evaluated interval and one period of the signal's slowest mode (None when there is no start time).
     """
 
     time: float | None
     settled: bool | None
     residual: float | None
+    hold: float | None = None
+
+
+#: Fewest periods of a mode the evaluated interval must hold for :func:`dominant_period` to report it.
+MIN_CYCLES = 2.0
+#: Zero padding of :func:`dominant_period`'s FFT: 32 times the samples (a frequency bin of 1/32 of the interval's
+#: own, 1.6 % of the slowest frequency it reports), at most this many points.
+_FFT_PAD, _FFT_MAX = 32, 1 << 22
+
+
+def dominant_period(t: npt.ArrayLike, y: npt.ArrayLike, t_from: float | None = None,
+                    min_cycles: float = MIN_CYCLES) -> float | None:
+    """Period [s] of the largest peak of the amplitude spectrum of ``y`` after ``t_from`` (docs/design.md §7).
+
+    The samples with ``t >= t_from`` (all of them for None), resampled on a uniform grid of their median spacing,
+    minus their mean, through a Hann window and a zero-padded FFT; the peak is sought among the frequencies of
+    which the interval holds at least ``min_cycles`` periods, up to the Nyquist frequency. The settling hold of
+    :func:`settling` is at least this period: the hold of a signal whose slowest oscillation is longer than the
+    hold could fall between two of its peaks.
+
+    Args:
+        t: Sample times [s], 1-D, strictly increasing.
+        y: Signal (any unit), same length as ``t``.
+        t_from: Start of the interval [s], or None for the whole record.
+        min_cycles: Fewest periods the interval must hold, > 0 (default 2).
+
+    Returns:
+        float or None: The period [s]; None when the interval has fewer than 4 samples or the signal is constant
+            over it.
+    """
+    times, sig = _time_and_signal(t, y)
+    min_cycles = check_positive("min_cycles", min_cycles)
+    if t_from is not None:
+        keep = times >= float(t_from)
+        times, sig = times[keep], sig[keep]
+    if times.size < 4:
+        return None
+    spacing = float(np.median(np.diff(times)))
+    length = float(times[-1] - times[0])
+    grid = times[0] + spacing * np.arange(int(length / spacing + 1e-9) + 1)
+    s = np.interp(grid, times, sig)
+    s = s - np.mean(s)
+    n_fft = int(2 ** math.ceil(math.log2(max(min(_FFT_PAD * s.size, _FFT_MAX), s.size))))
+    amp = np.abs(np.fft.rfft(s * np.hanning(s.size), n_fft))
+    freq = np.fft.rfftfreq(n_fft, spacing)
+    usable = freq >= min_cycles / length if length > 0 else np.zeros(freq.shape, dtype=bool)
+    if not usable.any() or float(np.max(amp[usable])) == 0.0:
+        return None
+    return float(1.0 / freq[usable][np.argmax(amp[usable])])
 
 
 def settling(t: npt.ArrayLike, y: npt.ArrayLike, t_from: float | None, band: float = 0.05,
-             window: float = 0.25, hold: float = 0.5, hold_fraction: float = 0.1) -> Settling:
-    """Settling of ``y`` after ``t_from`` (docs/design.md §7): time, whether it settled, and the residual.
+             window: float = 0.25, hold: float = 0.5, hold_fraction: float = 0.1,
+             period: float | None = None) -> Settling:
+    """Settling of ``y`` after ``t_from`` (docs/design.md §7): time, whether it settled, the residual, the hold.
 
     With ``final`` the mean of ``y`` over the last ``window`` s and ``D`` the largest ``|y − final|`` over
     the samples with ``t >= t_from``, the settling time is the last sample time ``>= t_from`` at which
     ``|y − final| > band·D`` (``t_from`` itself if ``D = 0``). The signal has settled if it stays within
-    ``band·D`` over the hold, the last ``max(hold, hold_fraction·(t_end − t_from))`` seconds of the record
-    (a record that ends less than that after ``t_from`` has not settled unless ``D = 0``).
+    ``band·D`` over the hold, the last ``max(hold, hold_fraction·(t_end − t_from), period)`` seconds of the
+    record (a record that ends less than that after ``t_from`` has not settled unless ``D = 0``).
 
     Args:
         t: Sample times [s], 1-D, strictly increasing.
@@ -158,15 +216,19 @@ def settling(t: npt.ArrayLike, y: npt.ArrayLike, t_from: float | None, band: flo
         window: Window of the final value [s], > 0 (default 0.25 s).
         hold: Shortest hold [s], > 0 (default 0.5 s).
         hold_fraction: Hold as a fraction of the evaluated interval ``t_end − t_from``, in (0, 1) (default 0.1).
+        period: Period [s] of the signal's slowest mode, >= 0: the hold is at least that long; None (default)
+            estimates it from ``y`` after ``t_from`` (:func:`dominant_period`; no period when that gives None).
 
     Returns:
-        Settling: ``(time, settled, residual)``.
+        Settling: ``(time, settled, residual, hold)``.
     """
     times, sig = _time_and_signal(t, y)
     band = check_range("band", band, 0.0, 1.0, lo_open=True, hi_open=True)
     window = check_positive("window", window, "s")
     hold = check_positive("hold", hold, "s")
     hold_fraction = check_range("hold_fraction", hold_fraction, 0.0, 1.0, lo_open=True, hi_open=True)
+    if period is not None:
+        period = check_range("period", period, 0.0, math.inf, "s", hi_open=True)
     if t_from is None:
         return Settling(None, None, None)
     try:
@@ -180,27 +242,30 @@ def settling(t: npt.ArrayLike, y: npt.ArrayLike, t_from: float | None, band: flo
     after = times >= start
     dev = np.abs(sig[after] - final)
     largest = float(np.max(dev))
+    if period is None:
+        period = dominant_period(times, sig, start) or 0.0
+    hold = max(hold, hold_fraction * (float(times[-1]) - start), period)
     if largest == 0.0:
-        return Settling(start, True, 0.0)
+        return Settling(start, True, 0.0, hold)
     idx = np.flatnonzero(dev > band * largest)
-    hold = max(hold, hold_fraction * (float(times[-1]) - start))
     slack = 1e-9 * max(hold, abs(float(times[-1])), 1.0)
     tail = times[after] >= times[-1] - hold - slack
     residual = float(np.max(dev[tail])) / largest
     long_enough = times[-1] - start >= hold - slack
     if residual > band or not long_enough:
-        return Settling(None, False, residual)
-    return Settling(float(times[after][idx[-1]]), True, residual)
+        return Settling(None, False, residual, hold)
+    return Settling(float(times[after][idx[-1]]), True, residual, hold)
 
 
 def settling_time(t: npt.ArrayLike, y: npt.ArrayLike, t_from: float | None, band: float = 0.05,
-                  window: float = 0.25, hold: float = 0.5, hold_fraction: float = 0.1) -> float | None:
+                  window: float = 0.25, hold: float = 0.5, hold_fraction: float = 0.1,
+                  period: float | None = None) -> float | None:
     """Settling time [s] of ``y`` after ``t_from``: :func:`settling`'s ``time``.
 
     None when ``t_from`` is None or the signal has not settled within the record (then lengthen the run, or
     read :func:`settling`'s residual).
     """
-    return settling(t, y, t_from, band, window, hold, hold_fraction).time
+    return settling(t, y, t_from, band, window, hold, hold_fraction, period).time
 
 
 def active_window(t: npt.ArrayLike, f_active: npt.ArrayLike,

@@ -12,10 +12,13 @@ is reported under a name that says so. Definitions:
 * settling (``base_*``, ``contact_force_*``, ``base_vibration_*``): :func:`fbmm.metrics.settling` after the
   onset: ``<name>_settling_time_s`` is the last time that ``|signal − final|`` exceeds 5 % of its largest
   deviation after the onset (final = mean of the last 0.25 s), measured from t = 0, **or None when the
-  signal has not settled** (it leaves the band during the hold at the end of the record: the last 10 % of
-  the contact phase, at least 0.5 s); ``<name>_settled`` says which (None without contact) and
-  ``<name>_settling_residual`` is the largest deviation over the hold as a fraction of the largest one
-  (settled ⇔ ≤ 0.05). The base signal is the suspension deflection ``y`` (planar) or the heave ``z_b``
+  signal has not settled** (it leaves the band during the hold at the end of the record: the longest of
+  0.5 s, the last 10 % of the contact phase and one period of the signal's slowest mode); ``<name>_settled``
+  says which (None without contact), ``<name>_settling_residual`` is the largest deviation over the hold as a
+  fraction of the largest one (settled ⇔ ≤ 0.05) and ``<name>_settling_hold_s`` the hold. The slowest mode's
+  period is :func:`fbmm.metrics.dominant_period` of the signal after the onset; for the base vibration, an RMS
+  over points that doubles the frequency of an oscillation about zero, the longest of the points' own. The
+  base signal is the suspension deflection ``y`` (planar) or the heave ``z_b``
   (free flyer); the contact force the normal force; the base vibration the RMS over the suspension points
   of their heights about the quasi-static equilibrium (below). ``time_resolution_s`` is the sample spacing:
   the resolution of every time metric (no interpolation between samples).
@@ -97,6 +100,7 @@ BASE_KEYS: tuple[str, ...] = (
     "base_vibration_settling_time_s",
     "base_vibration_settled",
     "base_vibration_settling_residual",
+    "base_vibration_settling_hold_s",
     "base_deviation_from_final_rms_after_contact_m",
 )
 #: Keys of the metrics of every run (None where a metric does not apply, e.g. no contact).
@@ -110,9 +114,11 @@ METRIC_KEYS: tuple[str, ...] = (
     "base_settling_time_s",
     "base_settled",
     "base_settling_residual",
+    "base_settling_hold_s",
     "contact_force_settling_time_s",
     "contact_force_settled",
     "contact_force_settling_residual",
+    "contact_force_settling_hold_s",
     "contact_force_steady_N",
     "contact_force_steady_error_N",
     "ee_normal_steady_error_m",
@@ -191,14 +197,16 @@ _TRACKING_KEYS = ("ee_normal_steady_error_m", "ee_tangential_rms_error_m", "ee_t
                   "ee_path_rms_error_m", "ee_path_max_error_m", "controller_tangential_rms_error_rigid_base_m")
 
 
-def settling_metrics(name: str, t: np.ndarray, y: np.ndarray | None, onset: float | None) -> dict[str, Any]:
-    """``{name}_settling_time_s``, ``{name}_settled``, ``{name}_settling_residual`` of ``y`` after ``onset``.
+def settling_metrics(name: str, t: np.ndarray, y: np.ndarray | None, onset: float | None,
+                     period: float | None = None) -> dict[str, Any]:
+    """``{name}_settling_time_s``, ``_settled``, ``_settling_residual``, ``_settling_hold_s`` of ``y`` after ``onset``.
 
-    :func:`fbmm.metrics.settling` with its defaults; all None when ``y`` or ``onset`` is None.
+    :func:`fbmm.metrics.settling` with its defaults (``period``: the slowest mode's period [s], None to estimate
+    it from ``y``); all None when ``y`` or ``onset`` is None.
     """
-    got = m.settling(t, y, onset) if y is not None else m.Settling(None, None, None)
+    got = m.settling(t, y, onset, period=period) if y is not None else m.Settling(None, None, None)
     return {f"{name}_settling_time_s": got.time, f"{name}_settled": got.settled,
-            f"{name}_settling_residual": got.residual}
+            f"{name}_settling_residual": got.residual, f"{name}_settling_hold_s": got.hold}
 
 
 def _window(t: np.ndarray, f: np.ndarray) -> list[float] | None:
@@ -319,7 +327,9 @@ def _base_metrics(result: Result, onset: float | None) -> dict[str, Any]:
         point_rms = np.sqrt(np.mean(vib[:, :npts] ** 2, axis=1))
         out["base_vibration_rms_after_contact_m"] = m.rms(point_rms)
         out["base_vibration_max_after_contact_m"] = m.peak_abs(vib[:, :npts].reshape(-1))
-        out.update(settling_metrics("base_vibration", t[start:], point_rms, onset))
+        periods = [m.dominant_period(t[start:], col) for col in vib[:, :npts].T]
+        slowest = max((p for p in periods if p is not None), default=None)
+        out.update(settling_metrics("base_vibration", t[start:], point_rms, onset, slowest))
     if free_flyer:
         for j, (name, unit) in enumerate((("heave", "m"), ("roll", "rad"), ("pitch", "rad")), start=npts):
             out[f"base_{name}_deviation_from_final_rms_after_contact_{unit}"] = m.rms(drift[:, j])

@@ -253,8 +253,11 @@ _ROWS: tuple[tuple[str, str], ...] = (
     ("active window in contact [s]", "active_window_contact_s"),
     ("active window, whole run [s]", "active_window_whole_run_s"),
     ("base settling time [s]", "base_settling_time_s"),
+    ("  its hold [s]", "base_settling_hold_s"),
     ("base vibration settling time [s]", "base_vibration_settling_time_s"),
+    ("  its hold [s]", "base_vibration_settling_hold_s"),
     ("contact-force settling time [s]", "contact_force_settling_time_s"),
+    ("  its hold [s]", "contact_force_settling_hold_s"),
     ("contact force, steady [N]", "contact_force_steady_N"),
     ("contact-force error, steady [N]", "contact_force_steady_error_N"),
     ("peak contact force [N]", "peak_contact_force_N"),
@@ -376,21 +379,59 @@ def _value(cases: Mapping[str, Mapping[str, Any]], case: str, key: str) -> tuple
     return value, None
 
 
-def _claim(text: str, paper: str, ours: str, holds: bool) -> dict[str, Any]:
-    return {"claim": text, "paper": paper, "ours": ours, "holds": bool(holds)}
+#: The verdicts of a claim: it holds, the two cases of an ordering are the same within its tolerance, or it does
+#: not hold (the ordering is the other way beyond the tolerance, a tracking bound is exceeded, or a case is missing,
+#: diverged or lacks the metric).
+VERDICTS = ("holds", "the same", "does not hold")
+#: Tolerance of an ordering of times (settling times measured from each case's contact onset, active-window
+#: lengths), relative to the larger of the two: the 5 % settling time of an oscillating signal moves by up to half
+#: a period of its slowest mode when the band moves, so two times closer than this are reported as the same.
+TIME_TOLERANCE = 0.2
+#: Tolerance of an ordering of amounts (peak forces, RMS amplitudes), relative to the larger of the two.
+AMOUNT_TOLERANCE = 0.05
+
+
+def _claim(text: str, paper: str, ours: str, verdict: str) -> dict[str, Any]:
+    return {"claim": text, "paper": paper, "ours": ours, "verdict": verdict, "holds": verdict == "holds"}
+
+
+def _since_onset(cases: Mapping[str, Mapping[str, Any]], case: str, value: Any) -> float:
+    onset = cases[case].get("contact_onset_s")
+    return float(value) - (float(onset) if onset is not None else 0.0)
 
 
 def _ordering(cases: Mapping[str, Mapping[str, Any]], text: str, paper: str, key: str, better: str, worse: str,
-              unit: str, transform: Callable[[Any], float] = float, show: Callable[[Any], str] | None = None
-              ) -> dict[str, Any]:
-    """Claim "``better`` has a smaller ``transform(key)`` than ``worse``"."""
+              unit: str, tolerance: float, transform: Callable[[Any], float] = float,
+              show: Callable[[Any], str] | None = None) -> dict[str, Any]:
+    """Claim "``better`` has a smaller ``transform(key)`` than ``worse``", beyond ``tolerance`` (relative).
+
+    Two values within ``tolerance`` of the larger are "the same"; a settling time is compared as the time since
+    each case's contact onset, and two signals that have both not settled are the same (neither settles within
+    the record).
+    """
+    settling = key.endswith("_settling_time_s")
     a, why_a = _value(cases, better, key)
     b, why_b = _value(cases, worse, key)
+    if settling and why_a and why_b and all(cases.get(c, {}).get(key.replace("_settling_time_s", "_settled")) is False
+                                            for c in (better, worse)):
+        return _claim(text, paper, f"neither has settled within the record ({why_a}; {why_b})", "the same")
     if why_a or why_b:
-        return _claim(text, paper, f"not evaluable ({'; '.join(w for w in (why_a, why_b) if w)})", False)
+        return _claim(text, paper, f"not evaluable ({'; '.join(w for w in (why_a, why_b) if w)})", "does not hold")
     va, vb = transform(a), transform(b)
     show = show or (lambda v: f"{_fmt(transform(v))} {unit}")
-    return _claim(text, paper, f"{better} {show(a)} vs {worse} {show(b)}", va < vb)
+    ours = f"{better} {show(a)} vs {worse} {show(b)}"
+    if settling:
+        va, vb = _since_onset(cases, better, a), _since_onset(cases, worse, b)
+        ours += f" ({_fmt(va)} vs {_fmt(vb)} s after contact)"
+    largest = max(abs(va), abs(vb))
+    apart = abs(va - vb) / largest if largest > 0 else 0.0
+    ours += f"; {apart:.1%} apart, tolerance {tolerance:.0%}"
+    verdict = "the same" if apart <= tolerance else "holds" if va < vb else "does not hold"
+    return _claim(text, paper, ours, verdict)
+
+
+def _bound(within: bool) -> str:
+    return "holds" if within else "does not hold"
 
 
 def _window_length(w: Any) -> float:
@@ -402,36 +443,37 @@ def _force_tracked(cases: Mapping[str, Mapping[str, Any]], case: str, f_d: float
     text = f"{case.upper()}: contact force tracked (steady within {tol:.0%} of F_d)"
     steady, why = _value(cases, case, "contact_force_steady_N")
     if why:
-        return _claim(text, paper, f"not evaluable ({why})", False)
+        return _claim(text, paper, f"not evaluable ({why})", "does not hold")
     if f_d is None:
         err = cases[case].get("contact_force_steady_error_N")
         f_d = None if err is None else float(steady) - float(err)
     if f_d is None or f_d == 0:
-        return _claim(text, paper, "not evaluable (no F_d)", False)
+        return _claim(text, paper, "not evaluable (no F_d)", "does not hold")
     rel = abs(float(steady) - f_d) / abs(f_d)
-    return _claim(text, paper, f"{_fmt(steady)} N vs F_d {_fmt(f_d)} N ({rel:.1%} off)", rel <= tol)
+    return _claim(text, paper, f"{_fmt(steady)} N vs F_d {_fmt(f_d)} N ({rel:.1%} off)", _bound(rel <= tol))
 
 
 def _path_traced(cases: Mapping[str, Mapping[str, Any]], case: str, tol: float, paper: str) -> dict[str, Any]:
     text = f"{case.upper()}: the EE traces the desired path on the wall (world path RMS error within {tol * 1e3:g} mm)"
     err, why = _value(cases, case, "ee_path_rms_error_m")
     if why:
-        return _claim(text, paper, f"not evaluable ({why})", False)
+        return _claim(text, paper, f"not evaluable ({why})", "does not hold")
     worst = cases[case].get("ee_path_max_error_m")
     ours = f"{float(err) * 1e3:.3g} mm RMS" + (f", {float(worst) * 1e3:.3g} mm max" if worst is not None else "")
-    return _claim(text, paper, ours, float(err) <= tol)
+    return _claim(text, paper, ours, _bound(float(err) <= tol))
 
 
 def _ee_tracked(cases: Mapping[str, Mapping[str, Any]], case: str, tol: float, paper: str) -> dict[str, Any]:
     text = f"{case.upper()}: EE height tracked (steady normal error within {tol * 1e3:g} mm)"
     err, why = _value(cases, case, "ee_normal_steady_error_m")
     if why:
-        return _claim(text, paper, f"not evaluable ({why})", False)
-    return _claim(text, paper, f"{float(err) * 1e3:.3g} mm", abs(float(err)) <= tol)
+        return _claim(text, paper, f"not evaluable ({why})", "does not hold")
+    return _claim(text, paper, f"{float(err) * 1e3:.3g} mm", _bound(abs(float(err)) <= tol))
 
 
 def claims(comparison: Mapping[str, Any], *, force_tolerance: float = 0.05,
-           ee_tolerance_m: float = 1e-3) -> list[dict[str, Any]]:
+           ee_tolerance_m: float = 1e-3, time_tolerance: float = TIME_TOLERANCE,
+           amount_tolerance: float = AMOUNT_TOLERANCE) -> list[dict[str, Any]]:
     """The paper's claims evaluated on our numbers.
 
     Args:
@@ -440,9 +482,13 @@ def claims(comparison: Mapping[str, Any], *, force_tolerance: float = 0.05,
         ee_tolerance_m: Tolerance [m] of "the EE is where it should be": ``|steady normal EE error| <= tol`` (planar
             height),
             ``path RMS error <= tol`` (spatial circle), both measured in the world.
+        time_tolerance: Relative tolerance [-] of an ordering of times (:data:`TIME_TOLERANCE`): settling times
+            since contact and active-window lengths within it of the larger one are "the same".
+        amount_tolerance: Relative tolerance [-] of an ordering of forces and amplitudes (:data:`AMOUNT_TOLERANCE`).
 
     Returns:
-        list of dict: ``{"claim": str, "paper": str, "ours": str, "holds": bool}`` per claim. Planar study: AVEE vs AVCB
+        list of dict: ``{"claim": str, "paper": str, "ours": str, "verdict": str, "holds": bool}`` per claim, the
+            verdict one of :data:`VERDICTS` (``holds`` is ``verdict == "holds"``). Planar study: AVEE vs AVCB
             on
             peak active force and active-window length in contact, base and contact-force settling, and the force
             and EE-height tracking of each case. Spatial study: AVEE vs none on the base vibration RMS after
@@ -458,16 +504,18 @@ def claims(comparison: Mapping[str, Any], *, force_tolerance: float = 0.05,
     out: list[dict[str, Any]] = []
     if name == "planar":
         out.append(_ordering(cases, "AVEE needs a lower peak active force than AVCB (in contact)",
-                             "AVEE 1.52 N vs AVCB 1.71 N", "peak_active_force_contact_N", "avee", "avcb", "N"))
+                             "AVEE 1.52 N vs AVCB 1.71 N", "peak_active_force_contact_N", "avee", "avcb", "N",
+                             amount_tolerance))
         out.append(_ordering(cases, "AVEE is active for a shorter time than AVCB (active-window length in contact)",
                              "AVEE 1.6-1.75 s (0.15 s) vs AVCB 1.6-2.5 s (0.9 s)", "active_window_contact_s", "avee",
-                             "avcb", "s", _window_length,
+                             "avcb", "s", time_tolerance, _window_length,
                              lambda w: f"{_fmt(w)} s ({_fmt(_window_length(w))} s)"))
         out.append(_ordering(cases, "AVEE damps the base vibration earlier than AVCB (base settling time)",
-                             "AVEE before 1.8 s vs AVCB before 2.3 s", "base_settling_time_s", "avee", "avcb", "s"))
+                             "AVEE before 1.8 s vs AVCB before 2.3 s", "base_settling_time_s", "avee", "avcb", "s",
+                             time_tolerance))
         out.append(_ordering(cases, "AVEE damps the contact force earlier than AVCB (contact-force settling time)",
                              "AVEE before 1.8 s vs AVCB before 2.3 s", "contact_force_settling_time_s", "avee",
-                             "avcb", "s"))
+                             "avcb", "s", time_tolerance))
         for case in ("avcb", "avee"):
             if case in cases:
                 out.append(_force_tracked(cases, case, f_d, force_tolerance,
@@ -479,16 +527,18 @@ def claims(comparison: Mapping[str, Any], *, force_tolerance: float = 0.05,
         out.append(_ordering(cases, "AVEE lowers the base vibration after contact (RMS of the tyre-point heights "
                              "about the quasi-static equilibrium)",
                              "Fig. 15: damped better, lower time and amplitude with AVEE",
-                             "base_vibration_rms_after_contact_m", "avee", "none", "m"))
+                             "base_vibration_rms_after_contact_m", "avee", "none", "m",
+                             amount_tolerance))
         out.append(_ordering(cases, "AVEE damps the base vibration sooner (settling of the base vibration)",
                              "Fig. 15: damped better, lower time and amplitude with AVEE",
-                             "base_vibration_settling_time_s", "avee", "none", "s"))
+                             "base_vibration_settling_time_s", "avee", "none", "s", time_tolerance))
         out.append(_ordering(cases, "AVEE damps the contact force sooner (contact-force settling time)",
                              "Fig. 16: damped better, lower time with AVEE", "contact_force_settling_time_s",
-                             "avee", "none", "s"))
+                             "avee", "none", "s", time_tolerance))
         if any("peak_contact_force_N" in e for e in cases.values()):
             out.append(_ordering(cases, "AVEE lowers the contact-force amplitude (peak normal force)",
-                                 "Fig. 16: lower amplitude with AVEE", "peak_contact_force_N", "avee", "none", "N"))
+                                 "Fig. 16: lower amplitude with AVEE", "peak_contact_force_N", "avee", "none", "N",
+                                 amount_tolerance))
         for case in ("none", "avee"):
             if case in cases:
                 out.append(_force_tracked(cases, case, f_d, force_tolerance, "F_dy = 2.5 N on the wall"))
@@ -617,6 +667,11 @@ _STUDY_TITLES = {
 }
 
 
+def _verdict(claim: Mapping[str, Any]) -> str:
+    """A claim's verdict (:data:`VERDICTS`; a claim without one, as 0.2 wrote them, from its ``holds``)."""
+    return str(claim.get("verdict") or ("holds" if claim["holds"] else "does not hold"))
+
+
 def _report(out: Path, studies: Mapping[str, dict[str, Any]], figures: Mapping[str, list[Path]],
             params: Mapping[str, str], command: str, quick: bool) -> str:
     lines = ["# Reproduction of Salehi & Vossoughi, section VI (SMIC with AVCB / AVEE)", "",
@@ -638,8 +693,7 @@ def _report(out: Path, studies: Mapping[str, dict[str, Any]], figures: Mapping[s
         lines += ["", "### Metrics beside the paper's numbers", "", "```text", format_table(cmp_), "```", "",
                   "### The paper's claims on our numbers", ""]
         for i, c in enumerate(cmp_.get("claims", []), 1):
-            verdict = "holds" if c["holds"] else "does not hold"
-            lines.append(f"{i}. **{verdict}**: {c['claim']}. Paper: {c['paper']}. Ours: {c['ours']}.")
+            lines.append(f"{i}. **{_verdict(c)}**: {c['claim']}. Paper: {c['paper']}. Ours: {c['ours']}.")
         if not cmp_.get("claims"):
             lines.append("(no claims for this study)")
         lines += ["", "### Figures", ""]
@@ -660,7 +714,8 @@ h1 { font-size: 1.5em; } h2 { border-bottom: 1px solid #ccc; margin-top: 2em; } 
 table { border-collapse: collapse; font-size: 13px; margin: 0.5em 0; }
 th, td { border: 1px solid #ccc; padding: 2px 7px; text-align: right; white-space: nowrap; }
 th:first-child, td:first-child { text-align: left; } th { background: #f3f3f3; }
-.holds { color: #176a17; } .fails { color: #a31515; } .note { color: #555; font-size: 0.92em; }
+.holds { color: #176a17; } .same { color: #7a5b00; } .fails { color: #a31515; }
+.note { color: #555; font-size: 0.92em; }
 figure { display: inline-block; margin: 0.4em; vertical-align: top; } figure img { max-width: 540px; width: 100%; }
 figcaption { font-size: 0.85em; color: #555; } pre { font-size: 12px; overflow-x: auto; }
 a.replay { font-weight: 600; }
@@ -715,7 +770,8 @@ def _index(out: Path, studies: Mapping[str, dict[str, Any]], figures: Mapping[st
         parts += [f'<p class="note">{e(line.strip())}</p>' for line in table_notes(cmp_)]
         parts += ["<h3>The paper's claims on our numbers</h3>", "<ol>"]
         for c in cmp_.get("claims", []):
-            cls, verdict = ("holds", "holds") if c["holds"] else ("fails", "does not hold")
+            verdict = _verdict(c)
+            cls = {"holds": "holds", "the same": "same"}.get(verdict, "fails")
             parts.append(f'<li class="{cls}"><b>{verdict}</b>: {e(c["claim"])}. Paper: {e(c["paper"])}. '
                          f"Ours: {e(c['ours'])}.</li>")
         parts += ["</ol>", "<h3>Figures</h3>"]

@@ -12,6 +12,7 @@ from fbmm.errors import ParameterError
 from fbmm.metrics import (
     active_window,
     contact_onset,
+    dominant_period,
     final_value,
     peak_abs,
     rms,
@@ -147,12 +148,16 @@ def test_decaying_sine_settles_with_its_residual() -> None:
 @pytest.mark.parametrize("length", [1.0, 2.0, 10.0, 30.0])
 def test_ramp_never_settles(length: float) -> None:
     # y = t − t_from on [t_from, t_from + L]: final = L − w/2, largest deviation L − w/2 (at t_from), and over the
-    # hold h = max(0.5, 0.1·L) the largest deviation is h − w/2, so the residual is (h − w/2)/(L − w/2) > 5 %.
+    # hold h = max(0.5, 0.1·L, P) the largest deviation is h − w/2, so the residual is (h − w/2)/(L − w/2) > 5 %.
+    # A ramp has no mode: its spectrum is largest at the slowest frequency the interval holds twice, P = L/2.
     t_from, w = 0.5, 0.25
     t = _grid(t_from + length)
     y = np.clip(t - t_from, 0.0, None)
     got = settling(t, y, t_from)
-    hold = max(0.5, 0.1 * length)
+    period = dominant_period(t, y, t_from)
+    assert period == pytest.approx(length / 2, rel=0.02)  # to the FFT's frequency bin
+    assert got.hold == max(0.5, 0.1 * length, period)
+    hold = got.hold
     assert got.settled is False and got.time is None
     assert got.residual == pytest.approx((hold - w / 2) / (length - w / 2), abs=2 * DT / length)
     assert got.residual > 0.05
@@ -171,9 +176,9 @@ def test_settling_inside_the_hold_is_not_settled_until_the_record_is_longer() ->
         got = settling(t, y, t_from)
         assert got.settled is settled, t_end
         assert (got.time is not None) == settled
-    assert settling(t, y, None) == (None, None, None)
-    const = settling(t, np.full_like(t, 2.0), 0.3)
-    assert const == (0.3, True, 0.0)
+    assert settling(t, y, None) == (None, None, None, None)
+    const = settling(t, np.full_like(t, 2.0), 0.3)  # no mode: the hold is the shortest one
+    assert const == (0.3, True, 0.0, 0.5)
 
 
 # --------------------------------------------------------------------------------------------------------------

@@ -195,7 +195,8 @@ def test_ur5_wall_runs_and_makes_contact(tmp_path):
     contact = result.t >= m["contact_onset_s"]
     lift = result.meta["q_names"].index("shoulder_lift_joint")
     assert torques["shoulder_lift_joint"] == np.max(np.abs(result.tau[contact, lift]))
-    keys = {f"{r}_rate_{k}" for r in ("heave", "pitch") for k in ("settling_time_s", "settled", "settling_residual")}
+    keys = {f"{r}_rate_{k}" for r in ("heave", "pitch") for k in ("settling_time_s", "settled", "settling_residual",
+                                                                       "settling_hold_s")}
     assert set(arm_metrics(result)) == keys | {"heave_p2p_transient_um"}
     assert result.meta["urdf"] == sc.robot.urdf
     # the replay carries the arm's meshes (the example-robot-data COLLADA files, inlined)

@@ -173,7 +173,7 @@ PLANAR = {
                        contact_force_settling_time_s=2.0, contact_force_steady_N=2.30, ee_normal_steady_error_m=5e-4,
                        gains={"smic": {}, "avcb": {"K_bI": 8.0, "K_bD": 80.0, "K_bP": 8.0}}),
         "avee": _entry(peak_active_force_contact_N=1.5, active_window_contact_s=[1.6, 1.75], base_settling_time_s=1.8,
-                       contact_force_settling_time_s=2.1, contact_force_steady_N=2.50, ee_normal_steady_error_m=2e-3,
+                       contact_force_settling_time_s=2.6, contact_force_steady_N=2.50, ee_normal_steady_error_m=2e-3,
                        gains={"smic": {}, "avee": {"K_eI": 0.6, "K_eD": 7.0, "K_eP": 1.0}}),
     },
 }
@@ -185,8 +185,9 @@ def _holds(cmp_: dict) -> list[bool]:
 
 def test_planar_claims_known_answers() -> None:
     result = rp.claims(PLANAR)
-    assert all(set(c) == {"claim", "paper", "ours", "holds"} for c in result)
-    # peak force, window, base settling hold; contact-force settling does not (2.1 > 2.0);
+    assert all(set(c) == {"claim", "paper", "ours", "verdict", "holds"} for c in result)
+    assert all(c["verdict"] in rp.VERDICTS and c["holds"] is (c["verdict"] == "holds") for c in result)
+    # peak force, window, base settling hold; contact-force settling does not (2.6 > 2.0, beyond 20 %);
     # force: AVCB 2.2 % off holds, AVEE 11 % off does not; EE: AVCB 0.5 mm holds, AVEE 2 mm does not.
     assert _holds(PLANAR) == [True, True, True, False, True, False, True, False]
     assert "1.52" in result[0]["paper"] and "1.5 N" in result[0]["ours"]
@@ -228,10 +229,10 @@ def test_claims_on_diverged_or_missing_cases_do_not_hold() -> None:
 
 def test_spatial_claims_known_answers() -> None:
     cmp_ = {"scenario": "spatial", "F_d_N": 2.5, "cases": {
-        "none": _entry(base_vibration_rms_after_contact_m=0.01, base_vibration_settling_time_s=7.0,
+        "none": _entry(base_vibration_rms_after_contact_m=0.01, base_vibration_settling_time_s=8.0,
                        contact_force_settling_time_s=5.0, peak_contact_force_N=40.0, contact_force_steady_N=2.0),
         "avee": _entry(base_vibration_rms_after_contact_m=0.005, base_vibration_settling_time_s=6.0,
-                       contact_force_settling_time_s=6.0, peak_contact_force_N=30.0, contact_force_steady_N=2.45,
+                       contact_force_settling_time_s=7.0, peak_contact_force_N=30.0, contact_force_steady_N=2.45,
                        ee_path_rms_error_m=0.017, ee_path_max_error_m=0.048),
     }}
     result = rp.claims(cmp_)
