@@ -32,9 +32,11 @@ class Result:
         arrays: every series by name; the main ones are also attributes: ``t`` [s], ``q`` (N, nq),
             ``v`` (N, nv), ``tau`` (N, nv) applied actuation, ``ee_position`` / ``ee_velocity`` (N, 3),
             ``contact_normal_force`` (N,) [N], ``contact_friction`` (N, 3) [N], ``contact_force`` (N, 3)
-            (total surface force on the EE), ``ee_force_sensor`` (N, 3) (surface + AVEE, as the sensor
-            reads it). Per surface ``contact.<name>.<channel>`` (``normal_force``, ``penetration``,
-            ``friction``, ``force``, ``sticking``, ``in_contact``); passive-element channels are
+            (total surface force on the EE), ``ee_force_sensor`` (N, 3) (the first surface's normal force plus
+            the AVEE force of the same step, noise-free: not what the sensor reads, which adds friction and the
+            AVEE force one step late, over every surface the EE touches). Per surface
+            ``contact.<name>.<channel>`` (``normal_force``, ``penetration``, ``friction``, ``force``, ``sticking``,
+            ``in_contact``); passive-element channels are
             ``force.<element>.<channel>``, actuator forces ``active.<name>``, controller signals ``info.<key>``
             (see :mod:`fbmm.recorder`). ``meta["aliases"]`` maps the 0.1 names to channels (same arrays, saved
             once).

@@ -429,7 +429,7 @@ def format_cutoffs(rows: Sequence[Mapping[str, Any]]) -> str:
             ("EE tangential world error rms [mm]", "ee_tangential_rms_error_m", 1e3),
             ("deflection error below 0.5 Hz [mm]", "ee_deflection_slow_rms_m", 1e3),
             ("deflection error above 0.5 Hz [mm]", "ee_deflection_fast_rms_m", 1e3),
-            ("peak drive force [N]", "peak_drive_force_N", 1.0))
+            ("peak drive effort [N or N·m]", "peak_drive_force_N", 1.0))
     lines = ["| cut-off [Hz] | " + " | ".join(k[0] for k in keys) + " |", "|---" * (len(keys) + 1) + "|"]
     for r in rows:
         cells = " | ".join(_cell(r.get(k), sc, k) for _, k, sc in keys)
@@ -504,8 +504,8 @@ _ROWS = (
     ("  of which below 0.5 Hz [mm]", "ee_deflection_slow_rms_m", 1e3),
     ("  of which above 0.5 Hz [mm]", "ee_deflection_fast_rms_m", 1e3),
     ("peak arm torque in contact [N·m]", "peak_joint_torque_contact_Nm", 1.0),
-    ("peak drive force in contact [N]", "peak_drive_force_in_contact_N", 1.0),
-    ("peak drive force [N]", "peak_drive_force_N", 1.0),
+    ("peak drive effort in contact [N or N·m] (largest |tau| over the drive)", "peak_drive_force_in_contact_N", 1.0),
+    ("peak drive effort [N or N·m]", "peak_drive_force_N", 1.0),
     ("base drive excursion [m]", "base_drive_excursion_m", 1.0),
     ("peak active force in contact [N]", "peak_active_force_contact_N", 1.0),
     ("wall time [s]", "wall_time_s", 1.0),
