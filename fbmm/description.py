@@ -407,9 +407,9 @@ def _check_inertial(inertial: ET.Element, source: str, name: str, moving: bool) 
     matrix = np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])
     trace = ixx + iyy + izz
     if not np.any(matrix):
-        if moving:
-            raise ModelError(f"{source}: link {name!r} moves but its inertia is all zero (a point mass of {m} kg); "
-                             "give its moments of inertia (a body of any size has them)")
+        # A point mass is a body (the friction tests' block on prismatic joints); whether the model can move it is
+        # the mass matrix's question: a zero inertia that a rotation needs leaves M(q0) singular, which
+        # Robot.check_mass_matrix refuses by name.
         return
     moments = np.linalg.eigvalsh(matrix)  # ascending principal moments
     tol = INERTIA_RTOL * trace

@@ -358,8 +358,7 @@ def test_force_tag_numbers_must_be_finite() -> None:
     ({"ixy": "0.5"}, ["link 'b'", "not positive semi-definite"]),
     ({"ixx": "0.01", "iyy": "0.01", "izz": "0.5"}, ["link 'b'", "triangle inequality"]),
     ({"izz": "2.2250738585072014e-308"}, ["link 'b'", "izz", f"[{INERTIA_FLOOR:g}, "]),
-    ({"ixx": "0", "iyy": "0", "izz": "0"}, ["link 'b'", "moves but its inertia is all zero"]),
-], ids=["mass-1e300", "mass-0", "not-psd", "triangle", "below-floor", "all-zero-moving"])
+], ids=["mass-1e300", "mass-0", "not-psd", "triangle", "below-floor"])
 def test_non_physical_inertias_are_model_errors(changes: dict[str, str], words: list[str]) -> None:
     with pytest.raises(ModelError) as info:
         fbmm.Robot("r", _robot(**changes))
@@ -373,8 +372,9 @@ def test_limits_within_the_tolerance_and_a_welded_point_mass_are_accepted() -> N
     welded = _robot().replace('<link name="a"><inertial><mass value="1"/><inertia ixx="0.1" iyy="0.1" izz="0.1"',
                               '<link name="a"><inertial><mass value="1"/><inertia ixx="0" iyy="0" izz="0"', 1)
     fbmm.Robot("r", welded)  # the fixed root of a fixed-base robot does not move: a point mass there is harmless
-    with pytest.raises(ModelError, match="link 'a' moves"):
-        fbmm.Robot("r", welded, root="free_flyer")
+    fbmm.Robot("r", _robot(ixx="0", iyy="0", izz="0"))  # a point mass on a pendulum: M(q0) = m·l² > 0
+    with pytest.raises(ModelError, match=r"the mass matrix M\(q0\) is not positive definite"):
+        fbmm.Robot("r", welded, root="free_flyer")  # the same point mass as a free body cannot be turned
 
 
 def test_a_singular_mass_matrix_is_refused_by_name() -> None:
