@@ -13,6 +13,7 @@ from fbmm.errors import (  # noqa: E402
     ModelError,
     ParameterError,
     ResultFileError,
+    RolloutError,
     SimulationDiverged,
     SimulationError,
     StateError,
@@ -29,6 +30,7 @@ from fbmm.forces import (  # noqa: E402
 from fbmm.mount import mount  # noqa: E402
 from fbmm.result import Result, load_result  # noqa: E402
 from fbmm.robot import Robot, load_robot  # noqa: E402
+from fbmm.rollout import BatchWarning, rollout  # noqa: E402
 from fbmm.sensors import SensorNoise, Sensors  # noqa: E402
 from fbmm.simulator import Simulator, StabilityWarning, simulate, stability_estimate  # noqa: E402
 from fbmm.state import State  # noqa: E402
@@ -37,6 +39,7 @@ from fbmm.version import __version__  # noqa: E402
 __all__ = [
     "__version__",
     "Actuator",
+    "BatchWarning",
     "Command",
     "ConcurrentUseError",
     "Controller",
@@ -52,6 +55,7 @@ __all__ = [
     "PointActuator",
     "Result",
     "ResultFileError",
+    "RolloutError",
     "Robot",
     "SensorNoise",
     "Sensors",
@@ -65,6 +69,7 @@ __all__ = [
     "load_result",
     "load_robot",
     "mount",
+    "rollout",
     "simulate",
     "stability_estimate",
 ]

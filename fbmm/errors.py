@@ -16,6 +16,7 @@ __all__ = [
     "SimulationDiverged",
     "StateError",
     "ConcurrentUseError",
+    "RolloutError",
     "ResultFileError",
     "ControllerError",
 ]
@@ -89,6 +90,25 @@ class ConcurrentUseError(SimulationError):
     threads (their steps take turns; docs/design.md, "Threads"), but a controller, force element, observer or
     progress hook must not step the simulator that is calling it.
     """
+
+
+class RolloutError(SimulationError):
+    """Some members of a batch (:func:`fbmm.rollout`) failed; the others finished.
+
+    Attributes:
+        errors: member index -> the exception that stopped it (a :class:`SimulationDiverged`, a callback's own
+            exception, ...), each with its member's partial result as ``partial_result`` when the batch recorded.
+        results: every member's :class:`fbmm.Result` in order (partial for the failed ones), or None when the batch
+            did not record.
+    """
+
+    def __init__(self, errors: dict[int, BaseException], results: list[Any] | None = None) -> None:
+        self.errors = dict(errors)
+        self.results = results
+        first = min(self.errors)
+        more = f" (and {len(self.errors) - 1} more)" if len(self.errors) > 1 else ""
+        super().__init__(f"{len(self.errors)} member(s) of the batch failed: members {sorted(self.errors)}; member "
+                         f"{first}: {type(self.errors[first]).__name__}: {self.errors[first]}{more}")
 
 
 class ResultFileError(FbmmError):

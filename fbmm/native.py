@@ -59,7 +59,11 @@ def engine() -> ModuleType:
     """
     global _engine
     if _engine is None:
-        _engine = _load()
+        module = _load()
+        from fbmm.errors import ConcurrentUseError, StateError
+
+        module.set_error_types(StateError, ConcurrentUseError)  # the boundary's errors are fbmm's own types
+        _engine = module
     return _engine
 
 

@@ -16,6 +16,7 @@ nq, nv, joints, frames and their placements, and body masses must equal the Pyth
 
 from __future__ import annotations
 
+import operator
 import weakref
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
@@ -40,21 +41,21 @@ _FIELDS = ("q", "v", "tau_cmd", "active_cmd", "sensor_prev", "sensor_acc", "fric
 
 
 class NativeCore:
-    """A :class:`fbmm.State`'s numbers held by the native engine (the fields of :class:`fbmm.state.ReferenceCore`)."""
+    """A :class:`fbmm.State`'s numbers held by the native engine (the fields of :class:`fbmm.state.ReferenceCore`).
+
+    Its arrays are the native state's memory: reading ``q``, ``v``, ``tau_cmd``, ``active_cmd``, the sensor
+    histories, ``friction_prev`` or ``avee_prev`` gives a read-only view that follows the state as it is stepped
+    (copy it to keep a value); assigning one copies into that memory (its size is fixed when the state is made: another
+    size is a :class:`~fbmm.errors.StateError`). ``ctrl`` and ``ctrl_info`` (a native kernel's run state) are
+    copies both ways. ``q_view``/``v_view`` are the views :attr:`fbmm.State.q`/``v`` return, made once.
+    """
+
+    __slots__ = ("_s", "q_view", "v_view")
 
     def __init__(self, s: Any) -> None:
         self._s = s
-
-    def __getattr__(self, name: str) -> Any:
-        if name in _FIELDS or name in ("k", "ctrl_ready", "sensed", "sensor_has_prev"):
-            return getattr(self.__dict__["_s"], name)
-        raise AttributeError(name)
-
-    def __setattr__(self, name: str, value: Any) -> None:
-        if name == "_s":
-            object.__setattr__(self, name, value)
-        else:
-            setattr(self._s, name, value)
+        self.q_view = s.q
+        self.v_view = s.v
 
     def to_dict(self) -> dict[str, Any]:
         """Engine-neutral copy of every field (see :meth:`fbmm.State.to_dict`)."""
@@ -79,6 +80,19 @@ class NativeCore:
     def copy(self) -> NativeCore:
         """An independent copy (the C++ state's copy constructor)."""
         return NativeCore(self._s.copy())
+
+
+def _native_field(name: str) -> property:
+    def put(core: NativeCore, value: Any) -> None:
+        setattr(core._s, name, value)
+
+    # the getter is operator.attrgetter: read at C speed, no Python frame (state.t reads k at every call)
+    return property(operator.attrgetter(f"_s.{name}"), put, doc=f"The native state's ``{name}``.")
+
+
+for _name in (*_FIELDS, "k", "ctrl_ready", "sensed", "sensor_has_prev", "rng"):
+    setattr(NativeCore, _name, _native_field(_name))
+del _name
 
 
 class NativeEngine:
@@ -158,6 +172,14 @@ class NativeEngine:
         return core
 
     @property
+    def fast_step(self) -> Callable[[Any, int, Any], Any] | None:
+        """:meth:`fbmm.Simulator.step`'s fast path: the native ``Engine.step``, or None when the loop calls Python.
+
+        None when a Python force element or a controller part in Python is in the loop.
+        """
+        return None if self._py_elements or self.controller_in_python else self._eng.step
+
+    @property
     def controller_in_python(self) -> bool:
         """Whether a step calls the state's Python controller object.
 
@@ -185,7 +207,7 @@ class NativeEngine:
             if recorder is not None and native_rec is not None:
                 recorder.filled = int(native_rec.filled)
         if status[0] != 0:
-            raise _diverged(self.setup, state, status)
+            raise divergence_error(self.setup, state, status)
 
     def _bind(self, recorder: Recorder, n: int, every: int) -> Any:
         s = self.setup
@@ -406,7 +428,7 @@ def _check_model(summary: dict[str, Any], model: pin.Model) -> None:
         raise ModelError("the native engine's model differs from the Python model: " + "; ".join(problems))
 
 
-def _diverged(setup: Setup, state: State, status: tuple[int, int, float, int, float]) -> SimulationDiverged:
+def divergence_error(setup: Setup, state: State, status: tuple[int, int, float, int, float]) -> SimulationDiverged:
     """The reference engine's divergence errors, from the native status."""
     code, step, time, index, value = status
     if code == 1:

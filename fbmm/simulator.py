@@ -32,7 +32,7 @@ from fbmm.errors import (
     StateError,
 )
 from fbmm.forces import Actuator, ForceElement, LinearSuspension, PlaneContact, PointActuator, Tyre
-from fbmm.native_engine import NativeEngine
+from fbmm.native_engine import NativeEngine, divergence_error
 from fbmm.recorder import Recorder, record_rows
 from fbmm.reference import ReferenceEngine
 from fbmm.result import Result
@@ -314,6 +314,7 @@ class Simulator:
                            elements=[*passive, *own], native_controller=bool(native_controller))
         self.engine_name = engine
         self._engine = self._make_engine(engine)
+        self._fast_step = getattr(self._engine, "fast_step", None)
         self.meta = dict(meta or {})
 
     def _make_engine(self, engine: str) -> Any:
@@ -405,6 +406,7 @@ class Simulator:
             state._robot = self.robot
         if (state._controller is None) != (self.setup.controller is None):
             raise SimulationError("the state and the simulator disagree on having a controller")
+        state._attached = self
         return state
 
     def step(self, state: State, n: int = 1) -> State:
@@ -423,6 +425,14 @@ class Simulator:
             ConcurrentUseError: the state is being stepped by another thread, or this is a step from a callback
                 of a step of this simulator.
         """
+        fast = self._fast_step
+        if fast is not None and type(n) is int and 0 <= n <= MAX_STEPS and state._attached is self:
+            # The fast path (a state this simulator attached; nothing in the loop calls Python, so no numpy
+            # floating-point check can fire): one native call, whose own checks guard the state's memory.
+            status = fast(state._core._s, n, state)
+            if status is not None:
+                raise divergence_error(self.setup, state, status)
+            return state
         n = _count("n", n)
         self.attach(state)
         with np.errstate(over="raise", invalid="raise", divide="raise"):

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import copy
 import io
+import operator
 import pickle
 from dataclasses import dataclass
 from typing import Any
@@ -90,6 +91,16 @@ class ReferenceCore:
         self.ctrl = np.zeros(0)
         self.ctrl_info = np.zeros(0)
         self.stepped_by: int | None = None  # the thread stepping this state (not a number of the state)
+
+    @property
+    def q_view(self) -> np.ndarray:
+        """``q`` read-only (the reference engine replaces ``q`` at every step: a view of the current array)."""
+        return _readonly(self.q)
+
+    @property
+    def v_view(self) -> np.ndarray:
+        """``v`` read-only (as :attr:`q_view`)."""
+        return _readonly(self.v)
 
     def to_dict(self) -> dict[str, Any]:
         """Engine-neutral copy of every field (plain numbers and arrays)."""
@@ -203,7 +214,8 @@ class State:
     :class:`fbmm.errors.ConcurrentUseError` (use :meth:`copy` for another thread).
     """
 
-    __slots__ = ("_core", "_robot", "layout", "_controller", "_controller_blob", "info", "engine", "__weakref__")
+    __slots__ = ("_core", "_robot", "layout", "_controller", "_controller_blob", "info", "engine", "_attached",
+                 "__weakref__")
 
     def __init__(self, core: Any, layout: StateLayout, controller: Any = None, info: dict[str, Any] | None = None,
                  engine: str = "reference", robot: Any = None) -> None:
@@ -214,6 +226,7 @@ class State:
         self._controller_blob: bytes | None = None
         self.info: dict[str, Any] = dict(info or {})
         self.engine = engine
+        self._attached: Any = None  # the Simulator that last attached this state (its fast path: Simulator.step)
 
     # -- the fields -------------------------------------------------------------------------------------
     @property
@@ -226,27 +239,25 @@ class State:
         """Time [s] (``k·dt``)."""
         return self._core.k * self.layout.dt
 
-    @property
-    def q(self) -> np.ndarray:
-        """Configuration (nq,), a read-only view."""
-        return _readonly(self._core.q)
-
-    @q.setter
-    def q(self, value: Any) -> None:
+    def _set_q(self, value: Any) -> None:
         q = _checked("q", value, (self.layout.nq,))
         if self._robot is not None and not pin.isNormalized(self._robot.model, q, QUATERNION_TOLERANCE):
             raise ParameterError("state.q", value, f"a configuration whose quaternions have unit norm (within "
                                  f"{QUATERNION_TOLERANCE:g}), as Simulator.reset requires (normalise it first)")
         self._core.q = q
 
-    @property
-    def v(self) -> np.ndarray:
-        """Generalised velocity (nv,), a read-only view."""
-        return _readonly(self._core.v)
-
-    @v.setter
-    def v(self, value: Any) -> None:
+    def _set_v(self, value: Any) -> None:
         self._core.v = _checked("v", value, (self.layout.nv,))
+
+    # The getters are operator.attrgetter (no Python frame: a Python loop reads them at every step).
+    q = property(operator.attrgetter("_core.q_view"), _set_q, doc="""Configuration (nq,), a read-only view of the
+        state's own memory.
+
+        With the native engine the view is made once and follows the state as it is stepped (as MuJoCo's
+        ``MjData.qpos`` does): copy it (``state.q.copy()``) to keep a value. Assigning ``state.q = ...`` copies
+        (the shape, finiteness and unit quaternions checked).""")
+    v = property(operator.attrgetter("_core.v_view"), _set_v, doc="""Generalised velocity (nv,), a read-only view
+        of the state's own memory (as :attr:`q`).""")
 
     @property
     def sensor_prev(self) -> np.ndarray:
@@ -365,6 +376,7 @@ class State:
         self._robot = None
         self._controller_blob = d["controller"]
         self._core = _PendingCore(d["core"])
+        self._attached = None
 
     def __repr__(self) -> str:
         return f"State(k={self.k}, t={self.t:g} s, engine={self.engine!r})"
@@ -390,6 +402,14 @@ class _PendingCore:
         out["k"] = self.k
         out["sensed"] = self.sensed
         return out
+
+    @property
+    def q_view(self) -> np.ndarray:
+        return _readonly(np.asarray(getattr(self, "q")))  # noqa: B009 - set from _ARRAYS
+
+    @property
+    def v_view(self) -> np.ndarray:
+        return _readonly(np.asarray(getattr(self, "v")))  # noqa: B009 - set from _ARRAYS
 
     def copy(self) -> _PendingCore:
         return _PendingCore(copy.deepcopy(self.to_dict()))

@@ -141,6 +141,33 @@ def test_bench_scaling_quick_writes_json(tmp_path: Path, capsys: pytest.CaptureF
     assert "fit a + b·N" in capsys.readouterr().out
 
 
+def test_bench_overhead_quick_writes_json(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "overhead.json"
+    assert load_bench("bench_overhead").main(["--quick", "--steps", "50", "--repeats", "1", "--json", str(out)]) == 0
+    report = json.loads(out.read_text())
+    common_keys(report, "bench_overhead")
+    assert set(report["robots"]) == {"planar", "spatial"}
+    for r in report["robots"].values():
+        assert {"per_call_us", "per_call_with_reads_us", "inside_us", "overhead_us", "overhead_with_reads_us"} <= set(r)
+        assert r["per_call_us"] > 0 and r["inside_us"] > 0
+    assert {"per_call_us", "inside_us", "overhead_us"} <= set(report["mujoco"])
+    assert "mj_step" in capsys.readouterr().out
+
+
+def test_bench_rollout_quick_writes_json(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "rollout.json"
+    assert load_bench("bench_rollout").main(["--quick", "--members", "2", "--steps", "20", "--json", str(out)]) == 0
+    report = json.loads(out.read_text())
+    common_keys(report, "bench_rollout")
+    for kind in ("closed_loop", "passive"):
+        assert set(report[kind]) == {"planar", "spatial"}
+        for table in report[kind].values():
+            assert set(table) == {str(t) for t in report["threads"]}
+            assert all(r["steps_per_s"] > 0 and r["efficiency"] > 0 for r in table.values())
+    assert set(report["mujoco"]) == {str(t) for t in report["threads"]}
+    assert "mujoco.rollout" in capsys.readouterr().out
+
+
 def test_bench_gym_quick_writes_json(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "gym.json"
     assert load_bench("bench_gym").main(["--quick", "--steps", "20", "--json", str(out)]) == 0
@@ -207,7 +234,8 @@ def test_fbmm_bench_merges_one_key_per_script(tmp_path: Path, monkeypatch: pytes
     out = tmp_path / "all.json"
     assert cli.main(["bench", "--quick", "--json", str(out)]) == 0
     assert [c[0] for c in calls] == ["bench_step", "bench_mujoco", "bench_jiminy", "bench_scaling", "bench_sweep",
-                                     "bench_reproduce", "bench_gym", "bench_linearise"]
+                                     "bench_reproduce", "bench_gym", "bench_linearise", "bench_overhead",
+                                     "bench_rollout"]
     assert all(c[1][0] == "--quick" for c in calls)
     assert json.loads(out.read_text()) == {name: {"benchmark": name} for name in cli.BENCHMARKS}
 

@@ -92,7 +92,7 @@ def test_a_missing_field_and_a_foreign_pickle_are_state_errors(planar_native: fb
     ("friction_prev", np.zeros((0, 3)), "friction_prev has shape"),
     ("sensor_acc", np.zeros((100, 3)), "sensor_acc has shape"),
     ("sensor_prev", np.zeros((0, 3)), "sensor_prev has shape"),
-    ("active_cmd", np.zeros(0), "active_cmd has 0 values"),
+    ("active_cmd", np.zeros(0), "active_cmd = an array of 0 values"),
     ("ctrl", np.zeros(3), "ctrl .* has 3 values"),
     ("ctrl_info", np.zeros(1), "ctrl_info .* has 1 values"),
     ("k", -100, "negative"),
@@ -102,9 +102,9 @@ def test_writes_through_state_core_are_checked_by_the_native_engine(planar: sims
     sim = sims.simulator(planar)
     state = sim.reset(planar.q0, planar.v0)
     sim.step(state, 2)  # the native controller has started: ctrl and ctrl_info have their sizes
-    setattr(state.core, field, value)
     with pytest.raises(StateError, match=match):
-        sim.step(state, 1)
+        setattr(state.core, field, value)  # a fixed-size array refuses another size here,
+        sim.step(state, 1)  # the resizable ones (a kernel's run state) and k when the state is stepped
 
 
 def test_an_empty_command_with_a_control_period_of_two_steps(planar: sims.Scenario) -> None:
@@ -112,8 +112,8 @@ def test_an_empty_command_with_a_control_period_of_two_steps(planar: sims.Scenar
     sim = sims.simulator(sc)
     state = sim.reset(sc.q0, sc.v0)
     sim.step(state, 1)  # the next step holds the command: it is read, not computed
-    state.core.active_cmd = np.zeros(0)
     with pytest.raises(StateError, match="active_cmd"):
+        state.core.active_cmd = np.zeros(0)
         sim.step(state, 1)
 
 
@@ -368,7 +368,7 @@ def test_state_q_refuses_a_non_unit_quaternion_as_reset_does() -> None:
     s.__setstate__(d)
     with pytest.raises(StateError, match="quaternion"):
         sim.step(s, 1)
-    state.core.q = q  # a write through the native core
+    state.core.q = q  # a write through the native core: the size fits, the quaternion is checked at the step
     with pytest.raises(StateError, match="quaternion"):
         sim.step(state, 1)
 
@@ -422,3 +422,53 @@ class _Complex(fbmm.Controller):
 
     def __call__(self, t: float, measurement: Any) -> fbmm.Command:
         return fbmm.Command(tau=np.zeros(4, dtype=complex) + 1j)
+
+
+# -- the State's arrays are views of native memory (issue 29) ---------------------------------------------------
+def test_state_arrays_are_read_only_views_that_follow_the_native_state(planar: sims.Scenario) -> None:
+    sim = sims.simulator(planar)
+    state = sim.reset(planar.q0, planar.v0)
+    q, v = state.q, state.v
+    assert state.q is q and not q.flags.writeable and not v.flags.writeable  # made once, read-only
+    before = q.copy()
+    sim.step(state, 10)
+    assert not np.array_equal(q, before)  # the view follows the state as it is stepped (copy to keep a value)
+    assert np.array_equal(q, state.to_dict()["q"]) and np.array_equal(v, state.to_dict()["v"])
+    with pytest.raises(ValueError):
+        q[0] = 1.0
+    state.q = before  # a write copies into the same memory: the view shows it
+    assert np.array_equal(q, before)
+    with pytest.raises(StateError, match="its size is fixed"):
+        state.core.v = np.zeros(7)
+    snap = state.copy()
+    assert snap.q is not q and np.array_equal(snap.q, q)
+    sim.step(state, 1)
+    assert not np.array_equal(snap.q, q)  # a copy has its own memory
+
+
+def test_a_view_outlives_its_state_safely(planar: sims.Scenario) -> None:
+    sim = sims.simulator(planar)
+    state = sim.reset(planar.q0, planar.v0)
+    sim.step(state, 5)
+    q = state.q
+    expected = q.copy()
+    del state  # the view keeps the native state alive
+    import gc
+
+    gc.collect()
+    assert np.array_equal(q, expected)
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_the_fast_path_equals_the_checked_path(planar: sims.Scenario, engine: str) -> None:
+    sim = sims.simulator(planar, engine=engine) if engine != "native" else sims.simulator(planar)
+    a = sim.reset(planar.q0, planar.v0)
+    b = sim.reset(planar.q0, planar.v0)
+    for _ in range(300):
+        sim.step(a, 1)
+    sim.step(b, 300)
+    assert np.array_equal(a.q, b.q) and np.array_equal(a.v, b.v) and a.k == b.k == 300
+    with pytest.raises(ParameterError, match="'n'"):
+        sim.step(a, -1)
+    with pytest.raises(ParameterError, match="'n'"):
+        sim.step(a, 1.0)  # type: ignore[arg-type]

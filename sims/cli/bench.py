@@ -23,7 +23,7 @@ __all__ = ["register", "cmd_bench", "BENCHMARKS"]
 
 #: The benchmark scripts ``fbmm bench`` runs (``benchmarks/<name>.py``), in order.
 BENCHMARKS = ("bench_step", "bench_mujoco", "bench_jiminy", "bench_scaling", "bench_sweep", "bench_reproduce",
-              "bench_gym", "bench_linearise")
+              "bench_gym", "bench_linearise", "bench_overhead", "bench_rollout")
 
 
 class _Without(io.TextIOBase):

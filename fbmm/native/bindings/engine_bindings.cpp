@@ -124,6 +124,46 @@ struct PyRecorder {
 
 nb::tuple status_tuple(const fbmm::Status& s) { return nb::make_tuple(s.code, s.step, s.time, s.index, s.value); }
 
+using ReadOnly = nb::ndarray<nb::numpy, const double, nb::c_contig>;
+
+/// A State's vector `name`: a read-only view, and a write copied into the same memory (same size only).
+void bind_vector(nb::class_<fbmm::State>& cls, const char* name, Vec fbmm::State::*member) {
+  std::string field(name);
+  cls.def_prop_rw(
+      name,
+      [member](nb::handle self) {
+        fbmm::State& s = nb::cast<fbmm::State&>(self);
+        const std::size_t shape[1] = {static_cast<std::size_t>((s.*member).size())};
+        return ReadOnly((s.*member).data(), 1, shape, self);
+      },
+      [member, field](fbmm::State& s, const Vec& value) {
+        if (value.size() != (s.*member).size())
+          throw fbmm::StateError("state." + field + " = an array of " + std::to_string(value.size()) +
+                                 " values; this state's has " + std::to_string((s.*member).size()) +
+                                 " (its size is fixed when the state is made)");
+        s.*member = value;
+      });
+}
+
+/// A State's (n, 3) array `name`, as bind_vector.
+void bind_points(nb::class_<fbmm::State>& cls, const char* name, fbmm::Points fbmm::State::*member) {
+  std::string field(name);
+  cls.def_prop_rw(
+      name,
+      [member](nb::handle self) {
+        fbmm::State& s = nb::cast<fbmm::State&>(self);
+        const std::size_t shape[2] = {static_cast<std::size_t>((s.*member).rows()), 3};
+        return ReadOnly((s.*member).data(), 2, shape, self);
+      },
+      [member, field](fbmm::State& s, const fbmm::Points& value) {
+        if (value.rows() != (s.*member).rows())
+          throw fbmm::StateError("state." + field + " has shape (" + std::to_string(value.rows()) +
+                                 ", 3); this state's has shape (" + std::to_string((s.*member).rows()) +
+                                 ", 3) (its size is fixed when the state is made)");
+        s.*member = value;
+      });
+}
+
 }  // namespace
 
 void fbmm_bind_trajectories(nb::module_& m) {
@@ -178,12 +218,49 @@ void fbmm_bind_elements(nb::module_& m) {
            "K2"_a, "c"_a, "z0"_a, "unilateral"_a, "nv"_a);
 }
 
+PyObject* g_state_error = nullptr;     // fbmm.errors.StateError (set_error_types)
+PyObject* g_concurrent_use = nullptr;  // fbmm.errors.ConcurrentUseError
+
+/// The Python object of a member's exception (the Python exception it raised, or the C++ one translated).
+nb::object exception_object(const std::exception_ptr& e) {
+  try {
+    std::rethrow_exception(e);
+  } catch (nb::python_error& err) {
+    return nb::borrow(err.value());
+  } catch (const fbmm::StateError& err) {
+    return nb::borrow(g_state_error != nullptr ? g_state_error : PyExc_ValueError)(err.what());
+  } catch (const fbmm::ConcurrentUse& err) {
+    return nb::borrow(g_concurrent_use != nullptr ? g_concurrent_use : PyExc_RuntimeError)(err.what());
+  } catch (const std::exception& err) {
+    return nb::borrow(PyExc_RuntimeError)(err.what());
+  } catch (...) {
+    return nb::borrow(PyExc_RuntimeError)("unknown C++ exception");
+  }
+}
+
 void fbmm_bind_engine(nb::module_& m) {
-  // The engine's boundary errors are fbmm's own exception types (fbmm.errors, a module that imports nothing of
-  // fbmm's), so that Python code catches them as it catches every other fbmm error.
-  const nb::module_ errors = nb::module_::import_("fbmm.errors");
-  nb::exception<fbmm::StateError>(m, "StateError", errors.attr("StateError"));
-  nb::exception<fbmm::ConcurrentUse>(m, "ConcurrentUseError", errors.attr("ConcurrentUseError"));
+  // The engine's boundary errors are fbmm's own exception types: fbmm.native (the loader) hands them over with
+  // set_error_types once the module is loaded (the module itself imports nothing of fbmm's, so that it loads on its
+  // own); until then they are ValueError and RuntimeError.
+  m.def(
+      "set_error_types",
+      [](nb::handle state_error, nb::handle concurrent_use) {
+        Py_XDECREF(g_state_error);
+        Py_XDECREF(g_concurrent_use);
+        g_state_error = state_error.inc_ref().ptr();  // held for the process's life, as the module is
+        g_concurrent_use = concurrent_use.inc_ref().ptr();
+      },
+      "state_error"_a, "concurrent_use"_a,
+      "The Python exception types raised for fbmm::StateError and fbmm::ConcurrentUse (fbmm.errors').");
+  nb::register_exception_translator([](const std::exception_ptr& p, void*) {
+    try {
+      std::rethrow_exception(p);
+    } catch (const fbmm::StateError& e) {
+      PyErr_SetString(g_state_error != nullptr ? g_state_error : PyExc_ValueError, e.what());
+    } catch (const fbmm::ConcurrentUse& e) {
+      PyErr_SetString(g_concurrent_use != nullptr ? g_concurrent_use : PyExc_RuntimeError, e.what());
+    }
+  });
   fbmm_bind_trajectories(m);
   fbmm_bind_elements(m);
   m.def("det_log", &fbmm::det_log, "x"_a, "The noise generator's logarithm (the twin of fbmm.noise.det_log).");
@@ -284,20 +361,16 @@ void fbmm_bind_engine(nb::module_& m) {
           "frames"_a, "qs"_a,
           "World positions of the frames at every row of qs: shape (rows, 3 * len(frames)), frame by frame.");
 
-  nb::class_<fbmm::State>(m, "State", "The numbers of a run state (the core of fbmm.State).")
-      .def(nb::init<>())
+  // The fixed-size arrays of a State are read as read-only views of its own memory (no copy; the view keeps the
+  // State alive and follows it as it is stepped) and written by copying into that memory: their size is fixed
+  // when the State is made, so a write of another size is a StateError and the memory never moves. ctrl and
+  // ctrl_info (sized by a native kernel at its reset) are copied both ways.
+  nb::class_<fbmm::State> state_class(m, "State", "The numbers of a run state (the core of fbmm.State).");
+  state_class.def(nb::init<>())
       .def_rw("k", &fbmm::State::k)
-      .def_rw("q", &fbmm::State::q)
-      .def_rw("v", &fbmm::State::v)
-      .def_rw("tau_cmd", &fbmm::State::tau_cmd)
-      .def_rw("active_cmd", &fbmm::State::active_cmd)
       .def_rw("ctrl_ready", &fbmm::State::ctrl_ready)
       .def_rw("sensed", &fbmm::State::sensed)
-      .def_rw("sensor_prev", &fbmm::State::sensor_prev)
-      .def_rw("sensor_acc", &fbmm::State::sensor_acc)
       .def_rw("sensor_has_prev", &fbmm::State::sensor_has_prev)
-      .def_rw("friction_prev", &fbmm::State::friction_prev)
-      .def_rw("avee_prev", &fbmm::State::avee_prev)
       .def_rw("ctrl", &fbmm::State::ctrl)
       .def_rw("ctrl_info", &fbmm::State::ctrl_info)
       .def_prop_rw(
@@ -313,6 +386,69 @@ void fbmm_bind_engine(nb::module_& m) {
           },
           "The noise generator: (s0, s1, s2, s3, has_spare, spare).")
       .def("copy", [](const fbmm::State& s) { return fbmm::State(s); }, "An independent copy.");
+  bind_vector(state_class, "q", &fbmm::State::q);
+  bind_vector(state_class, "v", &fbmm::State::v);
+  bind_vector(state_class, "tau_cmd", &fbmm::State::tau_cmd);
+  bind_vector(state_class, "active_cmd", &fbmm::State::active_cmd);
+  bind_points(state_class, "sensor_prev", &fbmm::State::sensor_prev);
+  bind_points(state_class, "sensor_acc", &fbmm::State::sensor_acc);
+  bind_points(state_class, "friction_prev", &fbmm::State::friction_prev);
+  state_class.def_prop_rw(
+      "avee_prev",
+      [](nb::handle self) {
+        fbmm::State& s = nb::cast<fbmm::State&>(self);
+        const std::size_t shape[1] = {3};
+        return ReadOnly(s.avee_prev.data(), 1, shape, self);
+      },
+      [](fbmm::State& s, const Vec3& value) { s.avee_prev = value; });
+
+  m.def(
+      "rollout",
+      [](const std::vector<nb::tuple>& members, std::int64_t n, int threads) {
+        // members: (engine, state, recorder or None, final_record, record_hook or None, owner)
+        std::vector<fbmm::RolloutTask> tasks(members.size());
+        for (std::size_t i = 0; i < members.size(); ++i) {
+          const nb::tuple& t = members[i];
+          if (t.size() != 6) throw std::invalid_argument("rollout: a member is (engine, state, recorder, ...)");
+          fbmm::RolloutTask& task = tasks[i];
+          task.engine = &nb::cast<fbmm::Engine&>(t[0]);
+          task.state = &nb::cast<fbmm::State&>(t[1]);
+          task.recorder = t[2].is_none() ? nullptr : &nb::cast<PyRecorder&>(t[2]).rec;
+          task.final_record = nb::cast<bool>(t[3]);
+          if (!t[4].is_none()) {
+            nb::object hook = nb::borrow(t[4]);
+            task.record = [hook](std::int64_t row) {
+              nb::gil_scoped_acquire gil;
+              hook(row);
+            };
+          }
+          task.owner = t[5].ptr();
+        }
+        std::optional<nb::python_error> raised;
+        auto interrupted = [&raised]() {
+          nb::gil_scoped_acquire gil;
+          if (PyErr_CheckSignals() == 0) return false;
+          raised.emplace();
+          return true;
+        };
+        std::vector<fbmm::RolloutOutcome> out;
+        {
+          nb::gil_scoped_release release;
+          out = fbmm::rollout(tasks, n, threads, interrupted);
+        }
+        for (auto& task : tasks) task.record = nullptr;  // drop the hooks' references with the GIL held
+        if (raised) throw std::move(*raised);
+        nb::list result;
+        for (const auto& o : out) {
+          if (o.error) result.append(nb::make_tuple(nb::none(), exception_object(o.error)));
+          else if (!o.ran) result.append(nb::make_tuple(nb::none(), nb::none()));
+          else result.append(nb::make_tuple(status_tuple(o.status), nb::none()));
+        }
+        return result;
+      },
+      "members"_a, "n"_a, "threads"_a,
+      "Advance every member (engine, state, recorder or None, final_record, record_hook or None, owner) by n steps "
+      "on `threads` threads (see fbmm::rollout); per member (status tuple or None, exception or None).");
 
   nb::class_<PyRecorder>(m, "Recorder", "Output buffers of one run (numpy arrays written in place).")
       .def(
@@ -461,6 +597,30 @@ void fbmm_bind_engine(nb::module_& m) {
           "q"_a, "v"_a, "t"_a,
           "The passive elements' and contacts' generalised force at (q, v, t) and each element's values (tests).")
       .def_prop_ro("n_active", &fbmm::Engine::n_actuator_values)
+      .def(
+          "step",
+          [](fbmm::Engine& e, fbmm::State& state, std::int64_t n, nb::handle owner) {
+            // The fast path of Simulator.step: no recorder, no Python hooks but the interrupt check.
+            fbmm::Hooks hooks;
+            std::optional<nb::python_error> raised;
+            hooks.interrupted = [&raised]() {
+              nb::gil_scoped_acquire gil;
+              if (PyErr_CheckSignals() == 0) return false;
+              raised.emplace();
+              return true;
+            };
+            fbmm::Status st;
+            {
+              nb::gil_scoped_release release;
+              st = e.advance(state, n, nullptr, false, hooks, owner.ptr());
+            }
+            if (raised) throw std::move(*raised);
+            if (st.code == fbmm::Status::kOk) return nb::object(nb::none());
+            return nb::object(status_tuple(st));
+          },
+          "state"_a, "n"_a, "owner"_a,
+          "Process n steps of state with no recorder and no hooks: None, or the status tuple of advance when the "
+          "steps stopped early (a divergence).")
       .def(
           "advance",
           [](fbmm::Engine& e, fbmm::State& state, std::int64_t n, PyRecorder* rec, bool final_record,

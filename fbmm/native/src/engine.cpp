@@ -7,6 +7,7 @@
 #include <cmath>
 #include <sstream>
 #include <stdexcept>
+#include <thread>
 
 #include <pinocchio/algorithm/aba.hpp>
 #include <pinocchio/algorithm/energy.hpp>
@@ -72,6 +73,14 @@ void Engine::add_actuator(std::shared_ptr<Actuator> actuator, bool is_avee) {
   if (is_avee) avee_ = dynamic_cast<const PointActuator*>(actuator.get());
   actuators_.push_back(std::move(actuator));
   cmd_.active = Vec::Zero(n_active_);
+}
+
+void Engine::set_controller(std::shared_ptr<ControllerKernel> controller) {
+  controller_ = std::move(controller);
+  ctrl_size_ = controller_ != nullptr ? controller_->state_size() : 0;
+  ctrl_info_size_ = 0;
+  if (controller_ != nullptr)
+    for (const auto& c : controller_->info_channels()) ctrl_info_size_ += c.size;  // read once: channels() allocates
 }
 
 void Engine::set_sensors(std::vector<int> accel_frames, double alpha, NoiseLevels noise) {
@@ -162,9 +171,8 @@ void Engine::check_fits(const State& s) const {
     throw StateError("state.rng has all four generator words zero (xoshiro256++ would return zeros forever); valid: "
                      "a state from Simulator.reset or State.to_dict");
   if (s.ctrl_ready && controller_ != nullptr) {
-    const auto want = static_cast<Eigen::Index>(controller_->state_size());
-    Eigen::Index info = 0;
-    for (const auto& c : controller_->info_channels()) info += c.size;
+    const auto want = static_cast<Eigen::Index>(ctrl_size_);
+    const auto info = static_cast<Eigen::Index>(ctrl_info_size_);
     if (s.ctrl.size() != want)
       throw StateError("state.ctrl (the native controller's run state) has " + std::to_string(s.ctrl.size()) +
                        " values; this simulator's controller keeps " + std::to_string(want) +
@@ -173,7 +181,6 @@ void Engine::check_fits(const State& s) const {
       throw StateError("state.ctrl_info (the native controller's logged signals) has " +
                        std::to_string(s.ctrl_info.size()) + " values; this simulator's controller logs " +
                        std::to_string(info) + " (a state of another controller?)");
-    if (!all_finite(s.ctrl)) throw StateError("state.ctrl (the native controller's run state) is not finite");
   }
 }
 
@@ -349,8 +356,9 @@ Status Engine::process_step(State& state, Recorder* rec, std::int64_t row, bool 
   v_next_ = v + dt_ * a_;
   dq_ = v_next_ * dt_;
   pinocchio::integrate(model_, q, dq_, q_next_);
-  state.q.swap(q_next_);  // q and v (references into state) are not used below
-  state.v.swap(v_next_);
+  // Copied, not swapped: a State's buffers never move, so the views Python holds of them stay valid.
+  state.q = q_next_;  // q and v (references into state) are not used below
+  state.v = v_next_;
   state.k = k + 1;
   for (Eigen::Index i = 0; i < state.v.size(); ++i)
     if (!std::isfinite(state.v[i])) return Status{Status::kNonFiniteV, k + 1, t + dt_, static_cast<int>(i), 0.0};
@@ -554,6 +562,56 @@ void Engine::record(const State& state, Recorder& rec, std::int64_t row, double 
     }
   }
   rec.filled = std::max(rec.filled, row + 1);
+}
+
+std::vector<RolloutOutcome> rollout(std::vector<RolloutTask>& tasks, std::int64_t n, int threads,
+                                    const std::function<bool()>& interrupted) {
+  const auto m = static_cast<std::ptrdiff_t>(tasks.size());
+  std::vector<RolloutOutcome> out(tasks.size());
+  if (m == 0) return out;
+  const std::ptrdiff_t t_count = std::max<std::ptrdiff_t>(1, std::min<std::ptrdiff_t>(threads, m));
+  std::atomic<bool> stop{false};
+  auto work = [&](std::ptrdiff_t t) {
+    Hooks hooks;
+    if (t == 0 && interrupted) {
+      hooks.interrupted = [&]() {
+        if (stop.load(std::memory_order_relaxed)) return true;
+        if (interrupted()) stop.store(true, std::memory_order_relaxed);
+        return stop.load(std::memory_order_relaxed);
+      };
+    } else {
+      hooks.interrupted = [&]() { return stop.load(std::memory_order_relaxed); };
+    }
+    for (std::ptrdiff_t i = t * m / t_count; i < (t + 1) * m / t_count; ++i) {
+      if (stop.load(std::memory_order_relaxed)) return;
+      RolloutTask& task = tasks[static_cast<std::size_t>(i)];
+      RolloutOutcome& o = out[static_cast<std::size_t>(i)];
+      Hooks member = hooks;
+      member.record = task.record;
+      o.ran = true;
+      try {
+        o.status = task.engine->advance(*task.state, n, task.recorder, task.final_record, member, task.owner);
+      } catch (...) {
+        o.error = std::current_exception();
+      }
+    }
+  };
+  std::atomic<std::ptrdiff_t> running{t_count - 1};
+  std::vector<std::thread> pool;
+  pool.reserve(static_cast<std::size_t>(t_count - 1));
+  for (std::ptrdiff_t t = 1; t < t_count; ++t)
+    pool.emplace_back([&, t]() {
+      work(t);
+      running.fetch_sub(1, std::memory_order_release);
+    });
+  work(0);
+  // The calling thread's chunk is done: it keeps answering interrupts until the others are.
+  while (running.load(std::memory_order_acquire) > 0) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(2));
+    if (interrupted && !stop.load(std::memory_order_relaxed) && interrupted()) stop.store(true);
+  }
+  for (auto& th : pool) th.join();
+  return out;
 }
 
 }  // namespace fbmm

@@ -10,6 +10,7 @@
 #include <Eigen/Core>
 #include <atomic>
 #include <cstdint>
+#include <exception>
 #include <functional>
 #include <memory>
 #include <mutex>
@@ -349,7 +350,7 @@ class Engine {
   void set_ee(int ee_frame, std::vector<int> ee_surfaces);
   void set_mask(const Vec& mask);
   void set_limits(Limits limits) { limits_ = limits; }
-  void set_controller(std::shared_ptr<ControllerKernel> controller) { controller_ = std::move(controller); }
+  void set_controller(std::shared_ptr<ControllerKernel> controller);
 
   const Model& model() const { return model_; }
   int n_actuator_values() const { return n_active_; }
@@ -415,6 +416,7 @@ class Engine {
   Limits limits_;
   std::shared_ptr<ControllerKernel> controller_;
   bool python_elements_ = false;  ///< some element calls back into Python
+  int ctrl_size_ = 0, ctrl_info_size_ = 0;  ///< the controller's State::ctrl and State::ctrl_info sizes
 
   std::mutex mutex_;  ///< held by advance and passive_forces: the workspace below is one per engine
   InUse stepping_;    ///< which thread holds mutex_ (a re-entrant advance from a callback is refused)
@@ -441,5 +443,33 @@ class Engine {
   Command cmd_;
   Jacobian jac_;
 };
+
+/// One member of a batch (fbmm.rollout): the engine that steps it (at most one thread uses an engine at a time, or
+/// they take turns on its mutex), its state, its recorder (null: not recorded) and the Python hook of its recorded
+/// rows (empty: none), and the Python object of its State (State::owner).
+struct RolloutTask {
+  Engine* engine = nullptr;
+  State* state = nullptr;
+  Recorder* recorder = nullptr;
+  bool final_record = false;
+  std::function<void(std::int64_t)> record;
+  void* owner = nullptr;
+};
+
+/// How a member ended: its status (kInterrupted if the batch was stopped before or during it) or the exception it
+/// raised (the state left at its last completed step, as Engine::advance leaves it).
+struct RolloutOutcome {
+  Status status;
+  std::exception_ptr error;
+  bool ran = false;
+};
+
+/// Advance every task's state by n steps on `threads` threads (the calling thread is the first). Thread t takes
+/// the tasks of its contiguous chunk in order; a member's result depends only on its own engine setup and state,
+/// never on the thread count or the order. A member that diverges or raises is recorded in its outcome and the
+/// others go on. `interrupted` is polled by the calling thread between steps (as Hooks::interrupted); when it says
+/// stop, every thread stops at its member's next step boundary and the members not started are not run.
+std::vector<RolloutOutcome> rollout(std::vector<RolloutTask>& tasks, std::int64_t n, int threads,
+                                    const std::function<bool()>& interrupted);
 
 }  // namespace fbmm
