@@ -69,9 +69,43 @@ message(STATUS "fbmm: Pinocchio ${pinocchio_VERSION} from ${pinocchio_DIR}")
 # imported targets, so their warnings stay out). -ffp-contract=off: no fused multiply-add contraction, so the
 # engine's arithmetic (its noise generator above all) gives the same bits as its Python twin on every machine.
 set(FBMM_CXX_OPTIONS -Wall -Wextra -ffp-contract=off)
+
+# Checked builds (docs/design.md §8, "Sanitizers"; `make sanitize` builds one into its own venv). FBMM_SANITIZE is
+# a -fsanitize= list, e.g. `address,undefined`: our sources are compiled and the modules linked with those
+# sanitizers, frame pointers kept for the reports' stacks, and undefined behaviour fatal (no recovery). Python
+# itself is not instrumented: the sanitizer runtimes must be preloaded (LD_PRELOAD) into the interpreter. A Debug
+# build (CMAKE_BUILD_TYPE=Debug, no NDEBUG) keeps Eigen's size and index assertions and libstdc++'s
+# (_GLIBCXX_ASSERTIONS) in the code compiled here; Pinocchio's algorithms instantiated in libpinocchio_default
+# stay the wheel's Release build.
+set(FBMM_SANITIZE "" CACHE STRING "Sanitizers for fbmm's own C++ (-fsanitize= list, e.g. address,undefined)")
+set(FBMM_LINK_OPTIONS)
+if(FBMM_SANITIZE)
+  string(REPLACE ";" "," _sanitize "${FBMM_SANITIZE}")
+  set(_sanitize_options -fsanitize=${_sanitize} -fno-omit-frame-pointer)
+  if(_sanitize MATCHES "undefined")
+    list(APPEND _sanitize_options -fno-sanitize-recover=undefined)
+  endif()
+  list(APPEND FBMM_CXX_OPTIONS ${_sanitize_options})
+  list(APPEND FBMM_LINK_OPTIONS ${_sanitize_options})
+  if(_sanitize MATCHES "address")
+    # Under __SANITIZE_ADDRESS__ Eigen stops trusting glibc's malloc to align to 16 bytes and allocates its own
+    # aligned blocks (the offset kept before each), while libpinocchio_default, built without it, uses malloc: a
+    # pinocchio::Data made there and freed here read 8 bytes before its block (ASan's first report). Keep Eigen's
+    # normal choice; ASan's malloc aligns to 16 bytes too, and Debug's Eigen asserts that it does.
+    list(APPEND FBMM_CXX_OPTIONS -DEIGEN_MALLOC_ALREADY_ALIGNED=1)
+  endif()
+  message(STATUS "fbmm: sanitizers ${_sanitize}")
+endif()
+if(CMAKE_BUILD_TYPE STREQUAL "Debug")
+  list(APPEND FBMM_CXX_OPTIONS -D_GLIBCXX_ASSERTIONS)
+endif()
+
 function(fbmm_target_options target)
   target_compile_features(${target} PUBLIC cxx_std_17)
   target_compile_options(${target} PRIVATE ${FBMM_CXX_OPTIONS})
+  if(FBMM_LINK_OPTIONS)
+    target_link_options(${target} PRIVATE ${FBMM_LINK_OPTIONS})  # no effect on the static libraries
+  endif()
   set_target_properties(${target} PROPERTIES CXX_VISIBILITY_PRESET hidden VISIBILITY_INLINES_HIDDEN ON)
 endfunction()
 
@@ -107,6 +141,11 @@ function(fbmm_native_package package module library dir)
   # NOMINSIZE: nanobind's default -Os made a prototype step loop 7x slower than -O3.
   nanobind_add_module(${module} NOMINSIZE ${_bindings})
   fbmm_target_options(${module})
+  if(FBMM_SANITIZE MATCHES "undefined")
+    # nanobind's Eigen caster copies an empty array with memcpy(nullptr, nullptr, 0) (nanobind/eigen/dense.h),
+    # which UBSan's nonnull-attribute check reports; the bindings alone go without that one check.
+    target_compile_options(${module} PRIVATE -fno-sanitize=nonnull-attribute)
+  endif()
   target_link_libraries(${module} PRIVATE ${library})
   target_compile_definitions(${module} PRIVATE
     FBMM_BUILD_TYPE="${CMAKE_BUILD_TYPE}"

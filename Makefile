@@ -23,7 +23,7 @@ PRINT_REQUIRES := import sys, build; b = build.ProjectBuilder("."); \
 	r = b.get_requires_for_build("editable") if sys.argv[1] == "editable" else b.build_system_requires; \
 	print("\n".join(sorted(r)))
 
-.PHONY: demo test fuzz lint bench clean venv
+.PHONY: demo test fuzz sanitize lint bench clean venv
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -63,6 +63,46 @@ fuzz: $(STAMP)
 	$(BYTECODE)
 	FBMM_HYPOTHESIS_PROFILE=fuzz $(BIN)/python -m pytest -m hypothesis
 
+# A checked build of the C++ (docs/design.md §8, "Sanitizers"): Debug (Eigen's and libstdc++'s assertions on) at
+# -O1 with the sanitizers of SANITIZE, installed editable into its own venv from its own build directory, so .venv
+# and its extension are untouched; then the native tests and the boundary fuzz test run under it. Python is not
+# instrumented, so the runtimes are preloaded; LeakSanitizer is off because CPython frees neither its interned
+# objects nor its static types and modules at exit, on purpose (thousands of reports, none ours). --capture=sys:
+# a report is written to file descriptor 2 by a process that then ends, so it must not go into pytest's capture.
+SANITIZE ?= address,undefined
+SAN_VENV := .venv-sanitize
+SAN_BIN := $(SAN_VENV)/bin
+SAN_STAMP := $(SAN_VENV)/.installed-$(SANITIZE)
+SAN_TESTS ?= tests/test_native_build.py tests/test_native_engine.py tests/test_native_controllers.py \
+	tests/test_step_equivalence.py tests/test_fuzz_boundary.py
+SAN_PRELOAD := $(foreach lib,$(if $(findstring address,$(SANITIZE)),asan) $(if $(findstring undefined,$(SANITIZE)),ubsan),\
+	$(shell $(CXX) -print-file-name=lib$(lib).so))
+
+$(SAN_BIN)/python:
+	$(PY) -m venv $(SAN_VENV)
+	$(SAN_BIN)/python -m pip install --upgrade pip
+
+$(SAN_VENV)/.build-requires: $(SAN_BIN)/python pyproject.toml
+	$(SAN_BIN)/python -m pip install build
+	$(SAN_BIN)/python -c '$(PRINT_REQUIRES)' static > $@.txt
+	$(SAN_BIN)/python -m pip install -r $@.txt
+	$(SAN_BIN)/python -c '$(PRINT_REQUIRES)' editable > $@.txt
+	$(SAN_BIN)/python -m pip install -r $@.txt
+	touch $@
+
+$(SAN_STAMP): $(SAN_VENV)/.build-requires pyproject.toml CMakeLists.txt $(NATIVE) $(PYFILES)
+	rm -f $(SAN_VENV)/.installed-*
+	nice -n 10 $(SAN_BIN)/python -m pip install --no-build-isolation -e '.[dev]' \
+		-C 'build-dir=build/sanitize-{wheel_tag}' -C cmake.build-type=Debug \
+		-C 'cmake.define.FBMM_SANITIZE=$(SANITIZE)' -C 'cmake.define.CMAKE_CXX_FLAGS_DEBUG=-g -O1'
+	touch $@
+
+sanitize: $(SAN_STAMP)
+	$(SAN_BIN)/python -m compileall -q fbmm controllers sims
+	LD_PRELOAD='$(strip $(SAN_PRELOAD))' PYTHONMALLOC=malloc FBMM_CHECKED_BUILD='$(SANITIZE)' \
+		ASAN_OPTIONS=detect_leaks=0:halt_on_error=1 UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1 \
+		$(SAN_BIN)/python -m pytest -p no:cacheprovider --capture=sys $(SAN_TESTS)
+
 lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/mypy
@@ -72,4 +112,4 @@ bench: $(STAMP)
 	$(BIN)/fbmm bench --json benchmarks/results.json
 
 clean:
-	rm -rf $(VENV) results build *.egg-info
+	rm -rf $(VENV) $(SAN_VENV) results build *.egg-info

@@ -3,6 +3,7 @@ against the installed pin, refuses another pin, and finds libpinocchio without p
 
 from __future__ import annotations
 
+import os
 import re
 import shutil
 import subprocess
@@ -86,9 +87,18 @@ def test_compiled_against_the_installed_pin():
     info = native.build_info()
     assert info["pinocchio_version"] == pin.__version__
     assert info["cxx_standard"] >= 201703
-    assert info["build_type"] == "Release"
+    flags = info["cxx_flags"].split()
+    # `make sanitize` tests a checked build (Debug, with the sanitizers it names) in a venv of its own and says so
+    # in FBMM_CHECKED_BUILD; every other build, the wheel above all, is Release without sanitizers.
+    checked = os.environ.get("FBMM_CHECKED_BUILD")
+    sanitizers = [f for f in flags if f.startswith("-fsanitize=")]
+    if checked is None:
+        assert info["build_type"] == "Release" and not sanitizers, (info["build_type"], sanitizers)
+    else:
+        assert info["build_type"] == "Debug" and "-DNDEBUG" not in flags
+        assert sanitizers == ([f"-fsanitize={checked}"] if checked else []), (checked, sanitizers)
     # No fused multiply-add contraction in our code: the engine's arithmetic is the same on every machine.
-    assert "-ffp-contract=off" in info["cxx_flags"].split()
+    assert "-ffp-contract=off" in flags
     for key in ("eigen_version", "boost_version", "nanobind_version"):
         assert re.fullmatch(r"\d+\.\d+\.\d+", info[key]), key
 
