@@ -345,9 +345,9 @@ void TaskSpace::error_acceleration(double dt, const Vec& e, const Vec& e_dot, co
 
 void TaskSpace::ensure_data(const fbmm::Model& model) {
   // Scratch only (a state reset by another kernel instance of the same controller continues here).
-  if (own_.oMi.size() != static_cast<std::size_t>(model.njoints)) own_ = fbmm::Data(model);
+  if (own_.oMi.size() != static_cast<std::size_t>(model.njoints)) remake_data(own_, model);
   if (opt_.arm_damping && stiffness_data_.oMi.size() != static_cast<std::size_t>(model.njoints))
-    stiffness_data_ = fbmm::Data(model);
+    remake_data(stiffness_data_, model);
 }
 
 void TaskSpace::mass_blocks(const fbmm::Model& model, const Vec& q) {

@@ -46,7 +46,7 @@ AVCB::AVCB(RobotSpec robot, double K_I, double K_D, double K_P, int actuator_off
       has_reference_(has_reference), reference_q_(std::move(reference_q)), own_(fbmm::Model()) {}
 
 void AVCB::reset(const Kinematics& k, const fbmm::Measurement& m, double* state) {
-  own_ = fbmm::Data(k.model);
+  remake_data(own_, k.model);
   const Vec q_ref = has_reference_ ? reference_q_
                                    : fbmm::static_equilibrium(k.model, own_, robot_.passive, m.q, robot_.flexible,
                                                               nullptr, robot_.ee_frame);

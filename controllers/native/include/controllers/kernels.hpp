@@ -12,6 +12,7 @@
 #include <Eigen/LU>
 #include <Eigen/SVD>
 #include <memory>
+#include <new>
 #include <string>
 #include <vector>
 
@@ -23,6 +24,14 @@ namespace controllers {
 using fbmm::Mat;
 using fbmm::Vec;
 using fbmm::Vec3;
+
+/// Rebuild `d` for `model` in its own storage. A move-assignment from a new Data would copy the Eigen LLT members
+/// whose status Eigen leaves unset until compute() (UndefinedBehaviorSanitizer: the load of an invalid enum value),
+/// so the old Data is destroyed and the new one constructed where it was.
+inline void remake_data(fbmm::Data& d, const fbmm::Model& model) {
+  std::destroy_at(&d);
+  ::new (static_cast<void*>(&d)) fbmm::Data(model);
+}
 
 /// What every kernel needs to know of the robot (from fbmm.Robot; v and q indices).
 struct RobotSpec {
