@@ -16,6 +16,8 @@ import importlib
 from types import ModuleType
 from typing import Any
 
+from fbmm.errors import ConcurrentUseError, StateError
+
 __all__ = ["available", "build_info", "engine"]
 
 _MODULE = "fbmm._engine"
@@ -60,8 +62,6 @@ def engine() -> ModuleType:
     global _engine
     if _engine is None:
         module = _load()
-        from fbmm.errors import ConcurrentUseError, StateError
-
         module.set_error_types(StateError, ConcurrentUseError)  # the boundary's errors are fbmm's own types
         _engine = module
     return _engine

@@ -25,7 +25,7 @@ import numpy as np
 import pinocchio as pin
 
 from fbmm.controller import Measurement, NativeController
-from fbmm.errors import ModelError, SimulationDiverged, SimulationError
+from fbmm.errors import ModelError, ParameterError, SimulationDiverged, SimulationError
 from fbmm.forces import JointActuator, LinearSuspension, PlaneContact, PointActuator, Tyre
 from fbmm.native import engine as native_module
 
@@ -283,7 +283,11 @@ class NativeEngine:
         native_keys = set()
         for key, offset, size in self.native_controller.states:
             if key in values:
-                ctrl[offset:offset + size] = np.asarray(values[key], dtype=float).reshape(size)
+                value = np.asarray(values[key])
+                if value.dtype.kind not in "biuf" or value.size != size or not np.isfinite(value).all():
+                    raise ParameterError(f"values[{key!r}]", values[key], f"{size} finite real number(s), the size of "
+                                         f"the controller state {key!r}")
+                ctrl[offset:offset + size] = value.astype(float).reshape(size)
                 native_keys.add(key)
         state.core.ctrl = ctrl
         rest = {k: v for k, v in values.items() if k not in native_keys}

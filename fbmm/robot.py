@@ -6,7 +6,7 @@ import copy
 import functools
 import math
 import xml.etree.ElementTree as ET
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
@@ -362,8 +362,24 @@ class Robot:
         """A fresh ``pinocchio.Data`` for this model."""
         return self.model.createData()
 
+    def _vector(self, name: str, value: Any, size: int) -> np.ndarray:
+        """``value`` as ``size`` finite floats, or a :class:`ParameterError`.
+
+        The robot's queries check before Pinocchio sees an argument: its bindings raise foreign errors on a wrong
+        size and return NaN for NaN.
+        """
+        if type(value) is np.ndarray and value.dtype == np.float64 and value.shape == (size,) \
+                and np.isfinite(value).all():
+            return value
+        return check_array(name, value, f"{size} finite real numbers", shape=(size,))
+
     def ee_position(self, q: np.ndarray) -> np.ndarray:
-        """World position of the EE frame [m] at ``q``."""
+        """World position of the EE frame [m] at ``q``.
+
+        Raises:
+            ParameterError: ``q`` is not nq finite numbers.
+        """
+        q = self._vector("q", q, self.nq)
         pin.framesForwardKinematics(self.model, self.data, q)
         return self.data.oMf[self.ee_frame_id].translation.copy()
 
@@ -376,9 +392,10 @@ class Robot:
         Raises:
             ParameterError: ``qs`` rows are not ``nq`` long or not finite. ModelError: an unknown frame.
         """
-        q_all = np.atleast_2d(np.array(qs, dtype=float))
-        if q_all.ndim != 2 or q_all.shape[1] != self.model.nq or not np.all(np.isfinite(q_all)):
-            raise ParameterError("qs", q_all.shape, f"finite configurations of nq = {self.model.nq} values (rows)")
+        q_all = _rows("qs", qs, self.model.nq, f"finite configurations of nq = {self.model.nq} values (rows)")
+        if isinstance(frames, str | bytes) or not isinstance(frames, Sequence) or not all(
+                isinstance(f, str) or (isinstance(f, int | np.integer) and not isinstance(f, bool)) for f in frames):
+            raise ParameterError("frames", frames, "a sequence of frame names or integer frame indices")
         ids = [self.frame_id(f) if isinstance(f, str) else int(f) for f in frames]
         bad = [f for f in ids if not 0 <= f < self.model.nframes]
         if bad:
@@ -422,8 +439,12 @@ class Robot:
 
         Computed on private copies of the elements: the elements' :attr:`~ForceElement.values` (what a
         simulation logs) are left as they are.
+
+        Raises:
+            ParameterError: ``q`` or ``v`` is not nq / nv finite numbers.
         """
-        return self._passive(self._private_elements(), q, v, t)
+        return self._passive(self._private_elements(), self._vector("q", q, self.nq), self._vector("v", v, self.nv),
+                             t)
 
     def element_values(self, q: np.ndarray, v: np.ndarray | None = None, t: float = 0.0
                        ) -> dict[str, dict[str, np.ndarray]]:
@@ -437,12 +458,15 @@ class Robot:
         Returns:
             ``{element name: {channel: array}}``, computed on private copies of the elements.
         """
+        q = self._vector("q", q, self.nq)
+        v = np.zeros(self.nv) if v is None else self._vector("v", v, self.nv)
         elements = self._private_elements()
-        self._passive(elements, q, np.zeros(self.nv) if v is None else v, t)
+        self._passive(elements, q, v, t)
         return {el.name: {k: np.array(val) for k, val in el.values.items()} for el in elements}
 
     def potential_energy(self, q: np.ndarray) -> float:
-        """Gravity plus elastic energy [J] at ``q`` (gravity from Pinocchio)."""
+        """Gravity plus elastic energy [J] at ``q`` (gravity from Pinocchio); ``q`` checked as :meth:`ee_position`."""
+        q = self._vector("q", q, self.nq)
         e = pin.computePotentialEnergy(self.model, self.data, q)
         pin.framesForwardKinematics(self.model, self.data, q)
         return float(e + sum(el.potential_energy(self.model, self.data, q) for el in self.force_elements))
@@ -467,7 +491,7 @@ class Robot:
             ModelError: no equilibrium found (e.g. a unilateral base that tips over).
             ParameterError: ``ee_force`` is not 3 finite numbers.
         """
-        q_ref = self.q0.copy() if q is None else np.array(q, dtype=float)
+        q_ref = self.q0.copy() if q is None else np.array(self._vector("q", q, self.nq))
         flex = self.flexible
         if flex.size == 0:
             return q_ref
@@ -510,14 +534,15 @@ class Robot:
                 row of ``qs``.
             ModelError: an equilibrium is not found.
         """
-        q_all = check_array("qs", np.atleast_2d(np.asarray(qs)) if np.ndim(qs) == 1 else qs,
-                            f"configurations: an array of shape (rows, nq = {self.nq}) of finite numbers",
-                            shape=(None, self.nq))
+        q_all = _rows("qs", qs, self.nq, f"configurations: an array of shape (rows, nq = {self.nq}) of finite numbers")
         forces = None
         if ee_forces is not None:
-            forces = check_array("ee_forces", np.atleast_2d(np.asarray(ee_forces)) if np.ndim(ee_forces) == 1
-                                 else ee_forces, f"one finite (3,) EE force [N] per row of qs, shape ({len(q_all)}, 3)",
-                                 shape=(len(q_all), 3))
+            forces = _rows("ee_forces", ee_forces, 3,
+                           f"one finite (3,) EE force [N] per row of qs, shape ({len(q_all)}, 3)")
+            if len(forces) != len(q_all):
+                raise ParameterError("ee_forces", f"an array of shape {forces.shape}",
+                                     f"one finite (3,) EE force [N] per row of qs, shape ({len(q_all)}, 3) (got shape "
+                                     f"{forces.shape})")
         if self.flexible.size == 0:
             return q_all.copy()
         solver = self._native_equilibrium()
@@ -650,3 +675,12 @@ def load_robot(name_or_path: str | Path, *, ee_frame: str = "ee", root: str | No
         rname = path.stem
     return Robot(rname, urdf, params=params, source=path.name, ee_frame=ee_frame, root=root,
                  mesh_dirs=(*description_dirs(path), *extra))
+
+
+def _rows(name: str, value: Any, width: int, valid: str) -> np.ndarray:
+    """``value`` as rows of ``width`` finite floats (one row may be given as a vector), or a :class:`ParameterError`."""
+    try:
+        arr = np.asarray(value)
+    except (TypeError, ValueError):  # a ragged sequence
+        raise ParameterError(name, "a ragged sequence", valid) from None
+    return check_array(name, arr[None, :] if arr.ndim == 1 else arr, valid, shape=(None, width))

@@ -398,7 +398,11 @@ class Simulator:
             state._core = self._engine.core_from_dict(numbers)
             state.engine = self.engine_name
         if state._controller_blob is not None:
-            state._controller = _load_controller(state._controller_blob, self.robot)
+            try:
+                state._controller = _load_controller(state._controller_blob, self.robot)
+            except Exception as exc:  # noqa: BLE001 - whatever a damaged pickle raises, said as the state's error
+                raise StateError(f"this state's pickled controller cannot be restored ({type(exc).__name__}: {exc}); "
+                                 "valid: a State pickled by fbmm (State.__getstate__)") from exc
             state._controller_blob = None
             if state._controller is not None:
                 _check_controller(state._controller)

@@ -111,6 +111,16 @@ def _step_edited(**fields: object) -> None:
     sim.step(state, 1)
 
 
+def _step_edited_blob(blob: bytes) -> None:
+    """Step a State restored from a pickle whose controller blob was replaced by ``blob``."""
+    sim = fbmm.Simulator(fbmm.load_robot("planar"), controller=_Returns(fbmm.Command(tau=np.zeros(4))))
+    d = sim.reset().__getstate__()
+    d["controller"] = blob
+    state = fbmm.State.__new__(fbmm.State)
+    state.__setstate__(d)
+    sim.step(state, 1)
+
+
 def _core_written(**fields: object) -> None:
     """Step a native State after writing ``fields`` through ``state.core``."""
     sim = _roofed()
@@ -221,7 +231,7 @@ def test_row(row, tmp_path, monkeypatch, capsys):
         "planar": fbmm.load_robot("planar"), "traj2": MinimumJerk([0.0, 0.0], [0.1, 0.1], 0.0, 1.0),
         "nan_controller": _NaNController(), "huge_controller": _HugeController(), "cli": cli,
         "returns": _Returns, "Path": Path, "planar_result": _planar_result, "forged_npz": _forged_npz,
-        "step_edited": _step_edited, "core_written": _core_written, "two_threads": _two_threads,
+        "step_edited": _step_edited, "core_written": _core_written, "step_edited_blob": _step_edited_blob, "two_threads": _two_threads,
         "reentrant": _reentrant, "logs": _Logs, "late_element": _late_element,
     }
     expected = CliError if exc_name == "CliError" else getattr(fbmm, exc_name)

@@ -42,23 +42,7 @@ BOUNDARY = settings(max_examples=examples(30), deadline=None,
 
 # Found by these tests on the working tree of issue 28 (once the State's arrays were checked): what a test still
 # gets instead of an FbmmError, as (exception type, a substring of its message).
-KNOWN: dict[str, tuple[tuple[type[BaseException], str], ...]] = {
-    # a truncated or foreign controller blob: pickle's own error from fbmm.state._load_controller
-    "controller blob": (
-        (EOFError, "Ran out of input"), (pickle.UnpicklingError, ""), (AttributeError, ""), (TypeError, "")),
-    # np.array(qs, dtype=float) of a non-numeric argument
-    "static_equilibria": (
-        (ValueError, "could not convert"), (TypeError, ""), (ValueError, "inhomogeneous"), (ValueError, "setting an")),
-    "frame_positions": (
-        (ValueError, "could not convert"), (TypeError, ""), (ValueError, "inhomogeneous"), (ValueError, "setting an")),
-    # q and v go to Pinocchio's Python bindings unchecked: pinocchio's size errors, Boost.Python's argument errors
-    # (and a q with a NaN gives NaN positions, forces and energies, with no error)
-    "robot queries": ((ValueError, ""), (TypeError, ""), (IndexError, ""),
-                                                            (AssertionError, "not finite")),
-    # a value of the wrong size is reshaped by fbmm.native_engine.set_controller_state
-    "set_controller_state": ((ValueError, "cannot reshape"), (TypeError, ""),
-                                                            (ValueError, "could not convert")),
-}
+KNOWN: dict[str, tuple[tuple[type[BaseException], str], ...]] = {}  # every finding of issue 28 is fixed
 
 
 # -- the harness --------------------------------------------------------------------------------------------------
