@@ -22,6 +22,7 @@ import numpy as np
 
 from fbmm.errors import ModelError
 from fbmm.files import atomic_write
+from fbmm.forces import TAGS
 from fbmm.validation import PARAM_MAX
 
 __all__ = [
@@ -193,8 +194,6 @@ _NUMERIC_ATTRIBUTES: dict[str, dict[str, int]] = {
     "mesh": {"scale": 3},
     "color": {"rgba": 4},
 }
-#: Numeric attributes of fbmm's own tags (read with ``float``, which takes ``inf`` and ``nan``).
-_FORCE_TAG_NUMBERS = {"fbmm_suspension": ("k", "c"), "fbmm_tyre": ("x", "y", "z", "K1", "K2", "c")}
 
 
 def cache_dir() -> Path | None:
@@ -323,13 +322,16 @@ def check_urdf(text: str, source: str, *, root: str | None = None) -> None:
         _check_numbers(joint, source, f"joint {jname!r}")
         kinds[str(joint.find("child").get("link"))] = (str(joint.find("parent").get("link")),  # type: ignore[union-attr]
                                                        joint.get("type") or "")
+    # fbmm's own tags: their numeric attributes (read with ``float``, which takes ``inf`` and ``nan``) and whether
+    # they float the base, as each element's tag declares it (fbmm.forces.TAGS)
+    specs = {f"fbmm_{name}": spec for name, spec in TAGS.items()}
     for el in doc:
-        if isinstance(el.tag, str) and el.tag in _FORCE_TAG_NUMBERS:
-            for attr in _FORCE_TAG_NUMBERS[el.tag]:
+        if isinstance(el.tag, str) and el.tag in specs:
+            for attr in specs[el.tag].numbers:
                 if el.get(attr) is not None:
                     _numbers(el, attr, 1, source, f"<{el.tag}> {el.get('name') or el.get('joint') or ''}".rstrip())
     floating = (root == "free_flyer" if root is not None
-                else any(isinstance(el.tag, str) and el.tag == "fbmm_tyre" for el in doc))
+                else any(isinstance(el.tag, str) and el.tag in specs and specs[el.tag].floating for el in doc))
     for link in doc.findall("link"):
         inertial = link.find("inertial")
         if inertial is not None:

@@ -26,7 +26,7 @@ import pinocchio as pin
 
 from fbmm.controller import Measurement, NativeController
 from fbmm.errors import ModelError, ParameterError, SimulationDiverged, SimulationError
-from fbmm.forces import JointActuator, LinearSuspension, PlaneContact, PointActuator, Tyre
+from fbmm.forces import JointActuator, PlaneContact, PointActuator
 from fbmm.native import engine as native_module
 
 if TYPE_CHECKING:
@@ -115,8 +115,9 @@ class NativeEngine:
         self._py_elements: list[Any] = []  # (element, data) of Python elements, recorded by the hook
         self._native_passive: list[Any] = []  # native passive elements, in order
         for el in setup.passive:
-            if isinstance(el, LinearSuspension | Tyre) and type(el) in (LinearSuspension, Tyre):
-                eng.add_element(el.to_native(model.nv))
+            twin = el.to_native(model.nv)
+            if twin is not None:
+                eng.add_element(twin)
                 self._native_passive.append(el)
             else:
                 eng.add_python_element(el.name, self._element_callback(el))
@@ -379,7 +380,7 @@ class KernelSpec:
             return int(model.joints[model.getJointId(robot.q_names[iv])].idx_q)
 
         fixed = robot.root != "free_flyer"
-        passive = [el.to_native(model.nv) for el in robot.force_elements if isinstance(el, LinearSuspension | Tyre)]
+        passive = [tw for el in robot.force_elements if (tw := el.to_native(model.nv)) is not None]
         return {"nq": model.nq, "nv": model.nv, "free_flyer": not fixed,
                 "flexible": [int(i) for i in robot.flexible], "base": [int(i) for i in robot.base],
                 "arm": [int(i) for i in robot.arm], "arm_iq": [iq_of(int(i)) for i in robot.arm],
@@ -390,7 +391,7 @@ class KernelSpec:
 
     def native_elements_only(self) -> bool:
         """Whether every passive element of the robot has a native twin (a kernel's model of the robot)."""
-        return all(type(el) in (LinearSuspension, Tyre) for el in self.robot.force_elements)
+        return all(el.to_native(self.robot.nv) is not None for el in self.robot.force_elements)
 
     def python_parts(self, indices: list[int], taken: list[str]) -> Any:
         """A kernel running parts ``indices`` of the state's Composite in Python.

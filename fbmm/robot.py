@@ -28,7 +28,7 @@ from fbmm.description import (
     validate_urdf,
 )
 from fbmm.errors import ModelError, ParameterError
-from fbmm.forces import Actuator, ForceElement, JointActuator, LinearSuspension, PointActuator, Tyre
+from fbmm.forces import TAGS, Actuator, ForceElement, JointActuator, PlaneContact, PointActuator
 from fbmm.native import available, engine
 from fbmm.validation import PARAM_MAX, check_array, check_finite_vector, check_params
 
@@ -149,7 +149,7 @@ class Robot:
             check_urdf(urdf, source or name, root=root)
         tags = parse_force_tags(urdf)
         if root is None:
-            root = "free_flyer" if any(t.kind == "tyre" for t in tags) else "fixed"
+            root = "free_flyer" if any(TAGS[t.kind].floating for t in tags if t.kind in TAGS) else "fixed"
         if root not in ("free_flyer", "fixed"):
             raise ParameterError("root", root, "'free_flyer' or 'fixed'")
         self.root = root
@@ -216,32 +216,33 @@ class Robot:
         return names
 
     def _build_force_elements(self, tags: list) -> None:
-        tyre_frames = []
         for tag in tags:
-            if tag.kind == "suspension":
-                joint = tag.get("joint")
-                self.force_elements.append(LinearSuspension(joint, float(tag.get("k")), float(tag.get("c")),
-                                                            name=f"suspension_{joint}"))
-            elif tag.kind == "tyre":
-                tyre = Tyre(tag.get("link"), np.array([float(tag.get(a)) for a in "xyz"]),
-                            float(tag.get("K1")), float(tag.get("K2")), float(tag.get("c")),
-                            z0=float(tag.get("z")), unilateral=tag.get("unilateral") == "true",
-                            name=tag.get("name"))
-                self.force_elements.append(tyre)
-                tyre_frames.append(tag.get("name"))
-            else:
-                raise ModelError(f"unknown fbmm tag <fbmm_{tag.kind}> (known: fbmm_suspension, fbmm_tyre)")
-        if tyre_frames:
-            self.suspension_frames = tyre_frames
-            # Bind now so that the frames exist before the AVCB actuator refers to them.
-            for el in self.force_elements:
-                el.bind(self)
-            self.actuators["avcb"] = PointActuator(tyre_frames, direction=np.array([0.0, 0.0, 1.0]), name="avcb")
+            spec = TAGS.get(tag.kind)
+            if spec is None:
+                known = ", ".join(f"fbmm_{k}" for k in TAGS)
+                raise ModelError(f"unknown fbmm tag <fbmm_{tag.kind}> (known: {known})")
+            self.force_elements.append(spec.factory(dict(tag.attrib)))
+        # Bind now so that the frames exist before the AVCB actuator refers to them.
+        for el in self.force_elements:
+            el.bind(self)
+        self._build_avcb()
+
+    def _build_avcb(self) -> None:
+        """The base's active actuator from where the elements carry the base (:meth:`ForceElement.base_support`)."""
+        supports = [s for s in (el.base_support() for el in self.force_elements) if s is not None]
+        points = [name for kind, name in supports if kind == "point"]
+        joints = [name for kind, name in supports if kind == "joint"]
+        avcb: Actuator | None = None
+        if points:
+            self.suspension_frames = points
+            avcb = PointActuator(points, direction=np.array([0.0, 0.0, 1.0]), name="avcb")
+        elif joints:
+            avcb = JointActuator(joints, name="avcb")
+            self.suspension_frames = [self._child_body_frame(j) for j in joints]
         else:
-            joints = [el.joint for el in self.force_elements if isinstance(el, LinearSuspension)]
-            if joints:
-                self.actuators["avcb"] = JointActuator(joints, name="avcb")
-                self.suspension_frames = [self._child_body_frame(j) for j in joints]
+            self.suspension_frames = []
+        others = {k: v for k, v in self.actuators.items() if k != "avcb"}
+        self.actuators = ({"avcb": avcb} if avcb is not None else {}) | others  # the AVCB first, as built
 
     def _child_body_frame(self, joint: str) -> str:
         jid = self.model.getJointId(joint)
@@ -258,8 +259,7 @@ class Robot:
             flexible = [2, 3, 4]  # heave, roll, pitch ride on the tyres
             base = [0, 1, 5]  # the holonomic drive: x, y, yaw (base frame)
         for el in self.force_elements:
-            if isinstance(el, LinearSuspension):
-                flexible.append(self.model.joints[self.model.getJointId(el.joint)].idx_v)
+            flexible += [i for i in el.flexible_coordinates(self) if i not in flexible]
         if self.root == "fixed":
             # Prismatic joints before the first suspended joint drive the base (the planar vehicle x).
             first_flex = min(flexible) if flexible else 0
@@ -357,6 +357,39 @@ class Robot:
         fid = self.model.addFrame(frame)
         self.data = self.model.createData()
         return fid
+
+    def add_force_element(self, element: ForceElement) -> ForceElement:
+        """Attach ``element`` (bound to this robot) to the passive elements every simulator of the robot applies.
+
+        What the element declares is taken into account as for a built-in one: the coordinates it makes flexible
+        (:attr:`flexible`, :attr:`base`, :attr:`arm` are recomputed), where it carries the base (the ``avcb``
+        actuator is rebuilt), its stiff directions (:func:`fbmm.stability_estimate`). An element without a
+        native twin runs in every engine: the native engine, its controller kernels and its equilibrium solver
+        call its :meth:`~ForceElement.compute` back in Python (docs/design.md §5, "Force elements").
+        Simulators made before the call keep the elements they were made with.
+
+        Returns:
+            the element.
+
+        Raises:
+            ParameterError: not a :class:`~fbmm.forces.ForceElement`, or its name is taken by another element
+                or actuator of the robot.
+            ModelError: the element cannot bind to this robot (a joint or link it names is not in the model).
+        """
+        if not isinstance(element, ForceElement) or isinstance(element, Actuator | PlaneContact):
+            raise ParameterError("element", element, "a fbmm.ForceElement (a passive force element, not an "
+                                 "actuator, nor a surface: surfaces are given to the Simulator)")
+        taken = [el.name for el in self.force_elements] + list(self.actuators)
+        if element.name in taken:
+            raise ParameterError("element", element.name, f"a name not yet used by the robot (taken: {taken})")
+        element.bind(self)
+        self.force_elements.append(element)
+        self._build_index_sets([])
+        self._build_avcb()
+        for act in self.actuators.values():
+            act.bind(self)
+        self.data = self.model.createData()
+        return element
 
     def create_data(self) -> pin.Data:
         """A fresh ``pinocchio.Data`` for this model."""
@@ -556,15 +589,15 @@ class Robot:
 
     def _native_equilibrium(self) -> Any:
         """The native equilibrium solver of this robot (cached), or None (not built, or a Python element)."""
-        if not all(type(el) in (LinearSuspension, Tyre) for el in self.force_elements):
-            return None
         key = tuple(id(el) for el in self.force_elements)
         cached = getattr(self, "_equilibrium_solver", None)
         if cached is not None and cached[0] == key:
             return cached[1]
         if not available():
             return None
-        elements = [el.to_native(self.nv) for el in self.force_elements]  # type: ignore[attr-defined]
+        elements = [el.to_native(self.nv) for el in self.force_elements]
+        if any(e is None for e in elements):
+            return None
         solver = engine().EquilibriumSolver(self.model.saveToString(), elements, [int(i) for i in self.flexible],
                                             int(self.ee_frame_id))
         self._equilibrium_solver = (key, solver)

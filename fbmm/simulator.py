@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import copy
 import inspect
+import math
 import warnings
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -31,7 +32,7 @@ from fbmm.errors import (
     SimulationError,
     StateError,
 )
-from fbmm.forces import Actuator, ForceElement, LinearSuspension, PlaneContact, PointActuator, Tyre
+from fbmm.forces import Actuator, ForceElement, PlaneContact, PointActuator
 from fbmm.native_engine import NativeEngine, divergence_error
 from fbmm.recorder import Recorder, record_rows
 from fbmm.reference import ReferenceEngine
@@ -39,7 +40,7 @@ from fbmm.result import Result
 from fbmm.robot import Robot
 from fbmm.sensors import Sensors
 from fbmm.state import State, StateLayout, _copy_controller, _load_controller, _PendingCore, check_core
-from fbmm.validation import check_positive
+from fbmm.validation import DT_MAX, check_control_period, check_dt, check_positive
 from fbmm.version import __version__
 
 __all__ = ["Simulator", "Setup", "simulate", "make_avee", "stability_estimate", "StabilityWarning", "ENGINES",
@@ -238,7 +239,7 @@ class Simulator:
         controller: An object following :class:`~fbmm.controller.Controller`, or None (passive robot). It is
             a template: every state steps its own copy.
         sensors: The sensor configuration (default: noise-free, 50 Hz accelerometer filter).
-        dt: Integration step [s], in [1e-6, 0.1].
+        dt: Integration step [s], in [1e-06, 0.1] (:data:`fbmm.validation.DT_MIN`, ``DT_MAX``).
         control_period: Controller period [s], a whole multiple of ``dt`` (default ``dt``).
         engine: ``"native"`` (the C++ core, :mod:`fbmm.native_engine`; Python force elements and controllers are
             called back from it) or ``"reference"`` (plain Python, :mod:`fbmm.reference`: the readable
@@ -267,16 +268,8 @@ class Simulator:
             raise ParameterError("robot", robot, "a fbmm.Robot (fbmm.load_robot or fbmm.mount)")
         if engine not in ENGINES:
             raise ParameterError("engine", engine, f"one of {list(ENGINES)}")
-        dt = check_positive("dt", dt, "s")
-        if dt > 0.1 or dt < 1e-6:
-            raise ParameterError("dt", dt, "a step in [1e-06, 0.1] s")
-        ctrl_every = 1
-        if control_period is not None:
-            control_period = check_positive("control_period", control_period, "s")
-            ratio = control_period / dt
-            if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1 or ratio > MAX_STEPS:
-                raise ParameterError("control_period", control_period, f"a whole multiple of dt = {dt:g} s")
-            ctrl_every = int(round(ratio))
+        dt = check_dt(dt)
+        ctrl_every = 1 if control_period is None else check_control_period(control_period, dt, MAX_STEPS)
         max_penetration = check_positive("max_penetration", max_penetration, "m")
         max_kinetic_energy = check_positive("max_kinetic_energy", max_kinetic_energy, "J")
         max_speed = check_positive("max_speed", max_speed, "m/s")
@@ -666,7 +659,7 @@ def simulate(robot: Robot, q0: np.ndarray | None = None, v0: np.ndarray | None =
         robot: The robot (its force elements and actuators are applied).
         q0, v0: Initial state (default: ``robot.q0``, ``robot.v0``).
         duration: Simulated time [s], > 0.
-        dt: Integration step [s], in (0, 0.1].
+        dt: Integration step [s], in [1e-06, 0.1] (:data:`fbmm.validation.DT_MIN`, ``DT_MAX``).
         controller: An object following :class:`~fbmm.controller.Controller` (None: passive robot).
         surface: One or more :class:`~fbmm.forces.PlaneContact`; the first one carries the AVEE actuator.
         sensors: The sensor suite (default: noise-free, 50 Hz accelerometer filter).
@@ -689,13 +682,12 @@ def simulate(robot: Robot, q0: np.ndarray | None = None, v0: np.ndarray | None =
         SimulationDiverged: non-finite state or runaway penetration; ``.result`` holds the samples so far.
     """
     duration = check_positive("duration", duration, "s")
-    dt = check_positive("dt", dt, "s")
-    if dt > duration and dt <= 0.1:
+    # dt and control_period have their ranges checked once, by Simulator; here only what relates them to the run.
+    if isinstance(dt, float | int) and not isinstance(dt, bool) and dt > duration and dt <= DT_MAX:
         raise ParameterError("dt", dt, f"a step no longer than duration = {duration:g} s")
-    if control_period is not None:
-        period = check_positive("control_period", control_period, "s")
-        if period > duration:
-            raise ParameterError("control_period", control_period, f"a period <= duration = {duration:g} s")
+    if isinstance(control_period, float | int) and not isinstance(control_period, bool) and \
+            duration < control_period < math.inf:
+        raise ParameterError("control_period", control_period, f"a period <= duration = {duration:g} s")
     sim = Simulator(robot, surface, controller, sensors, dt, control_period, engine=engine, avee=avee,
                     max_penetration=max_penetration, max_kinetic_energy=max_kinetic_energy, max_speed=max_speed,
                     meta=meta)
@@ -706,9 +698,10 @@ def simulate(robot: Robot, q0: np.ndarray | None = None, v0: np.ndarray | None =
 def stability_estimate(robot: Robot, q: np.ndarray, surfaces: Sequence[PlaneContact] = ()) -> dict[str, float]:
     """Largest stable step [s] of symplectic Euler for each stiff element: ``2/ω`` with ``ω = sqrt(k/m_eff)``.
 
-    ``m_eff`` is the inverse of the element's direction through ``M⁻¹`` at ``q`` (joint: the joint's entry of
-    ``M⁻¹``; tyre or surface: ``1/(dᵀ J M⁻¹ Jᵀ d)`` along the force direction ``d``); ``k`` is the
-    suspension stiffness, the tyre's ``K2`` (its small-compression stiffness) or the wall stiffness.
+    Each element says along which directions it is stiff (:meth:`~fbmm.forces.ForceElement.stiff_directions`:
+    a suspension its joint with ``k``, a tyre the point's vertical with ``K2``, its small-compression stiffness);
+    ``m_eff = 1/(dᵀ M⁻¹ d)`` along each, at ``q``. A surface adds its normal with the wall stiffness. An element
+    with several directions is named ``name[i]``.
     """
     model = robot.model
     data = model.createData()
@@ -722,14 +715,13 @@ def stability_estimate(robot: Robot, q: np.ndarray, surfaces: Sequence[PlaneCont
         return 2.0 / np.sqrt(k * inv_mass) if inv_mass > 0 else np.inf
 
     for el in robot.force_elements:
-        if isinstance(el, LinearSuspension):
-            out[el.name] = limit(el.k, minv[el.iv, el.iv])
-        elif isinstance(el, Tyre):
-            jz = pin.getFrameJacobian(model, data, el.frame_id, RF)[2]
-            out[el.name] = limit(el.K2, float(jz @ minv @ jz))
+        directions = el.stiff_directions(model, data, q)
+        for i, (d, k) in enumerate(directions):
+            name = el.name if len(directions) == 1 else f"{el.name}[{i}]"
+            out[name] = limit(k, float(d @ minv @ d))
     for srf in surfaces:
-        jn = srf.normal @ pin.getFrameJacobian(model, data, srf.frame_id, RF)[:3]
-        out[srf.name] = limit(srf.stiffness, float(jn @ minv @ jn))
+        ((jn, k),) = srf.stiff_directions(model, data, q)
+        out[srf.name] = limit(k, float(jn @ minv @ jn))
     return out
 
 

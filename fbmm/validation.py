@@ -29,13 +29,19 @@ from fbmm.errors import ParameterError
 
 __all__ = ["check_real", "check_finite", "check_positive", "check_nonnegative", "check_range", "check_integer",
            "check_bool", "check_choice", "check_array", "check_finite_vector", "check_unit_vector", "ParamKind",
-           "check_params", "nearest", "PARAM_MAX"]
+           "check_params", "nearest", "PARAM_MAX", "DT_MIN", "DT_MAX", "check_dt", "check_control_period"]
 
 FloatArray = npt.NDArray[np.float64]
 
 #: Upper bound of every number in a parameter table (:func:`check_params`): far above any mobile manipulator
 #: (a 1e9 kg mass, a 1e9 N/m spring) and far below where squares and products of parameters overflow a float.
 PARAM_MAX = 1e9
+
+#: The integration step's range [s], the one range of ``dt`` wherever it is given (a scenario's ``dt`` row,
+#: :class:`fbmm.Simulator`, :func:`fbmm.simulate`): below 1 µs a run of seconds is 1e6+ steps for no accuracy a
+#: 1 kHz controller can use; above 0.1 s the step is longer than every mode of a mobile base (docs/design.md §3.3
+#: gives the explicit-stability limit, which a dt inside this range may still exceed: that is a warning).
+DT_MIN, DT_MAX = 1e-6, 0.1
 
 #: Arrays up to this size are quoted in an error message; larger ones are described by their shape.
 _QUOTE_SIZE = 16
@@ -87,6 +93,24 @@ def check_range(name: str, value: Any, lo: float, hi: float, unit: str = "", *, 
     rb = ")" if hi_open else "]"
     return check_real(name, value, f"a number in {lb}{lo:g}, {hi:g}{rb}{_u(unit)}",
                       lambda x: (lo < x if lo_open else lo <= x) and (x < hi if hi_open else x <= hi))
+
+
+def check_dt(value: Any, name: str = "dt") -> float:
+    """An integration step [s] in [:data:`DT_MIN`, :data:`DT_MAX`] (the only check of ``dt`` in fbmm)."""
+    return check_real(name, value, f"a step in [{DT_MIN:g}, {DT_MAX:g}] s", lambda x: DT_MIN <= x <= DT_MAX)
+
+
+def check_control_period(value: Any, dt: float, max_ratio: int) -> int:
+    """A controller period [s] that is a whole multiple of ``dt``, at most ``max_ratio`` steps: its step count.
+
+    The only check of ``control_period`` in fbmm (a scenario's row and :class:`fbmm.Simulator` both call it).
+    """
+    period = check_positive("control_period", value, "s")
+    ratio = period / dt
+    if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1 or ratio > max_ratio:
+        raise ParameterError("control_period", value, f"a whole multiple of dt = {dt:g} s, at most {max_ratio:.0e} "
+                             "steps")
+    return int(round(ratio))
 
 
 def check_integer(name: str, value: Any, minimum: int = 0, valid: str | None = None) -> int:
@@ -168,7 +192,8 @@ def check_unit_vector(name: str, value: Any, size: int = 3) -> FloatArray:
 class ParamKind(Protocol):
     """A row of a parameter table (``fbmm.robot.ParamSpec``, ``sims.scenario.ScenarioParam``).
 
-    Its ``kind`` (``positive``, ``nonnegative``, ``finite``, ``int``, ``bool`` or ``choice``), ``unit`` and
+    Its ``kind`` (``positive``, ``nonnegative``, ``finite``, ``step`` (an integration step, :func:`check_dt`),
+    ``int``, ``bool`` or ``choice``), ``unit`` and
     ``default``.
     """
 
@@ -192,6 +217,7 @@ def check_params(table: Mapping[str, ParamKind], values: Mapping[str, Any], owne
     """The table's defaults with ``values`` checked by name and kind and written in.
 
     Numbers are finite and at most :data:`PARAM_MAX` in magnitude (``positive``: > 0, ``nonnegative``: >= 0),
+    ``step`` rows integration steps (:func:`check_dt`),
     ``int`` rows integers >= 0, ``bool`` rows booleans, ``choice`` rows one of ``choices[name]``.
 
     Args:
@@ -216,6 +242,8 @@ def check_params(table: Mapping[str, ParamKind], values: Mapping[str, Any], owne
         spec = table[key]
         if spec.kind == "bool":
             out[key] = check_bool(key, value)
+        elif spec.kind == "step":
+            out[key] = check_dt(value, key)
         elif spec.kind == "choice":
             out[key] = check_choice(key, value, (choices or {}).get(key, ()))
         elif spec.kind == "int":

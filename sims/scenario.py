@@ -33,6 +33,7 @@ from fbmm.forces import PlaneContact
 from fbmm.result import Result
 from fbmm.robot import BUILTIN_PARAMS, Robot
 from fbmm.sensors import SensorNoise, Sensors
+from fbmm.simulator import MAX_STEPS
 from fbmm.trajectory import (
     Circle,
     Constant,
@@ -45,7 +46,7 @@ from fbmm.trajectory import (
     Sum,
     Trajectory,
 )
-from fbmm.validation import check_params, nearest
+from fbmm.validation import check_control_period, check_params, nearest
 
 __all__ = ["Scenario", "ScenarioParam", "SCENARIO_PARAMS", "VIBRATIONS", "CONTROLLERS", "load_scenario", "run",
            "simulator", "scenario_names", "register_scenario", "paper", "assume", "common_params", "build_controller",
@@ -123,7 +124,7 @@ SLOW_FEEDBACK = Acts("an option of the slow task feedback", param="task_feedback
 class ScenarioParam:
     """A scenario parameter: default, unit, kind, source, and the cases it acts in.
 
-    Kinds: ``positive``, ``nonnegative``, ``finite``, ``int``, ``bool``, ``choice``; source: ``paper`` or
+    Kinds: ``positive``, ``nonnegative``, ``finite``, ``step``, ``int``, ``bool``, ``choice``; source: ``paper`` or
     ``assumption: reason``; ``acts``: an :class:`Acts` (None: it acts in every case).
     """
 
@@ -153,7 +154,7 @@ def common_params() -> dict[str, ScenarioParam]:
     """The rows every scenario has: integration, SMIC and vibration-control gains, sensors."""
     return {
         "dt": assume(1e-3, "s", "integration step; 50-57x inside the explicit-stability limit 2/omega of the "
-                     "stiffest element, the surface (docs/design.md §3.3)"),
+                     "stiffest element, the surface (docs/design.md §3.3)", kind="step"),
         "control_period": assume(1e-3, "s", "1 kHz controller, a common force-control rate"),
         "M_m": assume(float(_SMIC_DEFAULTS.M_m[0, 0]), "kg", _GAIN_REASON),
         "B_m": assume(float(_SMIC_DEFAULTS.B_m[0, 0]), "N·s/m", _GAIN_REASON),
@@ -605,8 +606,7 @@ def load_scenario(name: str, vibration: str = "none", controller: str = "smic", 
     params = _validate(name, overrides)
     for error in _inert(name, vibration, controller, params, overrides).values():
         raise error
-    if params["control_period"] < params["dt"]:
-        raise ParameterError("control_period", params["control_period"], f">= dt = {params['dt']:g} s")
+    check_control_period(params["control_period"], params["dt"], MAX_STEPS)
     return _BUILDERS[name](params, vibration, controller)
 
 

@@ -309,3 +309,26 @@ def test_missing_result_files(tmp_path: Path, result: fbmm.Result) -> None:
     path.with_suffix(".json").unlink()
     with pytest.raises(ResultFileError, match="run.json"):
         fbmm.load_result(path)
+
+
+@pytest.mark.parametrize("dt", [5e-7, 0.2, 0.0, -1e-3, math.nan])
+def test_dt_has_one_range_in_every_layer(planar: fbmm.Robot, dt: float) -> None:
+    """The scenario table, Simulator and simulate refuse the same dt with the same range (one check_dt)."""
+    from sims.scenario import load_scenario
+
+    messages = set()
+    for call in (lambda: load_scenario("planar", dt=dt), lambda: fbmm.Simulator(planar, dt=dt),
+                 lambda: fbmm.simulate(planar, duration=1.0, dt=dt)):
+        with pytest.raises(ParameterError) as info:
+            call()
+        assert info.value.name == "dt"
+        messages.add(info.value.valid)
+    assert messages == {"a step in [1e-06, 0.1] s"}
+
+
+def test_dt_range_ends_are_accepted_everywhere(planar: fbmm.Robot) -> None:
+    from sims.scenario import load_scenario
+
+    for dt in (1e-6, 0.1):
+        assert load_scenario("planar", dt=dt, control_period=0.1).dt == dt
+        assert fbmm.Simulator(planar, dt=dt).dt == dt

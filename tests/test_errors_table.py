@@ -231,7 +231,8 @@ def test_row(row, tmp_path, monkeypatch, capsys):
         "planar": fbmm.load_robot("planar"), "traj2": MinimumJerk([0.0, 0.0], [0.1, 0.1], 0.0, 1.0),
         "nan_controller": _NaNController(), "huge_controller": _HugeController(), "cli": cli,
         "returns": _Returns, "Path": Path, "planar_result": _planar_result, "forged_npz": _forged_npz,
-        "step_edited": _step_edited, "core_written": _core_written, "step_edited_blob": _step_edited_blob, "two_threads": _two_threads,
+        "step_edited": _step_edited, "core_written": _core_written, "step_edited_blob": _step_edited_blob,
+        "two_threads": _two_threads,
         "reentrant": _reentrant, "logs": _Logs, "late_element": _late_element,
     }
     expected = CliError if exc_name == "CliError" else getattr(fbmm, exc_name)

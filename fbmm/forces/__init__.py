@@ -1,10 +1,10 @@
 """Force elements: what fbmm adds to Pinocchio's rigid-body dynamics."""
 
 from fbmm.forces.actuator import Actuator, JointActuator, PointActuator
-from fbmm.forces.base import ForceElement
+from fbmm.forces.base import TAGS, ForceElement, TagSpec, urdf_tag
 from fbmm.forces.contact import PlaneContact
 from fbmm.forces.suspension import LinearSuspension
 from fbmm.forces.tyre import Tyre
 
 __all__ = ["Actuator", "ForceElement", "JointActuator", "LinearSuspension", "PlaneContact", "PointActuator",
-           "Tyre"]
+           "Tyre", "TAGS", "TagSpec", "urdf_tag"]

@@ -1,14 +1,21 @@
 """The force-element concept: something that adds generalised forces to the equations of motion.
 
-An element may also give the derivatives of the force it adds (:meth:`ForceElement.tau_derivatives`), which the
-exact linearisation of a step uses (:mod:`fbmm.step_jacobian`); :func:`point_jacobians` gives the kinematic
+An element declares what the rest of fbmm needs from it, so that no module checks an element's type
+(docs/design.md §5, "Force elements"): its native twin (:attr:`ForceElement.native_class`,
+:meth:`ForceElement.native_args`), the stiff directions the stability estimate bounds the step by
+(:meth:`ForceElement.stiff_directions`), the coordinates it makes flexible
+(:meth:`ForceElement.flexible_coordinates`), and the URDF tag it is made from (:func:`urdf_tag`). An element may
+also give the derivatives of the force it adds (:meth:`ForceElement.tau_derivatives`), which the exact
+linearisation of a step uses (:mod:`fbmm.step_jacobian`); :func:`point_jacobians` gives the kinematic
 quantities the built-in point elements need for them.
 """
 
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from typing import TYPE_CHECKING
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 import pinocchio as pin
@@ -16,7 +23,8 @@ import pinocchio as pin
 if TYPE_CHECKING:
     from fbmm.robot import Robot
 
-__all__ = ["ForceElement", "point_jacobian", "point_jacobians", "DERIVATIVE_KINEMATICS"]
+__all__ = ["ForceElement", "point_jacobian", "point_jacobians", "DERIVATIVE_KINEMATICS", "urdf_tag", "TAGS",
+           "TagSpec"]
 
 RF = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
@@ -59,6 +67,39 @@ def point_jacobians(model: pin.Model, data: pin.Data, frame_id: int) -> tuple[np
     return jac, hess
 
 
+Factory = Callable[[Mapping[str, str]], "ForceElement"]
+
+
+@dataclass(frozen=True)
+class TagSpec:
+    """How a URDF tag ``<fbmm_NAME .../>`` becomes an element.
+
+    Attributes:
+        factory: Called with the tag's attributes (strings), returns the element.
+        numbers: The attributes read as numbers (checked finite by :func:`fbmm.description.check_urdf` before the
+            factory sees them).
+        floating: The tag makes the robot's root a free flyer when the caller does not choose (tyres: the base
+            rides on them).
+    """
+
+    factory: Factory
+    numbers: tuple[str, ...] = ()
+    floating: bool = False
+
+
+#: The element factories by URDF tag name (``"tyre"`` for ``<fbmm_tyre>``); :func:`urdf_tag` registers one and
+#: :class:`fbmm.Robot` and :mod:`fbmm.description` ask this table, never an element's type.
+TAGS: dict[str, TagSpec] = {}
+
+
+def urdf_tag(tag: str, numbers: tuple[str, ...] = (), floating: bool = False) -> Callable[[Factory], Factory]:
+    """Register the decorated factory for the URDF tag ``<fbmm_{tag}>`` (:class:`TagSpec`)."""
+    def register(factory: Factory) -> Factory:
+        TAGS[tag] = TagSpec(factory, tuple(numbers), floating)
+        return factory
+    return register
+
+
 class ForceElement(ABC):
     """A force Pinocchio does not model (spring, tyre, contact, actuator).
 
@@ -67,10 +108,20 @@ class ForceElement(ABC):
     ``forwardKinematics(q, v)``, ``updateFramePlacements`` and ``computeJointJacobians`` on ``data``, and
     *adds* its generalised force [N or N·m, in ``v`` order] into ``tau``. After each call,
     :attr:`values` holds the element's reported forces (channel name → array) for logging.
+
+    What the engine asks of an element (all optional; the defaults are those of an element written only in
+    Python): :attr:`native_class` and :meth:`native_args` (its compiled twin, else the native engine calls
+    :meth:`compute` back, taking the GIL), :meth:`stiff_directions` (its part in :func:`fbmm.stability_estimate`),
+    :meth:`flexible_coordinates` (the coordinates it makes flexible, :attr:`fbmm.Robot.flexible`).
     """
 
     #: Unique name of the element (used as the log channel prefix).
     name: str
+
+    #: The class of the native twin in the compiled engine (``fbmm._engine``), built from :meth:`native_args`;
+    #: None: the element has no twin. A subclass that redefines :meth:`compute` loses the twin of its parent
+    #: (its physics differs), unless it names a twin of its own.
+    native_class: ClassVar[str | None] = None
 
     def __init__(self, name: str) -> None:
         self.name = name
@@ -101,6 +152,49 @@ class ForceElement(ABC):
     def potential_energy(self, model: pin.Model, data: pin.Data, q: np.ndarray) -> float:
         """Stored elastic energy [J] at ``q`` (kinematics already computed); 0 for non-conservative ones."""
         return 0.0
+
+    def native_args(self, nv: int) -> tuple[Any, ...]:
+        """The arguments of the twin's constructor (:attr:`native_class`) for a model of ``nv`` velocities."""
+        raise NotImplementedError(f"{type(self).__name__} names a native twin but gives no native_args")
+
+    def to_native(self, nv: int) -> Any | None:
+        """The native engine's twin of this element (bound to the robot), or None when it has none.
+
+        None also for a subclass that redefines :meth:`compute` without naming its own twin: the parent's twin
+        would run the parent's physics.
+        """
+        cls = type(self)
+        if cls.native_class is None:
+            return None
+        owner = next(c for c in cls.__mro__ if "native_class" in vars(c))
+        if cls.compute is not owner.compute:
+            return None
+        from fbmm.native import engine  # the loader, imported only when a twin is asked for
+
+        return getattr(engine(), cls.native_class)(*self.native_args(nv))
+
+    def stiff_directions(self, model: pin.Model, data: pin.Data, q: np.ndarray) -> list[tuple[np.ndarray, float]]:
+        """The element's stiff directions at ``q``: ``(d, k)`` pairs.
+
+        ``d`` (nv,) is a generalised force direction, ``k`` the stiffness [N/m or N·m/rad] along it.
+
+        :func:`fbmm.stability_estimate` bounds the step by ``2/sqrt(k · dᵀ M⁻¹ d)`` for each (the explicit
+        limit of symplectic Euler). Called with ``computeJointJacobians`` and ``updateFramePlacements`` of ``q``
+        in ``data``. The default: none (an element that is not a spring).
+        """
+        return []
+
+    def flexible_coordinates(self, robot: Robot) -> list[int]:
+        """The ``v`` indices this element makes flexible (a suspension's joint), once bound; default none."""
+        return []
+
+    def base_support(self) -> tuple[str, str] | None:
+        """Where this element carries the base, for the base's active actuator (AVCB), or None (it does not).
+
+        ``("joint", name)``: a one-DOF joint (the AVCB pushes along it); ``("point", frame)``: a point frame
+        (the AVCB pushes vertically there). :class:`fbmm.Robot` builds its ``avcb`` actuator from these.
+        """
+        return None
 
     def describe(self) -> str:
         """One line for ``fbmm info``."""

@@ -143,6 +143,10 @@ class PlaneContact(ForceElement):
             return None
         return solve_friction([self], v, a_free, minv, dt)[0]
 
+    def stiff_directions(self, model: pin.Model, data: pin.Data, q: np.ndarray) -> list[tuple[np.ndarray, float]]:
+        """The normal through the contact point's Jacobian, the wall stiffness (contact made or not)."""
+        return [(self.normal @ pin.getFrameJacobian(model, data, self.frame_id, RF)[:3], self.stiffness)]
+
     def describe(self) -> str:
         """One line for ``fbmm info``."""
         p = ", ".join(f"{x:g}" for x in self.point)

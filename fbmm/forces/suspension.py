@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pinocchio as pin
 
 from fbmm.errors import ModelError
-from fbmm.forces.base import ForceElement
-from fbmm.native import engine
+from fbmm.forces.base import ForceElement, urdf_tag
 from fbmm.validation import check_nonnegative, check_positive
 
 if TYPE_CHECKING:
@@ -28,6 +28,8 @@ class LinearSuspension(ForceElement):
         rest: joint coordinate of the unstretched spring [m] (docs/design.md §3.1: 0).
         name: element name.
     """
+
+    native_class = "LinearSuspension"
 
     def __init__(self, joint: str, k: float, c: float, rest: float = 0.0, name: str = "suspension") -> None:
         super().__init__(name)
@@ -72,9 +74,23 @@ class LinearSuspension(ForceElement):
         dv[self.iv, self.iv] = -self.c
         return dq, dv
 
-    def to_native(self, nv: int) -> Any:
-        """The native engine's twin (``fbmm._engine.LinearSuspension``)."""
-        return engine().LinearSuspension(self.name, self.iq, self.iv, self.k, self.c, self.rest)
+    def native_args(self, nv: int) -> tuple[Any, ...]:
+        """``fbmm._engine.LinearSuspension(name, iq, iv, k, c, rest)``."""
+        return self.name, self.iq, self.iv, self.k, self.c, self.rest
+
+    def stiff_directions(self, model: pin.Model, data: pin.Data, q: np.ndarray) -> list[tuple[np.ndarray, float]]:
+        """The joint's own direction, stiffness ``k``."""
+        d = np.zeros(model.nv)
+        d[self.iv] = 1.0
+        return [(d, self.k)]
+
+    def flexible_coordinates(self, robot: Robot) -> list[int]:
+        """The suspension joint's velocity index."""
+        return [int(self.iv)]
+
+    def base_support(self) -> tuple[str, str] | None:
+        """The suspension joint."""
+        return "joint", self.joint
 
     def potential_energy(self, model: pin.Model, data: pin.Data, q: np.ndarray) -> float:
         """``k d² / 2`` [J]."""
@@ -84,3 +100,9 @@ class LinearSuspension(ForceElement):
     def describe(self) -> str:
         """One line for ``fbmm info``."""
         return f"LinearSuspension {self.name!r} on joint {self.joint!r}: k = {self.k:g} N/m, c = {self.c:g} N·s/m"
+
+
+@urdf_tag("suspension", numbers=("k", "c"))
+def _from_tag(tag: Mapping[str, str]) -> LinearSuspension:
+    """``<fbmm_suspension joint="..." k="..." c="..."/>``, named ``suspension_<joint>``."""
+    return LinearSuspension(tag["joint"], float(tag["k"]), float(tag["c"]), name=f"suspension_{tag['joint']}")

@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
-from fbmm.forces.base import ForceElement, point_jacobians
-from fbmm.native import engine
+from fbmm.forces.base import ForceElement, point_jacobians, urdf_tag
 from fbmm.validation import check_finite_vector, check_nonnegative, check_positive
 
 if TYPE_CHECKING:
@@ -38,6 +38,8 @@ class Tyre(ForceElement):
         unilateral: Tyre may lift off.
         name: Element name; an operational frame of that name is added to the model at the point.
     """
+
+    native_class = "Tyre"
 
     def __init__(self, link: str, point: npt.ArrayLike, K1: float, K2: float, c: float, z0: float = 0.0,
                  unilateral: bool = False, name: str = "tyre") -> None:
@@ -98,9 +100,21 @@ class Tyre(ForceElement):
         df_dv = -self.c * jz
         return np.outer(jz, df_dq) + f * hz, np.outer(jz, df_dv)
 
-    def to_native(self, nv: int) -> Any:
-        """The native engine's twin (``fbmm._engine.Tyre``) for a model with ``nv`` velocity coordinates."""
-        return engine().Tyre(self.name, self.frame_id, self.K1, self.K2, self.c, self.z0, self.unilateral, nv)
+    def native_args(self, nv: int) -> tuple[Any, ...]:
+        """``fbmm._engine.Tyre(name, frame, K1, K2, c, z0, unilateral, nv)``."""
+        return self.name, self.frame_id, self.K1, self.K2, self.c, self.z0, self.unilateral, nv
+
+    def stiff_directions(self, model: pin.Model, data: pin.Data, q: np.ndarray) -> list[tuple[np.ndarray, float]]:
+        """The point's vertical direction, stiffness ``K2`` (the small-compression stiffness)."""
+        return [(np.array(pin.getFrameJacobian(model, data, self.frame_id, RF)[2]), self.K2)]
+
+    def flexible_coordinates(self, robot: Robot) -> list[int]:
+        """Heave, roll and pitch of a free-flying base (the tyres carry them)."""
+        return [2, 3, 4] if robot.root == "free_flyer" else []
+
+    def base_support(self) -> tuple[str, str] | None:
+        """The tyre's point frame."""
+        return "point", self.name
 
     def potential_energy(self, model: pin.Model, data: pin.Data, q: np.ndarray) -> float:
         """``K1 δ³/3 + K2 δ²/2`` [J] (0 for a lifted unilateral tyre)."""
@@ -117,3 +131,8 @@ class Tyre(ForceElement):
                 f"c = {self.c:g} N·s/m, {kind}")
 
 
+@urdf_tag("tyre", numbers=("x", "y", "z", "K1", "K2", "c"), floating=True)
+def _from_tag(tag: Mapping[str, str]) -> Tyre:
+    """``<fbmm_tyre name="..." link="..." x= y= z= K1= K2= c= [unilateral="true"]/>``; ``z`` is the unloaded height."""
+    return Tyre(tag["link"], np.array([float(tag[a]) for a in "xyz"]), float(tag["K1"]), float(tag["K2"]),
+                float(tag["c"]), z0=float(tag["z"]), unilateral=tag.get("unilateral") == "true", name=tag["name"])
