@@ -114,8 +114,6 @@ def _task_part(ctrl: Any, spec: KernelSpec) -> NativePart | None:
 def native_part(ctrl: Any, spec: KernelSpec) -> NativePart | None:
     """The native part of one built-in controller, or None (it runs in Python)."""
     kind = native_kind(ctrl)
-    if not spec.native_elements_only():
-        return None
     if kind in ("smic", "impedance"):
         return _task_part(ctrl, spec)
     if kind == "avee":

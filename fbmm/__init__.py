@@ -25,6 +25,7 @@ from fbmm.forces import (  # noqa: E402
     LinearSuspension,
     PlaneContact,
     PointActuator,
+    SpringDamper,
     Tyre,
 )
 from fbmm.mount import mount  # noqa: E402
@@ -62,6 +63,7 @@ __all__ = [
     "SimulationDiverged",
     "SimulationError",
     "Simulator",
+    "SpringDamper",
     "StabilityWarning",
     "State",
     "StateError",

@@ -251,19 +251,9 @@ class NativeEngine:
 
     # -- Python callbacks (the slow path) ---------------------------------------------------------------
     def _element_callback(self, el: Any) -> Callable[[float, np.ndarray, np.ndarray], np.ndarray]:
-        model = self.setup.model
-        data = model.createData()
+        data = self.setup.model.createData()
         self._py_elements.append((el, data))
-
-        def compute(t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
-            pin.forwardKinematics(model, data, q, v)
-            pin.updateFramePlacements(model, data)
-            pin.computeJointJacobians(model, data)
-            tau = np.zeros(model.nv)
-            el.compute(model, data, q, v, t, tau)
-            return tau
-
-        return compute
+        return el.callback(self.setup.model, data)
 
     def controller_state(self, state: State) -> dict[str, np.ndarray]:
         """The controller's continuous states (see :class:`fbmm.controller.StatefulController`)."""
@@ -380,7 +370,7 @@ class KernelSpec:
             return int(model.joints[model.getJointId(robot.q_names[iv])].idx_q)
 
         fixed = robot.root != "free_flyer"
-        passive = [tw for el in robot.force_elements if (tw := el.to_native(model.nv)) is not None]
+        passive = [el.native_element(model) for el in robot.force_elements]
         return {"nq": model.nq, "nv": model.nv, "free_flyer": not fixed,
                 "flexible": [int(i) for i in robot.flexible], "base": [int(i) for i in robot.base],
                 "arm": [int(i) for i in robot.arm], "arm_iq": [iq_of(int(i)) for i in robot.arm],
@@ -390,7 +380,11 @@ class KernelSpec:
                 "suspension_frames": [int(robot.frame_id(f)) for f in robot.suspension_frames], "passive": passive}
 
     def native_elements_only(self) -> bool:
-        """Whether every passive element of the robot has a native twin (a kernel's model of the robot)."""
+        """Whether every passive element of the robot has a native twin.
+
+        A kernel runs either way (an element without one is called back, :meth:`ForceElement.native_element`);
+        this says whether its model of the robot calls Python.
+        """
         return all(el.to_native(self.robot.nv) is not None for el in self.robot.force_elements)
 
     def python_parts(self, indices: list[int], taken: list[str]) -> Any:

@@ -365,7 +365,7 @@ class Robot:
         (:attr:`flexible`, :attr:`base`, :attr:`arm` are recomputed), where it carries the base (the ``avcb``
         actuator is rebuilt), its stiff directions (:func:`fbmm.stability_estimate`). An element without a
         native twin runs in every engine: the native engine, its controller kernels and its equilibrium solver
-        call its :meth:`~ForceElement.compute` back in Python (docs/design.md §5, "Force elements").
+        call its :meth:`~ForceElement.compute` back in Python (docs/design.md §4, "Force elements").
         Simulators made before the call keep the elements they were made with.
 
         Returns:
@@ -588,16 +588,14 @@ class Robot:
             raise ModelError(f"no static equilibrium of {self.name!r} near one of the given q ({exc})") from exc
 
     def _native_equilibrium(self) -> Any:
-        """The native equilibrium solver of this robot (cached), or None (not built, or a Python element)."""
+        """The native equilibrium solver of this robot (cached), or None (not built); Python elements called back."""
         key = tuple(id(el) for el in self.force_elements)
         cached = getattr(self, "_equilibrium_solver", None)
         if cached is not None and cached[0] == key:
             return cached[1]
         if not available():
             return None
-        elements = [el.to_native(self.nv) for el in self.force_elements]
-        if any(e is None for e in elements):
-            return None
+        elements = [el.native_element(self.model) for el in self.force_elements]
         solver = engine().EquilibriumSolver(self.model.saveToString(), elements, [int(i) for i in self.flexible],
                                             int(self.ee_frame_id))
         self._equilibrium_solver = (key, solver)

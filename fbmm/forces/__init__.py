@@ -3,8 +3,9 @@
 from fbmm.forces.actuator import Actuator, JointActuator, PointActuator
 from fbmm.forces.base import TAGS, ForceElement, TagSpec, urdf_tag
 from fbmm.forces.contact import PlaneContact
+from fbmm.forces.spring_damper import SpringDamper
 from fbmm.forces.suspension import LinearSuspension
 from fbmm.forces.tyre import Tyre
 
 __all__ = ["Actuator", "ForceElement", "JointActuator", "LinearSuspension", "PlaneContact", "PointActuator",
-           "Tyre", "TAGS", "TagSpec", "urdf_tag"]
+           "SpringDamper", "Tyre", "TAGS", "TagSpec", "urdf_tag"]

@@ -1,7 +1,7 @@
 """The force-element concept: something that adds generalised forces to the equations of motion.
 
 An element declares what the rest of fbmm needs from it, so that no module checks an element's type
-(docs/design.md §5, "Force elements"): its native twin (:attr:`ForceElement.native_class`,
+(docs/design.md §4, "Force elements"): its native twin (:attr:`ForceElement.native_class`,
 :meth:`ForceElement.native_args`), the stiff directions the stability estimate bounds the step by
 (:meth:`ForceElement.stiff_directions`), the coordinates it makes flexible
 (:meth:`ForceElement.flexible_coordinates`), and the URDF tag it is made from (:func:`urdf_tag`). An element may
@@ -12,6 +12,7 @@ quantities the built-in point elements need for them.
 
 from __future__ import annotations
 
+import copy
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -19,6 +20,8 @@ from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 import pinocchio as pin
+
+from fbmm.native import engine  # the loader: the compiled module is loaded only when a twin is asked for
 
 if TYPE_CHECKING:
     from fbmm.robot import Robot
@@ -169,9 +172,35 @@ class ForceElement(ABC):
         owner = next(c for c in cls.__mro__ if "native_class" in vars(c))
         if cls.compute is not owner.compute:
             return None
-        from fbmm.native import engine  # the loader, imported only when a twin is asked for
-
         return getattr(engine(), cls.native_class)(*self.native_args(nv))
+
+    def native_element(self, model: pin.Model) -> Any:
+        """This element as the native engine's kernels and equilibrium solver take it.
+
+        Its twin, or else a ``fbmm._engine.PythonElement`` that calls :meth:`compute` back (taking the GIL) on a
+        copy of this element with its own ``pinocchio.Data``, so that those calls never touch the values the
+        simulator logs.
+        """
+        twin = self.to_native(model.nv)
+        if twin is not None:
+            return twin
+        return engine().PythonElement(self.name, copy.deepcopy(self).callback(model, model.createData()))
+
+    def callback(self, model: pin.Model, data: pin.Data) -> Callable[[float, np.ndarray, np.ndarray], np.ndarray]:
+        """``compute`` as the native engine calls a Python element: ``(t, q, v) → τ`` (nv,).
+
+        The callback computes the kinematics :meth:`compute` expects into ``data``, which the caller keeps for
+        this element alone.
+        """
+        def compute(t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+            pin.forwardKinematics(model, data, q, v)
+            pin.updateFramePlacements(model, data)
+            pin.computeJointJacobians(model, data)
+            tau = np.zeros(model.nv)
+            self.compute(model, data, q, v, t, tau)
+            return tau
+
+        return compute
 
     def stiff_directions(self, model: pin.Model, data: pin.Data, q: np.ndarray) -> list[tuple[np.ndarray, float]]:
         """The element's stiff directions at ``q``: ``(d, k)`` pairs.

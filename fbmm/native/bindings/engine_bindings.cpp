@@ -21,6 +21,7 @@
 #include <nanobind/stl/tuple.h>
 #include <nanobind/stl/vector.h>
 
+#include "element_registry.hpp"
 #include "fbmm/engine.hpp"
 #include "fbmm/equilibrium.hpp"
 #include "fbmm/model.hpp"
@@ -207,9 +208,36 @@ void fbmm_bind_trajectories(nb::module_& m) {
       .def(nb::init<Vec, Vec, double, double>(), "f0"_a, "f1"_a, "t0"_a, "t1"_a);
 }
 
+namespace fbmm_bindings {
+namespace {
+
+std::vector<ElementBinding>& element_bindings() {
+  static std::vector<ElementBinding> bindings;  // filled while the module loads, before NB_MODULE runs
+  return bindings;
+}
+
+}  // namespace
+
+bool register_element_binding(ElementBinding bind) {
+  element_bindings().push_back(bind);
+  return true;
+}
+
+void bind_registered_elements(nb::module_& m) {
+  for (ElementBinding bind : element_bindings()) bind(m);
+}
+
+}  // namespace fbmm_bindings
+
 void fbmm_bind_elements(nb::module_& m) {
   nb::class_<fbmm::ForceElement>(m, "ForceElement", "A native force element (the twin of an fbmm.ForceElement).")
       .def_prop_ro("name", &fbmm::ForceElement::name);
+  nb::class_<PyForceElement, fbmm::ForceElement>(
+      m, "PythonElement",
+      "A force element written in Python, as the native kernels and the equilibrium solver take it: "
+      "callback(t, q, v) -> generalised force (nv,), called with the GIL taken.")
+      .def(nb::init<std::string, nb::callable>(), "name"_a, "callback"_a);
+  fbmm_bindings::bind_registered_elements(m);  // the elements whose bindings live in their own files
   nb::class_<fbmm::LinearSuspension, fbmm::ForceElement>(m, "LinearSuspension")
       .def(nb::init<std::string, int, int, double, double, double>(), "name"_a, "iq"_a, "iv"_a, "k"_a, "c"_a,
            "rest"_a);
