@@ -12,6 +12,7 @@ import io
 import math
 import os
 import re
+import threading
 import xml.etree.ElementTree as ET
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
@@ -83,6 +84,8 @@ def builtin_xacro(name: str) -> Path:
 #: Processed xacro documents: (file, args) -> (the stamps of the file and of every file it included, URDF text).
 _XACRO_CACHE: dict[tuple[str, tuple[tuple[str, str], ...]], tuple[tuple[tuple[str, int, int], ...], str]] = {}
 _XACRO_CACHE_SIZE = 64
+#: xacro keeps a run's arguments and includes in module globals: one run at a time (threads of a sweep build robots).
+_XACRO_LOCK = threading.Lock()
 
 
 def _stamp(path: str) -> tuple[str, int, int]:
@@ -113,25 +116,26 @@ def process_xacro(path: str | Path, args: Mapping[str, object] | None = None) ->
         raise ModelError(f"xacro file {str(path)!r} does not exist")
     mappings = {str(k): _xacro_value(v) for k, v in (args or {}).items()}
     key = (str(path.resolve()), tuple(sorted(mappings.items())))
-    kept = _XACRO_CACHE.get(key)
-    if kept is not None and all(_stamp(stamp[0]) == stamp for stamp in kept[0]):
-        return kept[1]
-    n_includes = len(xacro.all_includes)  # xacro appends every file it includes to this module list
-    try:
-        doc = xacro.process_file(str(path), mappings=mappings)
-    except Exception as exc:  # xacro raises its own XacroException, NameError, ExpatError, ...
-        raise ModelError(f"xacro failed on {path.name}: {exc}") from exc
-    for node in list(doc.childNodes):
-        if node.nodeType == node.COMMENT_NODE:
-            doc.removeChild(node)
-    text = doc.toprettyxml(indent="  ")
-    head, _, body = text.partition("\n")
-    text = f"{head}\n{BANNER.format(name=path.name)}\n{body}"
-    files = dict.fromkeys([key[0], *(str(Path(f).resolve()) for f in xacro.all_includes[n_includes:])])
-    if len(_XACRO_CACHE) >= _XACRO_CACHE_SIZE:
-        _XACRO_CACHE.pop(next(iter(_XACRO_CACHE)))
-    _XACRO_CACHE[key] = (tuple(_stamp(f) for f in files), text)
-    return text
+    with _XACRO_LOCK:
+        kept = _XACRO_CACHE.get(key)
+        if kept is not None and all(_stamp(stamp[0]) == stamp for stamp in kept[0]):
+            return kept[1]
+        n_includes = len(xacro.all_includes)  # xacro appends every file it includes to this module list
+        try:
+            doc = xacro.process_file(str(path), mappings=mappings)
+        except Exception as exc:  # xacro raises its own XacroException, NameError, ExpatError, ...
+            raise ModelError(f"xacro failed on {path.name}: {exc}") from exc
+        for node in list(doc.childNodes):
+            if node.nodeType == node.COMMENT_NODE:
+                doc.removeChild(node)
+        text = doc.toprettyxml(indent="  ")
+        head, _, body = text.partition("\n")
+        text = f"{head}\n{BANNER.format(name=path.name)}\n{body}"
+        files = dict.fromkeys([key[0], *(str(Path(f).resolve()) for f in xacro.all_includes[n_includes:])])
+        if len(_XACRO_CACHE) >= _XACRO_CACHE_SIZE:
+            _XACRO_CACHE.pop(next(iter(tuple(_XACRO_CACHE))), None)
+        _XACRO_CACHE[key] = (tuple(_stamp(f) for f in files), text)
+        return text
 
 
 def _xacro_value(value: object) -> str:
@@ -224,7 +228,7 @@ def _verdict_path(text: str) -> Path | None:
 
 def _remember(cache: dict[tuple[str, str | None], None], key: tuple[str, str | None]) -> None:
     if len(cache) >= _XACRO_CACHE_SIZE:
-        cache.pop(next(iter(cache)))
+        cache.pop(next(iter(tuple(cache))), None)  # a snapshot: other threads may evict too
     cache[key] = None
 
 
@@ -613,7 +617,7 @@ def check_mesh_file(path: str | Path, where: str = "", roots: Iterable[str | Pat
         raise ModelError(f"{where}: {path.name!r} is not {article} {suffix[1:].upper()} mesh ({problem})")
     if key is not None:
         if len(_MESHES_CHECKED) >= 4 * _XACRO_CACHE_SIZE:
-            _MESHES_CHECKED.pop(next(iter(_MESHES_CHECKED)))
+            _MESHES_CHECKED.pop(next(iter(tuple(_MESHES_CHECKED))), None)
         _MESHES_CHECKED[key] = None
 
 
