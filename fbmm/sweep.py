@@ -1,4 +1,4 @@
-"""The sweep engine: many runs of one picklable function, resumable, in-process or on a Dask cluster (issue 6).
+"""The sweep engine: many runs of one function, resumable, in this process (one thread or many) or on Dask (issue 6).
 
 Generic: a sweep is a function ``run_case(params: dict) -> dict`` (metrics, possibly nested) and a list of
 parameter dicts. Each finished run becomes one row of ``DIR/results.csv``: its run id (a stable hash of its
@@ -10,14 +10,21 @@ already in the table (a torn last line is cut off first and that run redone). If
 header does not have (for instance the first successful row after error rows), the table is rewritten with the
 wider header into a temporary file that atomically replaces the old one.
 
-Execution (:func:`run_sweep`): ``workers=1`` runs in this process (no Dask); more workers start a
-``distributed.LocalCluster`` of single-threaded worker processes that listen on 127.0.0.1 only, with no
-dashboard (:func:`local_cluster`); ``scheduler=ADDRESS`` connects a ``distributed.Client`` to an existing cluster
-instead. Runs are submitted in batches of a few cases per task (``client.submit`` of :func:`execute_batch`,
-collected with ``distributed.as_completed``): a run of a built-in scenario takes tens of milliseconds, comparable
-with what the scheduler spends on a task, so one case per task would leave the workers waiting on the 2-core
-machines this is developed on. Floats are written with
-Python's shortest round-trip repr, so a table read back compares bitwise with the numbers computed.
+Execution (:func:`run_sweep`): ``workers=1`` runs in this process, one case after the other; ``workers=N > 1``
+runs the cases on a pool of N threads of this process (:func:`_run_on_threads`); ``scheduler=ADDRESS`` sends them
+to an existing Dask cluster (a sweep that outgrows one machine; :func:`local_cluster` starts a local one of worker
+processes). Threads, not processes, on one machine: a case of a built-in scenario spends most of its time in the
+native step, which runs with the GIL released, and in NumPy's FFT of the settling metrics, which releases it too,
+so N threads step N cases at once with no scheduler, no pickling and no worker start-up (docs/design.md §10,
+"Sweeps", gives the measurements behind the choice). A case function given ``workers > 1`` must be thread-safe:
+the built-in ones are (each case builds its own robot and simulator); one that runs Python for most of its time
+(a Python controller, the reference engine) takes turns on the GIL and gains nothing from threads: run it on a
+Dask cluster. On Dask, runs are submitted in batches of a few cases per task (``client.submit`` of
+:func:`execute_batch`, collected with ``distributed.as_completed``): a run of a built-in scenario takes tens of
+milliseconds, comparable with what the scheduler spends on a task. Wherever the cases run, the rows are written by
+the calling thread as the cases finish, so a ``kill -9`` loses only the cases running at that moment (at most
+one per worker, or the cases of the running Dask tasks). Floats are written with Python's shortest round-trip
+repr, so a table read back compares bitwise with the numbers computed.
 """
 
 from __future__ import annotations
@@ -31,6 +38,7 @@ import os
 import sys
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
@@ -382,18 +390,67 @@ def local_cluster(workers: int) -> Any:
                         scheduler_kwargs={"dashboard_address": "127.0.0.1:0"})
 
 
-def _cluster_client(workers: int, scheduler: str | None) -> tuple[Any, Any]:
+#: Cases queued per thread beyond the one it runs (:func:`_run_on_threads`): enough that a thread never waits for
+#: the calling thread to hand it the next case, few enough that an interrupted sweep has little to cancel.
+QUEUED_PER_THREAD = 2
+
+
+def _run_on_threads(run_case: Callable[[dict[str, Any]], Mapping[str, Any]], cases: Sequence[dict[str, Any]],
+                    threads: int, finish: Callable[[dict[str, Any]], None]) -> None:
+    """:func:`execute` every case on a pool of ``threads`` threads; ``finish`` each row in this thread as it ends.
+
+    Each case is one task (no batching: a task costs a queue operation, not a scheduler round trip). Rows are
+    handed to ``finish`` in the order the cases end, by the calling thread only (the table is not shared between
+    threads). An exception in this thread — Ctrl-C's ``KeyboardInterrupt`` (signals reach the main thread only;
+    the native steps of the worker threads do not see them), or ``finish`` failing to write — cancels the cases
+    not yet started; after an interrupt the running ones (at most one per thread) end and their rows are written
+    first, so Ctrl-C loses no finished case; a failed write writes nothing more. Then the exception propagates.
+    """
+    todo = iter(cases)
+    running: set[Future[dict[str, Any]]] = set()
+    writing = False
+    with ThreadPoolExecutor(max_workers=threads, thread_name_prefix="fbmm-sweep") as pool:
+
+        def refill() -> None:
+            while len(running) < threads * (1 + QUEUED_PER_THREAD):
+                case = next(todo, None)
+                if case is None:
+                    return
+                running.add(pool.submit(execute, run_case, case))
+
+        try:
+            refill()
+            while running:
+                # a timeout, so that this thread runs Python often: a signal delivered to another thread is
+                # handled here within that time
+                done, _ = wait(running, timeout=0.05, return_when=FIRST_COMPLETED)
+                for fut in done:
+                    running.discard(fut)
+                    row = fut.result()  # execute returns a row for any failure of the case itself
+                    writing = True
+                    finish(row)
+                    writing = False
+                refill()
+        except BaseException:
+            started = [f for f in running if not f.cancel()]
+            if not writing:
+                for fut in started:
+                    if fut.exception() is None:
+                        finish(fut.result())
+            raise
+
+
+def _client(scheduler: str) -> Any:
+    """A ``distributed.Client`` of the scheduler at ``scheduler``."""
     try:
         from distributed import Client  # dask[distributed] is the optional extra "dist"
     except ImportError as exc:  # pragma: no cover - dask is an optional extra
-        raise ParameterError("workers", workers, "1 (dask[distributed] is not installed; pip install "
+        raise ParameterError("scheduler", scheduler, "none (dask[distributed] is not installed; pip install "
                              "'fbmm[dist]')") from exc
-    if scheduler:
-        try:
-            return Client(scheduler, timeout="10s"), None
-        except OSError as exc:
-            raise ParameterError("scheduler", scheduler, f"the address of a running Dask scheduler ({exc})") from exc
-    return Client(local_cluster(workers)), None
+    try:
+        return Client(scheduler, timeout="10s")
+    except OSError as exc:
+        raise ParameterError("scheduler", scheduler, f"the address of a running Dask scheduler ({exc})") from exc
 
 
 def run_sweep(run_case: Callable[[dict[str, Any]], Mapping[str, Any]], cases: Iterable[Mapping[str, Any]],
@@ -403,18 +460,26 @@ def run_sweep(run_case: Callable[[dict[str, Any]], Mapping[str, Any]], cases: It
     """Run every case not yet in ``DIR/results.csv``, appending each row as it finishes.
 
     Args:
-        run_case: ``params -> metrics``; must be picklable (a module-level function) for Dask.
+        run_case: ``params -> metrics``; thread-safe for ``workers > 1``, picklable (a module-level function) for
+            Dask.
         cases: Parameter dicts (duplicates, by run id, are run once).
         directory: The sweep folder (``results.csv`` inside; created with the first row, but checked before any
             case runs: :func:`fbmm.files.output_folder`).
-        workers: 1: in this process; N > 1: a ``LocalCluster`` of N single-threaded processes on 127.0.0.1.
-        scheduler: Address of an existing Dask scheduler (``tcp://host:port``); ``workers`` is then ignored.
+        workers: 1: in this process, one case after the other; N > 1: N threads of this process (the module
+            docstring says when that pays).
+        scheduler: Address of an existing Dask scheduler (``tcp://host:port``; :func:`local_cluster` starts one on
+            this machine); ``workers`` is then ignored.
         progress: Show a progress bar on stderr (or a :class:`Progress` to use).
         on_row: Called with every row written (tests, live summaries).
         batch: Cases per Dask task (default :func:`batch_size`); the rows of a task are written when it finishes.
+            Threads take one case at a time.
 
     Returns:
         SweepSummary
+
+    Raises:
+        ParameterError: ``workers`` or ``batch`` not an integer >= 1, a folder that cannot be written, parameters
+            that are not numbers, strings, booleans, None or lists and dicts of them.
     """
     workers = check_integer("workers", workers, 1)
     if batch is not None:
@@ -443,13 +508,14 @@ def run_sweep(run_case: Callable[[dict[str, Any]], Mapping[str, Any]], cases: It
     if todo and workers == 1 and not scheduler:
         for _, c in todo:
             finish(execute(run_case, c))
+    elif todo and not scheduler:
+        _run_on_threads(run_case, [c for _, c in todo], workers, finish)
     elif todo:
-        from distributed import as_completed  # the extra "dist", only for more than one worker
+        from distributed import as_completed  # the extra "dist", only with a scheduler
 
-        client, cluster = _cluster_client(int(workers), scheduler)
+        client = _client(scheduler)
         try:
-            if scheduler:
-                summary.workers = len(client.scheduler_info().get("workers", {}))
+            summary.workers = len(client.scheduler_info().get("workers", {}))
             size = batch if batch is not None else batch_size(len(todo), summary.workers)
             batches = [todo[i:i + size] for i in range(0, len(todo), size)]
             futures = [client.submit(execute_batch, run_case, [c for _, c in b], key=f"fbmm-runs-{b[0][0]}",
@@ -460,7 +526,5 @@ def run_sweep(run_case: Callable[[dict[str, Any]], Mapping[str, Any]], cases: It
                 fut.release()
         finally:
             client.close()
-            if cluster is not None:
-                cluster.close()
     summary.elapsed_s = time.perf_counter() - t0
     return summary

@@ -373,7 +373,7 @@ def tune(name: str, case: str, budget: int, directory: str | Path, *, seed: int 
     and the documented ones for the arm damping. The procedure is the same for every controller: the same objective
     (:func:`objective`: base vibration RMS after contact, subject to the steady force error), the same number of
     evaluations (``budget + 1``), the same seed; the runs go through :func:`fbmm.sweep.run_sweep` (resumable in
-    ``directory``, ``workers`` Dask processes).
+    ``directory``, ``workers`` cases at once on threads).
 
     Returns:
         ``{"gains": best overrides or {} if no sample is feasible, "objective": its value, "evaluations": n,

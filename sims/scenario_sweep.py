@@ -1,10 +1,11 @@
 """Sweeps of scenarios: a case is a dict of scenario parameters, run by the sweep engine (:mod:`fbmm.sweep`).
 
 A case is a dict: ``scenario``, ``vibration``, ``controller`` and scenario parameters (the table of
-``sims.scenario.SCENARIO_PARAMS``). :func:`run_case` — the picklable function the engine runs, in this process or
-on Dask workers — builds the scenario with ``load_scenario`` and returns :func:`case_metrics`: ``Result.metrics()``
-without the ``gains`` block (which is in the parameters already) and with each active-control window as two
-columns (``active_window_contact_start_s``/``active_window_contact_end_s``, the same for ``_whole_run``).
+``sims.scenario.SCENARIO_PARAMS``). :func:`run_case` — the picklable, thread-safe function the engine runs, on
+threads of this process or on Dask workers — builds the scenario with ``load_scenario`` and returns
+:func:`case_metrics`: ``Result.metrics()`` without the ``gains`` block (which is in the parameters already) and
+with each active-control window as two columns (``active_window_contact_start_s``/``active_window_contact_end_s``,
+the same for ``_whole_run``).
 
 Every parameter name, and every value on its own, is checked against the scenario's table *before* any run
 (:func:`validate`), so a typo stops the sweep with one error and no results file. Values are coerced to the kind
@@ -126,7 +127,11 @@ def sweep(scenario: str, out: str | Path, vibration: str = "none", controller: s
           base: Mapping[str, Any] | None = None, grid_axes: Mapping[str, Sequence[Any]] | None = None,
           vary: Mapping[str, tuple[float, float, str]] | None = None, samples: int | None = None, seed: int = 0,
           workers: int = 1, scheduler: str | None = None, progress: bool = True) -> SweepSummary:
-    """Build, validate and run a scenario sweep into ``out/results.csv`` (resumable)."""
+    """Build, validate and run a scenario sweep into ``out/results.csv`` (resumable).
+
+    ``workers`` cases at once on threads of this process, or on the Dask scheduler at ``scheduler``
+    (:func:`fbmm.sweep.run_sweep`).
+    """
     cases = build_cases(scenario, vibration, controller, base=base, grid_axes=grid_axes, vary=vary, samples=samples,
                         seed=seed)
     return run_sweep(run_case, cases, out, workers=workers, scheduler=scheduler, progress=progress,

@@ -36,7 +36,7 @@ import numpy as np
 from controllers import PAPER_GAINS
 from fbmm.errors import FbmmError, ParameterError
 from fbmm.sweep import random_samples, read_results, run_id, run_sweep
-from fbmm.validation import check_real
+from fbmm.validation import check_integer, check_real
 from sims.scenario import load_scenario, run
 from sims.scenario_sweep import build_cases, case_metrics, run_case
 
@@ -421,7 +421,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("study", choices=[*STUDIES, "all"])
     ap.add_argument("--out", default="results/studies", help="folder of the studies' results.csv tables")
     ap.add_argument("--img", default="docs/img", help="folder of the figures")
-    ap.add_argument("--workers", type=int, default=2, help="Dask workers (1: in process)")
+    ap.add_argument("--workers", type=int, default=2, help="runs at once, on threads of this process (1: one at a time)")
     ap.add_argument("--duration", type=float, default=3.0, help="simulated seconds per run")
     ap.add_argument("--size", type=int, default=4, help="gain-maps: grid size per axis")
     ap.add_argument("--samples", type=int, default=30, help="robustness: Monte-Carlo samples per controller")
@@ -430,6 +430,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = ap.parse_args(argv)
     names = list(STUDIES) if args.study == "all" else [args.study]
     try:
+        check_integer("--workers", args.workers, 1, "an integer >= 1 (runs at once)")  # before any study runs
         for name in names:
             kw: dict[str, Any] = {"out": args.out, "img": args.img, "workers": args.workers,
                                   "duration": args.duration, "progress": not args.quiet}

@@ -1,4 +1,5 @@
-"""The sweep engine (fbmm.sweep), scenario sweeps (sims.scenario_sweep) and ``fbmm sweep``: ids, table, resume, Dask.
+"""The sweep engine (fbmm.sweep), scenario sweeps (sims.scenario_sweep) and ``fbmm sweep``: ids, table, resume,
+threads, Dask.
 
 Short on purpose: tiny grids of 1 s planar runs whose approach is moved early (contact at ~0.5 s), so the
 metrics are those of a real contact transient.
@@ -13,6 +14,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -34,6 +36,7 @@ from fbmm.sweep import (
     run_id,
     run_sweep,
 )
+from fbmm import description
 from sims.cli import main
 from sims.scenario_sweep import build_cases, run_case, sweep
 
@@ -116,11 +119,12 @@ def test_unknown_parameter_fails_before_any_run(tmp_path: Path, capsys: pytest.C
     assert not out.exists()
 
 
-def test_resume_after_sigkill_loses_and_duplicates_nothing(tmp_path: Path) -> None:
+@pytest.mark.parametrize("workers", [1, 2])
+def test_resume_after_sigkill_loses_and_duplicates_nothing(tmp_path: Path, workers: int) -> None:
     out = tmp_path / "resume"
     args = ["sweep", "planar", "--vibration", "avee", "--grid", "K_eD=2,4,6,8", "--grid", "K_eP=0.5,1,2",
             "--set", "approach_start=0.1", "--set", "approach_end=0.3", "--duration", "0.5", "--out", str(out),
-            "--workers", "1", "--quiet"]
+            "--workers", str(workers), "--quiet"]
     proc = subprocess.Popen([sys.executable, "-m", "sims.cli", *args], cwd=ROOT, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
     table = out / "results.csv"
@@ -158,21 +162,39 @@ def _listening_addresses() -> list[str]:
     return addrs
 
 
+def _sweep_rows(tmp_path: Path, name: str, cases: list[dict[str, Any]], **how: Any) -> dict[str, dict[str, Any]]:
+    summary = run_sweep(run_case, cases, tmp_path / name, progress=False, **how)
+    assert summary.ran == len(cases)
+    return rows_by_id(tmp_path / name / "results.csv")
+
+
 @DASK_NOISE
-def test_local_cluster_matches_in_process_and_listens_on_loopback(tmp_path: Path) -> None:
-    cases = build_cases("planar", "avcb", base=FAST, grid_axes={"K_bD": [40.0, 80.0], "K_bP": [8.0, 16.0]})
-    local = run_sweep(run_case, cases, tmp_path / "local", workers=1, progress=False)
+def test_threads_and_dask_write_the_rows_of_the_sweep_in_process(tmp_path: Path) -> None:
+    # Cases that differ in the robot (a xacro argument: each case builds its own description) and in a gain, and
+    # one that diverges (an AVCB damping gain of 1e4 throws the base faster than max_speed): the same rows bit for
+    # bit however the sweep runs, statuses and messages included.
+    cases = build_cases("planar", "avcb", base=FAST, grid_axes={"robot_k": [1500.0, 2000.0, 2500.0],
+                                                                   "K_bD": [40.0, 80.0]})
+    cases += build_cases("planar", "avcb", base=FAST, grid_axes={"K_bD": [1e4]})
+    local = _sweep_rows(tmp_path, "local", cases, workers=1)
+    assert sorted(r["status"] for r in local.values()) == ["diverged"] + ["ok"] * 6
+    assert _sweep_rows(tmp_path, "threads2", cases, workers=2) == local
+    assert _sweep_rows(tmp_path, "threads3", cases, workers=3) == local
+    cluster = local_cluster(2)
     seen: list[list[str]] = []
 
     def check(row: dict[str, Any]) -> None:
         if not seen:
             seen.append(_listening_addresses())
 
-    dist = run_sweep(run_case, cases, tmp_path / "dask", workers=2, progress=False, on_row=check, batch=3)
-    assert local.statuses == dist.statuses == {"ok": 4}  # two tasks: 3 cases and 1
-    a, b = rows_by_id(tmp_path / "local" / "results.csv"), rows_by_id(tmp_path / "dask" / "results.csv")
-    assert a == b  # bitwise: floats are written as their shortest round-trip repr
-    row = a[next(iter(a))]
+    try:
+        summary = run_sweep(run_case, cases, tmp_path / "dask", scheduler=cluster.scheduler_address,
+                            progress=False, on_row=check, batch=3)
+    finally:
+        cluster.close()
+    assert summary.workers == 2 and summary.ran == len(cases)  # three tasks: 3, 3 and 1 cases
+    assert rows_by_id(tmp_path / "dask" / "results.csv") == local  # floats as their shortest round-trip repr
+    row = next(r for r in local.values() if r["status"] == "ok")
     assert row["contact_onset_s"] is not None
     # settled flags are columns: a flag, not a run length posing as a settling time
     assert isinstance(row["base_settled"], bool) and isinstance(row["contact_force_settled"], bool)
@@ -180,6 +202,104 @@ def test_local_cluster_matches_in_process_and_listens_on_loopback(tmp_path: Path
     addrs = seen[0]
     assert len(addrs) >= 3  # the scheduler and two workers (and their nannies)
     assert set(addrs) == {"127.0.0.1"}
+
+
+def test_threads_run_cases_at_once_and_write_rows_in_the_calling_thread(tmp_path: Path) -> None:
+    running: list[int] = []
+    most = [0]
+    lock = threading.Lock()
+
+    def slow(params: dict[str, Any]) -> dict[str, Any]:
+        with lock:
+            running.append(params["x"])
+            most[0] = max(most[0], len(running))
+        time.sleep(0.05)
+        with lock:
+            running.remove(params["x"])
+        return _toy(params)
+
+    writers: set[int] = set()
+    summary = run_sweep(slow, [{"x": x} for x in range(9)], tmp_path / "t", workers=3, progress=False,
+                        on_row=lambda row: writers.add(threading.get_ident()))
+    assert summary.ran == 9 and summary.workers == 3 and most[0] == 3
+    assert summary.statuses == {"ok": 7, "error": 1, "diverged": 1}
+    assert writers == {threading.get_ident()}
+    assert len(rows_by_id(tmp_path / "t" / "results.csv")) == 9
+
+
+def test_ctrl_c_writes_the_running_cases_and_starts_no_other(tmp_path: Path) -> None:
+    started: list[int] = []
+
+    def case(params: dict[str, Any]) -> dict[str, Any]:
+        started.append(params["x"])
+        time.sleep(0.1)
+        return {"y": params["x"]}
+
+    def interrupt(row: dict[str, Any]) -> None:  # Ctrl-C, while the calling thread waits for the cases
+        if len(rows_seen) == 0:
+            threading.Timer(0.02, os.kill, (os.getpid(), signal.SIGINT)).start()
+        rows_seen.append(row)
+
+    rows_seen: list[dict[str, Any]] = []
+    cases = [{"x": x} for x in range(40)]
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep(case, cases, tmp_path / "i", workers=2, progress=False, on_row=interrupt)
+    rows = rows_by_id(tmp_path / "i" / "results.csv")
+    assert 2 <= len(rows) == len(started) < 10  # every case that started is in the table; the queued ones never ran
+    again = run_sweep(case, cases, tmp_path / "i", workers=2, progress=False)
+    assert again.skipped == len(rows) and again.ran == 40 - len(rows)
+
+
+@pytest.mark.parametrize("workers", [0, -1, 1.5, True, "2", None])
+def test_workers_is_an_integer_of_at_least_one(tmp_path: Path, workers: Any) -> None:
+    with pytest.raises(fbmm.ParameterError, match="parameter 'workers'"):
+        run_sweep(_toy, [{"x": 3}], tmp_path / "w", workers=workers, progress=False)
+    assert not (tmp_path / "w").exists()
+
+
+def test_cli_workers_below_one_is_one_error_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["sweep", "planar", "--vibration", "avee", "--grid", "K_eD=2,4", "--workers", "0",
+                 "--out", str(tmp_path / "s")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("fbmm: error:") and "workers" in err and err.count("\n") == 1
+    assert main(["sweep", "planar", "--vibration", "avee", "--grid", "K_eD=2,4", "--workers", "two",
+                 "--out", str(tmp_path / "s")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("fbmm: error:") and "--workers" in err and err.count("\n") == 1
+    assert not (tmp_path / "s").exists()
+
+
+def test_xacro_runs_one_at_a_time_under_threads() -> None:
+    # xacro keeps a run's arguments in module globals: two threads building robots of different parameters got
+    # each other's (or no) arguments before fbmm.description serialised its runs (4 wrong texts and 6 errors in 40
+    # builds at this switch interval).
+    path = ROOT / "urdf" / "planar.urdf.xacro"
+    ks = [1000.0 + 10.0 * i for i in range(24)]
+    expected = {}
+    for k in ks:
+        description._XACRO_CACHE.clear()
+        expected[k] = description.process_xacro(path, {"k": k})
+    description._XACRO_CACHE.clear()
+    got: dict[float, Any] = {}
+    interval = sys.getswitchinterval()
+    sys.setswitchinterval(1e-5)
+
+    def build(part: list[float]) -> None:
+        for k in part:
+            try:
+                got[k] = description.process_xacro(path, {"k": k})
+            except fbmm.ModelError as exc:
+                got[k] = exc
+
+    try:
+        threads = [threading.Thread(target=build, args=(ks[i::3],)) for i in range(3)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+    finally:
+        sys.setswitchinterval(interval)
+    assert got == expected
 
 
 def test_batch_size_balances_the_workers() -> None:

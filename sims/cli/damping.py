@@ -13,6 +13,7 @@ from typing import Any
 
 from fbmm.errors import ParameterError
 from fbmm.files import output_folder
+from fbmm.validation import check_integer
 from sims.cli.common import Progress, parse_set
 from sims.damping import CASES, SCENARIOS, compare_damping, cutoff_study, format_table, merge, tune, write_study
 from sims.scenario import scenario_names
@@ -47,6 +48,7 @@ def cmd_compare_damping(args: argparse.Namespace) -> int:
     cases = _cases(args.cases)
     if args.tune < 0:
         raise ParameterError("--tune", args.tune, "an integer >= 0 (evaluations per controller; 0: no tuning)")
+    check_integer("--workers", args.workers, 1, "an integer >= 1 (tuning runs at once)")  # before the study's runs
     overrides: dict[str, Any] = parse_set(args.set)
     if args.duration is not None:
         overrides["duration"] = args.duration
@@ -100,7 +102,7 @@ def register(subparsers: Any) -> None:
     s.add_argument("--tune", type=int, default=0, metavar="N",
                    help="choose every controller's gains from N samples first (0: the scenario defaults only)")
     s.add_argument("--seed", type=int, default=0, help="seed of the tuning samples")
-    s.add_argument("--workers", type=int, default=1, help="Dask worker processes for the tuning runs")
+    s.add_argument("--workers", type=int, default=1, help="tuning runs at once (threads of this process)")
     s.add_argument("--cutoffs", metavar="HZ,...", help="also run arm+epc at these end-point correction cut-offs "
                    "(on spatial, with its tuned arm gains when --tune is given)")
     s.add_argument("--out", required=True, help="output folder")

@@ -1,7 +1,8 @@
 """``fbmm sweep``: gain grids and Monte-Carlo samples of a scenario (:mod:`sims.scenario_sweep`), resumable.
 
 Every run's metrics go to ``DIR/results.csv`` as it finishes; rerunning the same command skips the runs
-already in the table. Every name and value is checked before any run, so a typo stops the sweep with one line
+already in the table. ``--workers N`` runs N cases at once on threads of this process, ``--scheduler ADDRESS`` on a
+Dask cluster (:func:`fbmm.sweep.run_sweep`). Every name and value is checked before any run, so a typo stops the sweep with one line
 and exit code 2 and no results file.
 """
 
@@ -14,6 +15,7 @@ from typing import Any
 
 from fbmm.errors import ParameterError
 from fbmm.files import output_folder
+from fbmm.validation import check_integer
 from sims.cli.common import add_scenario_arguments, parse_value, scenario_overrides
 from sims.scenario_sweep import sweep
 
@@ -71,6 +73,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         raise ParameterError("--grid", None, "--grid or --samples with --vary",
                              "nothing to sweep: give --grid PARAM=v1,v2,... (repeatable) and/or --samples N with "
                              "--vary PARAM=lo:hi[:log]")
+    check_integer("--workers", args.workers, 1, "an integer >= 1 (runs at once)")
     output_folder(args.out, "--out", create=False)  # before any run
     summary = sweep(args.scenario, args.out, args.vibration, args.controller, base=base,
                     grid_axes=parse_grid(args.grid), vary=parse_vary(args.vary), samples=args.samples,
@@ -81,7 +84,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
 def register(sub: Any) -> None:
     """Add ``fbmm sweep`` to the sub-parsers."""
-    s = sub.add_parser("sweep", help="gain grids / Monte-Carlo samples of a scenario (resumable, Dask)",
+    s = sub.add_parser("sweep", help="gain grids / Monte-Carlo samples of a scenario (resumable; threads, or Dask)",
                        description="Run a grid (--grid, repeatable) and/or random samples (--samples N --vary, "
                        "repeatable) of scenario parameters; each run's metrics go to DIR/results.csv as it "
                        "finishes. Rerunning the same command skips the runs already in the table.")
@@ -93,7 +96,8 @@ def register(sub: Any) -> None:
     s.add_argument("--seed", type=int, default=0, help="seed of the random samples (default 0)")
     s.add_argument("--out", required=True, help="sweep folder (results.csv inside)")
     s.add_argument("--workers", type=int, default=1,
-                   help="1: in this process; N: a local Dask cluster of N processes (127.0.0.1)")
-    s.add_argument("--scheduler", metavar="ADDRESS", help="connect to an existing Dask scheduler instead")
+                   help="1: one run at a time; N: N runs at once on threads of this process (default 1)")
+    s.add_argument("--scheduler", metavar="ADDRESS",
+                   help="run on the Dask scheduler at ADDRESS instead (a sweep larger than this machine)")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_sweep)
