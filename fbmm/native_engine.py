@@ -28,26 +28,24 @@ from fbmm.controller import Measurement, NativeController
 from fbmm.errors import ModelError, ParameterError, SimulationDiverged, SimulationError
 from fbmm.forces import JointActuator, PlaneContact, PointActuator
 from fbmm.native import engine as native_module
+from fbmm.state import STATE_FIELDS, State, load_numbers, numbers_of
 
 if TYPE_CHECKING:
     from fbmm.recorder import Recorder
     from fbmm.simulator import Setup
-    from fbmm.state import State
 
 __all__ = ["NativeEngine", "NativeCore"]
 
-_FIELDS = ("q", "v", "tau_cmd", "active_cmd", "sensor_prev", "sensor_acc", "friction_prev", "avee_prev", "ctrl",
-           "ctrl_info")
 
 
 class NativeCore:
     """A :class:`fbmm.State`'s numbers held by the native engine (the fields of :class:`fbmm.state.ReferenceCore`).
 
     Its arrays are the native state's memory: reading ``q``, ``v``, ``tau_cmd``, ``active_cmd``, the sensor
-    histories, ``friction_prev`` or ``avee_prev`` gives a read-only view that follows the state as it is stepped
-    (copy it to keep a value); assigning one copies into that memory (its size is fixed when the state is made: another
-    size is a :class:`~fbmm.errors.StateError`). ``ctrl`` and ``ctrl_info`` (a native kernel's run state) are
-    copies both ways. ``q_view``/``v_view`` are the views :attr:`fbmm.State.q`/``v`` return, made once.
+    histories, ``friction_prev`` or ``actuator_force_prev`` gives a read-only view that follows the state as it is
+    stepped (copy it to keep a value); assigning one copies into that memory (its size is fixed when the state is
+    made: another size is a :class:`~fbmm.errors.StateError`). ``ctrl`` and ``ctrl_info`` (a native kernel's run
+    state) are copies both ways. ``q_view``/``v_view`` are the views :attr:`fbmm.State.q`/``v`` return, made once.
     """
 
     __slots__ = ("_s", "q_view", "v_view")
@@ -59,23 +57,11 @@ class NativeCore:
 
     def to_dict(self) -> dict[str, Any]:
         """Engine-neutral copy of every field (see :meth:`fbmm.State.to_dict`)."""
-        s = self._s
-        out: dict[str, Any] = {name: np.array(getattr(s, name), dtype=float) for name in _FIELDS}
-        out.update({"k": int(s.k), "ctrl_ready": bool(s.ctrl_ready), "sensed": bool(s.sensed),
-                    "sensor_has_prev": bool(s.sensor_has_prev), "rng": tuple(s.rng)})
-        return out
+        return numbers_of(self)
 
     def load_dict(self, d: dict[str, Any]) -> None:
         """Overwrite every field from :meth:`to_dict` output."""
-        s = self._s
-        s.k = int(d["k"])
-        for name in _FIELDS:
-            setattr(s, name, np.array(d.get(name, ()), dtype=float))
-        s.ctrl_ready = bool(d["ctrl_ready"])
-        s.sensed = bool(d.get("sensed", False))
-        s.sensor_has_prev = bool(d["sensor_has_prev"])
-        s0, s1, s2, s3, has_spare, spare = d["rng"]
-        s.rng = (int(s0), int(s1), int(s2), int(s3), bool(has_spare), float(spare))
+        load_numbers(self, d)
 
     def copy(self) -> NativeCore:
         """An independent copy (the C++ state's copy constructor)."""
@@ -90,9 +76,9 @@ def _native_field(name: str) -> property:
     return property(operator.attrgetter(f"_s.{name}"), put, doc=f"The native state's ``{name}``.")
 
 
-for _name in (*_FIELDS, "k", "ctrl_ready", "sensed", "sensor_has_prev", "rng"):
-    setattr(NativeCore, _name, _native_field(_name))
-del _name
+for _field in STATE_FIELDS:
+    setattr(NativeCore, _field.name, _native_field(_field.name))
+del _field
 
 
 class NativeEngine:
@@ -133,7 +119,8 @@ class NativeEngine:
                 eng.add_joint_actuator(name, [int(i) for i in act.iv])
             elif type(act) is PointActuator:
                 gate = index[act.gate.name] if act.gate is not None else -1
-                eng.add_point_actuator(name, list(act.frame_ids), act.direction, gate, act is setup.avee)
+                eng.add_point_actuator(name, list(act.frame_ids), act.direction, gate,
+                                       any(act is a for a in setup.sensed))
             else:
                 raise SimulationError(f"actuator {name!r} is a {type(act).__name__}; the native engine runs "
                                       "JointActuator and PointActuator (use engine='reference')")

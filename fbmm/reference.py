@@ -37,6 +37,7 @@ from fbmm.sensors import SensorState
 from fbmm.state import ReferenceCore, State, check_core
 
 if TYPE_CHECKING:
+    from fbmm.forces import PointActuator
     from fbmm.recorder import Recorder
     from fbmm.simulator import Setup
 
@@ -186,7 +187,7 @@ class ReferenceEngine:
             for c, f in zip(active, forces, strict=True):
                 a = a + minv @ (c.jacobian.T @ f)
                 core.friction_prev[s.surface_index[c.name]] = f
-        core.avee_prev = (s.avee.values["force"][0] * s.avee.direction) if s.avee is not None else np.zeros(3)
+        core.actuator_force_prev = _sensed_force(s.sensed)
         if row is not None and recorder is not None:
             self._record(state, recorder, row, t, a, applied)
         if not integrate:
@@ -245,7 +246,7 @@ class ReferenceEngine:
             if i in s.ee_surfaces:
                 ee_force = forces[i] if i == s.ee_surfaces[0] else ee_force + forces[i]
                 in_contact = in_contact or c.in_contact
-        ee_force = ee_force + core.avee_prev
+        ee_force = ee_force + core.actuator_force_prev
         meas = s.sensors.measure(sensor, t, q, v, ee_force, in_contact, s.model, forces, contacts)
         ctrl = state.controller
         if not core.ctrl_ready:
@@ -268,10 +269,8 @@ class ReferenceEngine:
         rec.put(row, "tau", applied)
         rec.put(row, "ee_position", data.oMf[s.ee_id].translation)
         rec.put(row, "ee_velocity", pin.getFrameVelocity(s.model, data, s.ee_id, RF).linear)
-        avee_now = s.avee.values["force"][0] * s.avee.direction if s.avee is not None else np.zeros(3)
         if s.surfaces:
-            s0 = s.surfaces[0]
-            rec.put(row, "ee_force_sensor", s0.values["force"] + avee_now)
+            rec.put(row, "ee_force_sensor", s.surfaces[0].values["force"] + _sensed_force(s.sensed))
         for c in s.surfaces:
             for ch, val in c.values.items():
                 rec.put(row, f"contact.{c.name}.{ch}", val[0] if val.shape == (1,) else val)
@@ -284,3 +283,9 @@ class ReferenceEngine:
         rec.put_info(row, state.info, s.controller_name)
 
 
+def _sensed_force(actuators: list[PointActuator]) -> np.ndarray:
+    """The world force of the actuators the EE force sensor reads (``Setup.sensed``), now [N]."""
+    f = np.zeros(3)
+    for act in actuators:
+        f = f + act.world_force()
+    return f

@@ -75,7 +75,9 @@ class Setup:
         passive: The passive elements (copies of the robot's: suspension, tyres).
         surfaces: The contact surfaces (copies, bound to the robot). ``elements`` = passive + surfaces.
         actuators: The active actuators by name (copies of the robot's, plus ``"avee"`` on the first surface).
-        avee: The AVEE actuator or None.
+        sensed: The actuators that act at the EE force sensor's frame, between the sensor and the tool: the sensor
+            reads their force (:meth:`~fbmm.forces.PointActuator.world_force`), as it reads the contact's. The
+            engines know only this list; the AVEE is the one fbmm adds (:attr:`avee`).
         sensors: The sensor configuration.
         alpha: Accelerometer filter gain.
         accel_ids: Accelerometer frames (EE first, then the suspension points).
@@ -97,7 +99,7 @@ class Setup:
     passive: list[ForceElement]
     surfaces: list[PlaneContact]
     actuators: dict[str, Actuator]
-    avee: PointActuator | None
+    sensed: list[PointActuator]
     sensors: Sensors
     alpha: float
     accel_ids: list[int]
@@ -114,6 +116,12 @@ class Setup:
     controller_name: str
     elements: list[ForceElement] = field(default_factory=list)
     native_controller: bool = True
+
+    @property
+    def avee(self) -> PointActuator | None:
+        """The AVEE actuator (``"avee"``, the paper's end-effector actuator) or None."""
+        act = self.actuators.get("avee")
+        return act if isinstance(act, PointActuator) and act in self.sensed else None
 
     def coordinate_name(self, iv: int) -> str:
         """Name of velocity coordinate ``iv``."""
@@ -298,7 +306,8 @@ class Simulator:
         layout = StateLayout(robot.nq, robot.nv, len(accel_ids), len(own),
                              tuple((name, act.size) for name, act in actuators.items()), dt, ctrl_every)
         self.setup = Setup(robot=robot, model=robot.model, passive=passive, surfaces=own, actuators=actuators,
-                           avee=avee_act, sensors=sensors, alpha=sensors.filter_gain(dt), accel_ids=accel_ids,
+                           sensed=[] if avee_act is None else [avee_act], sensors=sensors,
+                           alpha=sensors.filter_gain(dt), accel_ids=accel_ids,
                            ee_id=robot.ee_frame_id,
                            ee_surfaces=[i for i, srf in enumerate(own) if srf.frame_id == robot.ee_frame_id],
                            surface_index={srf.name: i for i, srf in enumerate(own)}, mask=mask, dt=dt, layout=layout,
@@ -380,14 +389,16 @@ class Simulator:
             raise SimulationError(f"the state does not fit this simulator: state layout {state.layout}, simulator "
                                   f"layout {self.setup.layout}")
         native_here = getattr(self._engine, "native_controller", None) is not None
-        if state.core.ctrl_ready and (len(state.core.ctrl) > 0) != native_here:
+        moved = isinstance(state.core, _PendingCore) or state.engine != self.engine_name
+        numbers = state.core.to_dict() if moved else None
+        if numbers is not None:
+            check_core(numbers, self.setup.layout, self.setup.model)  # before anything reads the numbers
+        if state.core.ctrl_ready and (np.size(state.core.ctrl) > 0) != native_here:
             raise SimulationError(
                 f"this state's controller has started {'in its native kernel' if not native_here else 'in Python'}; "
                 f"it cannot continue {'in Python' if not native_here else 'in a native kernel'} (keep the engine and "
                 "native_controller setting it started with, or start from a state before its first controller call)")
-        if isinstance(state.core, _PendingCore) or state.engine != self.engine_name:
-            numbers = state.core.to_dict()
-            check_core(numbers, self.setup.layout, self.setup.model)
+        if numbers is not None:
             state._core = self._engine.core_from_dict(numbers)
             state.engine = self.engine_name
         if state._controller_blob is not None:

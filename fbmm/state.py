@@ -6,18 +6,20 @@ A :class:`State` is the closed loop *between* two steps: before step ``k`` is pr
 * the held command (zero-order hold between controller calls): ``tau_cmd`` and the active-actuator commands;
 * the sensors' state: the previous accelerometer-point velocities, the filtered accelerations and the
   noise generator (:class:`fbmm.noise.NoiseGenerator`);
-* the one-step-latency forces the EE force sensor reads at step ``k``: each surface's friction and the AVEE
-  force applied over step ``k − 1``;
+* the one-step-latency forces the EE force sensor reads at step ``k``: each surface's friction and the force of
+  the actuators at the sensor's frame (the AVEE) applied over step ``k − 1``;
 * ``sensed``: whether step ``k``'s sensor update and controller call are already done (a state that
   :meth:`fbmm.Simulator.run` left at its last recorded sample): the next step does not repeat them;
 * the controller: this state's own instance (``copy.deepcopy`` of the simulator's, the robot shared) and
   the held ``info`` signals it last returned; ``controller_ready`` says whether it has been reset.
 
-The numbers live in an engine *core* (:class:`ReferenceCore` for the Python engine, the native engine's
-``fbmm._engine.State``), both with the same fields, so a state can move between engines through
-:meth:`State.to_dict`. :meth:`State.copy` and pickling give snapshots from which stepping continues
-bit-identically. A pickled state carries its controller pickled with the robot left out; the simulator that
-steps it next supplies its robot (:meth:`fbmm.Simulator.attach`, called by ``step``/``run``).
+The fields are declared once, in :data:`STATE_FIELDS`: the engine cores, :meth:`State.to_dict`, the pickled form and
+the checks of a restored state (:func:`check_core`) all follow from it, and the C++ ``fbmm::State``
+(``FBMM_STATE_FIELDS`` in ``engine.hpp``) is held to it by ``tests/test_state_schema.py``. The numbers live in an
+engine *core* (:class:`ReferenceCore` for the Python engine, the native engine's ``fbmm._engine.State``), so a state
+can move between engines through :meth:`State.to_dict`. :meth:`State.copy` and pickling give snapshots from which
+stepping continues bit-identically. A pickled state carries its controller pickled with the robot left out; the
+simulator that steps it next supplies its robot (:meth:`fbmm.Simulator.attach`, called by ``step``/``run``).
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ import copy
 import io
 import operator
 import pickle
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -37,7 +40,10 @@ from fbmm.noise import NoiseGenerator
 from fbmm.robot import Robot
 from fbmm.validation import check_array
 
-__all__ = ["State", "StateLayout", "ReferenceCore", "check_core"]
+__all__ = ["State", "StateLayout", "ReferenceCore", "check_core", "Field", "STATE_FIELDS"]
+
+#: The largest step index a state may hold: t = k·dt stays exact, and k never overflows (the C++ kMaxStepIndex).
+MAX_STEP_INDEX = 2**53
 
 #: How far from 1 a quaternion's norm may be in a state's ``q`` (as :meth:`fbmm.Simulator.reset` requires).
 QUATERNION_TOLERANCE = 1e-6
@@ -70,26 +76,125 @@ class StateLayout:
         return sum(size for _, size in self.actuators)
 
 
+@dataclass(frozen=True)
+class Field:
+    """One field of a State (:data:`STATE_FIELDS`).
+
+    Attributes:
+        name: Its name (in :meth:`State.to_dict`, the cores, the pickle).
+        kind: ``index`` (the step index), ``flag``, ``vector``/``points`` (a float array whose shape is fixed when
+            the state is made: :attr:`shape`), ``vector3``, ``dynamic`` (a float vector a native controller kernel
+            sizes at its reset) or ``generator`` (the noise generator's state, ``NoiseGenerator.get_state()``).
+        doc: What it holds.
+        shape: Its shape for a layout (the array kinds; ``dynamic``: None).
+        optional: May be absent from a state's numbers (then empty or False): fields added after 0.1.
+        public: Read and assigned by name on a :class:`State` (the arrays not written by every step).
+    """
+
+    name: str
+    kind: str
+    doc: str
+    shape: Callable[[StateLayout], tuple[int, ...]] | None = None
+    optional: bool = False
+    public: bool = False
+
+    @property
+    def is_array(self) -> bool:
+        """A float array (``vector``, ``points``, ``vector3`` or ``dynamic``)."""
+        return self.kind in ("vector", "points", "vector3", "dynamic")
+
+
+#: The fields of a State, declared once, in the order of the C++ ``FBMM_STATE_FIELDS`` (engine.hpp).
+STATE_FIELDS: tuple[Field, ...] = (
+    Field("k", "index", "step index (t = k·dt)"),
+    Field("q", "vector", "configuration (nq,)", lambda lay: (lay.nq,)),
+    Field("v", "vector", "generalised velocity (nv,)", lambda lay: (lay.nv,)),
+    Field("tau_cmd", "vector", "held generalised-force command [N, N·m] (nv,)", lambda lay: (lay.nv,)),
+    Field("active_cmd", "vector", "held active-actuator commands [N], flat in actuator order",
+          lambda lay: (lay.n_active,)),
+    Field("ctrl_ready", "flag", "whether the controller has been reset"),
+    Field("sensed", "flag", "whether step k's sensor update and controller call are done", optional=True),
+    Field("sensor_prev", "points", "true accelerometer-point velocities of the previous step [m/s], (n_points, 3)",
+          lambda lay: (lay.n_points, 3), public=True),
+    Field("sensor_acc", "points", "filtered accelerations [m/s²], (n_points, 3)", lambda lay: (lay.n_points, 3),
+          public=True),
+    Field("sensor_has_prev", "flag", "whether sensor_prev holds a previous step"),
+    Field("rng", "generator", "the noise generator (s0, s1, s2, s3, has_spare, spare)"),
+    Field("friction_prev", "points", "each surface's friction force applied over the previous step [N], "
+          "(n_surfaces, 3)", lambda lay: (lay.n_surfaces, 3), public=True),
+    Field("actuator_force_prev", "vector3", "the world force of the actuators at the EE force sensor's frame (the "
+          "AVEE) applied over the previous step [N], (3,)", lambda lay: (3,), public=True),
+    Field("ctrl", "dynamic", "a native controller kernel's run state", optional=True),
+    Field("ctrl_info", "dynamic", "a native controller kernel's held logged signals", optional=True),
+)
+_BY_NAME = {f.name: f for f in STATE_FIELDS}
+_ARRAYS = tuple(f.name for f in STATE_FIELDS if f.is_array)
+_REQUIRED = tuple(f.name for f in STATE_FIELDS if not f.optional)
+#: Fields renamed since an earlier release: a pickled state's old name is read as the new one.
+RENAMED = {"avee_prev": "actuator_force_prev"}
+
+
+def upgrade(d: dict[str, Any]) -> dict[str, Any]:
+    """A state's numbers with fields of earlier releases under their current names (:data:`RENAMED`)."""
+    if not isinstance(d, dict) or not any(old in d for old in RENAMED):
+        return d
+    return {RENAMED.get(key, key): value for key, value in d.items()}
+
+
+def numbers_of(core: Any) -> dict[str, Any]:
+    """Every field of an engine core, engine-neutral copies (:meth:`State.to_dict`)."""
+    out: dict[str, Any] = {}
+    for f in STATE_FIELDS:
+        value = getattr(core, f.name)
+        if f.kind == "index":
+            out[f.name] = int(value)
+        elif f.kind == "flag":
+            out[f.name] = bool(value)
+        elif f.kind == "generator":
+            out[f.name] = tuple(value.get_state() if isinstance(value, NoiseGenerator) else value)
+        else:
+            out[f.name] = np.array(value, dtype=float)
+    return out
+
+
+def load_numbers(core: Any, d: dict[str, Any]) -> None:
+    """Overwrite every field of an engine core from :func:`numbers_of` output (optional fields may be absent)."""
+    for f in STATE_FIELDS:
+        if f.optional and f.name not in d:
+            value: Any = False if f.kind == "flag" else np.zeros(0)
+        else:
+            value = d[f.name]
+        if f.kind == "index":
+            setattr(core, f.name, int(value))
+        elif f.kind == "flag":
+            setattr(core, f.name, bool(value))
+        elif f.kind == "generator":
+            s0, s1, s2, s3, has_spare, spare = value
+            words = (int(s0), int(s1), int(s2), int(s3), bool(has_spare), float(spare))
+            current = getattr(core, f.name)
+            if isinstance(current, NoiseGenerator):
+                current.set_state(words)
+            else:
+                setattr(core, f.name, words)
+        else:
+            setattr(core, f.name, np.array(value, dtype=float))
+
+
 class ReferenceCore:
-    """The numbers of a :class:`State` for the reference (Python) engine; the native core has the same fields."""
+    """The numbers of a :class:`State` for the reference (Python) engine: one attribute per :data:`STATE_FIELDS`."""
 
     def __init__(self, layout: StateLayout, q: np.ndarray, v: np.ndarray, seed: int) -> None:
-        self.k = 0
+        for f in STATE_FIELDS:
+            if f.kind == "index":
+                setattr(self, f.name, 0)
+            elif f.kind == "flag":
+                setattr(self, f.name, False)
+            elif f.kind == "generator":
+                setattr(self, f.name, NoiseGenerator(seed))
+            else:
+                setattr(self, f.name, np.zeros(f.shape(layout) if f.shape is not None else 0))
         self.q = np.array(q, dtype=float)
         self.v = np.array(v, dtype=float)
-        self.tau_cmd = np.zeros(layout.nv)
-        self.active_cmd = np.zeros(layout.n_active)
-        self.ctrl_ready = False
-        self.sensor_prev = np.zeros((layout.n_points, 3))
-        self.sensor_has_prev = False
-        self.sensor_acc = np.zeros((layout.n_points, 3))
-        self.rng = NoiseGenerator(seed)
-        self.friction_prev = np.zeros((layout.n_surfaces, 3))
-        self.avee_prev = np.zeros(3)
-        self.sensed = False
-        # a native controller kernel's run state and held signals (empty: the controller runs in Python)
-        self.ctrl = np.zeros(0)
-        self.ctrl_info = np.zeros(0)
         self.stepped_by: int | None = None  # the thread stepping this state (not a number of the state)
 
     @property
@@ -104,37 +209,19 @@ class ReferenceCore:
 
     def to_dict(self) -> dict[str, Any]:
         """Engine-neutral copy of every field (plain numbers and arrays)."""
-        return {"k": int(self.k), "q": self.q.copy(), "v": self.v.copy(), "tau_cmd": self.tau_cmd.copy(),
-                "active_cmd": self.active_cmd.copy(), "ctrl_ready": bool(self.ctrl_ready),
-                "sensor_prev": self.sensor_prev.copy(), "sensor_has_prev": bool(self.sensor_has_prev),
-                "sensor_acc": self.sensor_acc.copy(), "rng": tuple(self.rng.get_state()),
-                "friction_prev": self.friction_prev.copy(), "avee_prev": self.avee_prev.copy(),
-                "sensed": bool(self.sensed), "ctrl": self.ctrl.copy(), "ctrl_info": self.ctrl_info.copy()}
+        return numbers_of(self)
 
     def load_dict(self, d: dict[str, Any]) -> None:
         """Overwrite every field from :meth:`to_dict` output."""
-        self.k = int(d["k"])
-        for name in ("q", "v", "tau_cmd", "active_cmd", "sensor_prev", "sensor_acc", "friction_prev", "avee_prev"):
-            setattr(self, name, np.array(d[name], dtype=float))
-        self.ctrl = np.array(d.get("ctrl", ()), dtype=float)
-        self.ctrl_info = np.array(d.get("ctrl_info", ()), dtype=float)
-        self.ctrl_ready = bool(d["ctrl_ready"])
-        self.sensor_has_prev = bool(d["sensor_has_prev"])
-        self.sensed = bool(d.get("sensed", False))
-        self.rng.set_state(tuple(d["rng"]))  # type: ignore[arg-type]
+        load_numbers(self, d)
 
     def copy(self) -> ReferenceCore:
         """An independent copy."""
         out = copy.copy(self)
         out.stepped_by = None
-        out.load_dict(self.to_dict())
         out.rng = NoiseGenerator(0)
-        out.rng.set_state(self.rng.get_state())
+        out.load_dict(self.to_dict())
         return out
-
-
-_ARRAYS = ("q", "v", "tau_cmd", "active_cmd", "sensor_prev", "sensor_acc", "friction_prev", "avee_prev", "ctrl",
-           "ctrl_info")
 
 
 def check_core(d: dict[str, Any], layout: StateLayout, model: pin.Model | None = None) -> None:
@@ -154,11 +241,9 @@ def check_core(d: dict[str, Any], layout: StateLayout, model: pin.Model | None =
     if missing:
         raise StateError(f"the state's numbers lack {missing}; valid: the keys of State.to_dict()")
     k = d["k"]
-    if isinstance(k, bool | np.bool_) or not isinstance(k, int | np.integer) or k < 0:
-        raise StateError(f"state.k = {k!r} is invalid; valid: an integer step index >= 0")
-    shapes = {"q": (layout.nq,), "v": (layout.nv,), "tau_cmd": (layout.nv,), "active_cmd": (layout.n_active,),
-              "sensor_prev": (layout.n_points, 3), "sensor_acc": (layout.n_points, 3),
-              "friction_prev": (layout.n_surfaces, 3), "avee_prev": (3,), "ctrl": (None,), "ctrl_info": (None,)}
+    if isinstance(k, bool | np.bool_) or not isinstance(k, int | np.integer) or not 0 <= k <= MAX_STEP_INDEX:
+        raise StateError(f"state.k = {k!r} is invalid; valid: an integer step index in [0, 2**53]")
+    shapes = {f.name: f.shape(layout) if f.shape is not None else (None,) for f in STATE_FIELDS if f.is_array}
     for name, shape in shapes.items():
         if name not in d:
             continue  # ctrl, ctrl_info: optional (empty)
@@ -168,7 +253,7 @@ def check_core(d: dict[str, Any], layout: StateLayout, model: pin.Model | None =
             raise StateError(f"state.{name} has shape {arr.shape}; this simulator's states have shape {want}")
         if not np.isfinite(arr).all():
             raise StateError(f"state.{name} is not finite")
-    for name in ("ctrl_ready", "sensor_has_prev", "sensed"):
+    for name in (f.name for f in STATE_FIELDS if f.kind == "flag"):
         if name in d and not isinstance(d[name], bool | np.bool_):
             raise StateError(f"state.{name} = {d[name]!r} is invalid; valid: True or False")
     rng = d["rng"]
@@ -185,10 +270,6 @@ def check_core(d: dict[str, Any], layout: StateLayout, model: pin.Model | None =
     if model is not None and not pin.isNormalized(model, np.asarray(d["q"], dtype=float), QUATERNION_TOLERANCE):
         raise StateError(f"state.q holds a quaternion that is not of unit norm (within {QUATERNION_TOLERANCE:g}); "
                          "valid: unit quaternions, as Simulator.reset requires")
-
-
-_REQUIRED = ("k", "q", "v", "tau_cmd", "active_cmd", "ctrl_ready", "sensor_prev", "sensor_has_prev", "sensor_acc",
-             "rng", "friction_prev", "avee_prev")
 
 
 def _real_array(name: str, value: Any) -> np.ndarray:
@@ -260,42 +341,6 @@ class State:
         of the state's own memory (as :attr:`q`).""")
 
     @property
-    def sensor_prev(self) -> np.ndarray:
-        """True accelerometer-point velocities of the previous step [m/s], (n_points, 3), read-only view."""
-        return _readonly(self._core.sensor_prev)
-
-    @sensor_prev.setter
-    def sensor_prev(self, value: Any) -> None:
-        self._core.sensor_prev = _checked("sensor_prev", value, (self.layout.n_points, 3))
-
-    @property
-    def sensor_acc(self) -> np.ndarray:
-        """Filtered accelerations [m/s²], (n_points, 3), read-only view."""
-        return _readonly(self._core.sensor_acc)
-
-    @sensor_acc.setter
-    def sensor_acc(self, value: Any) -> None:
-        self._core.sensor_acc = _checked("sensor_acc", value, (self.layout.n_points, 3))
-
-    @property
-    def friction_prev(self) -> np.ndarray:
-        """Each surface's friction force applied over the previous step [N], (n_surfaces, 3), read-only view."""
-        return _readonly(self._core.friction_prev)
-
-    @friction_prev.setter
-    def friction_prev(self, value: Any) -> None:
-        self._core.friction_prev = _checked("friction_prev", value, (self.layout.n_surfaces, 3))
-
-    @property
-    def avee_prev(self) -> np.ndarray:
-        """The AVEE force applied over the previous step [N], (3,), read-only view."""
-        return _readonly(self._core.avee_prev)
-
-    @avee_prev.setter
-    def avee_prev(self, value: Any) -> None:
-        self._core.avee_prev = _checked("avee_prev", value, (3,))
-
-    @property
     def sensed(self) -> bool:
         """Whether step ``k``'s sensor update and controller call are already done (after :meth:`Simulator.run`)."""
         return bool(self._core.sensed)
@@ -327,9 +372,10 @@ class State:
     def to_dict(self) -> dict[str, Any]:
         """Every number of the state, engine-neutral copies.
 
-        Keys: ``k``, ``q``, ``v``, ``tau_cmd``, ``active_cmd``, ``ctrl_ready``, ``sensed``, the sensor states
-        ``sensor_prev``, ``sensor_has_prev``, ``sensor_acc``, the noise generator ``rng`` and the latency forces
-        ``friction_prev``, ``avee_prev``.
+        One key per field of :data:`STATE_FIELDS`: ``k``, ``q``, ``v``, ``tau_cmd``, ``active_cmd``,
+        ``ctrl_ready``, ``sensed``, the sensor states ``sensor_prev``, ``sensor_acc``, ``sensor_has_prev``, the
+        noise generator ``rng``, the latency forces ``friction_prev``, ``actuator_force_prev``, and a native
+        kernel's ``ctrl``, ``ctrl_info``.
         """
         return self._core.to_dict()
 
@@ -375,11 +421,29 @@ class State:
         self._controller = None
         self._robot = None
         self._controller_blob = d["controller"]
-        self._core = _PendingCore(d["core"])
+        self._core = _PendingCore(upgrade(d["core"]))
         self._attached = None
 
     def __repr__(self) -> str:
         return f"State(k={self.k}, t={self.t:g} s, engine={self.engine!r})"
+
+
+def _public_field(f: Field) -> property:
+    """A :class:`State` property of a public array field: a read-only view, assigned by copying (shape checked)."""
+    def get(state: State) -> np.ndarray:
+        return _readonly(getattr(state._core, f.name))
+
+    def put(state: State, value: Any) -> None:
+        assert f.shape is not None
+        setattr(state._core, f.name, _checked(f.name, value, f.shape(state.layout)))
+
+    return property(get, put, doc=f"{f.doc[0].upper()}{f.doc[1:]}; a read-only view (assigning copies).")
+
+
+for _field in STATE_FIELDS:
+    if _field.public:
+        setattr(State, _field.name, _public_field(_field))
+del _field
 
 
 class _PendingCore:

@@ -154,7 +154,7 @@ class _World:
                 fn = float(srf.values["normal_force"][0])
         e = ee[self.rows] - self.trajectory.evaluate(state.t)[0]
         e_t = e - (e @ self.push) * self.push
-        avee = float(np.asarray(state.avee_prev) @ self.avee_dir) if self.avee_dir is not None else 0.0
+        avee = float(np.asarray(state.actuator_force_prev) @ self.avee_dir) if self.avee_dir is not None else 0.0
         return {"base": float(np.sqrt(np.mean(susp_vz**2))) if susp_vz.size else 0.0, "normal_force": fn,
                 "e_tangential": float(np.linalg.norm(e_t)), "avee_force": avee}
 

@@ -60,7 +60,9 @@ EDITS = {
     "rng all zero": {"rng": (0, 0, 0, 0, False, 0.0)},
     "rng short": {"rng": (1, 2)},
     "ctrl_ready a string": {"ctrl_ready": "yes"},
-    "avee_prev of 2": {"avee_prev": np.zeros(2)},
+    "actuator_force_prev of 2": {"actuator_force_prev": np.zeros(2)},
+    "ctrl None after the controller started": {"ctrl": None},  # the fuzz test's find under make sanitize
+    "k at the end of int64": {"k": 2**63 - 1},
 }
 
 
@@ -95,7 +97,8 @@ def test_a_missing_field_and_a_foreign_pickle_are_state_errors(planar_native: fb
     ("active_cmd", np.zeros(0), "active_cmd = an array of 0 values"),
     ("ctrl", np.zeros(3), "ctrl .* has 3 values"),
     ("ctrl_info", np.zeros(1), "ctrl_info .* has 1 values"),
-    ("k", -100, "negative"),
+    ("k", -100, r"state.k = -100 is invalid; valid: a step index in \[0, 2\*\*53\]"),
+    ("k", 2**63 - 1, r"state.k = 9223372036854775807 is invalid"),
 ])
 def test_writes_through_state_core_are_checked_by_the_native_engine(planar: sims.Scenario, field: str, value: Any,
                                                                    match: str) -> None:

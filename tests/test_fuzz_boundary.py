@@ -139,7 +139,7 @@ def check_stepped(sim: fbmm.Simulator, state: State, n: int, run: bool) -> None:
     finite("v", state.v, (layout.nv,))
     for name, shape in (("tau_cmd", (layout.nv,)), ("active_cmd", (layout.n_active,)),
                         ("sensor_prev", (layout.n_points, 3)), ("sensor_acc", (layout.n_points, 3)),
-                        ("friction_prev", (layout.n_surfaces, 3)), ("avee_prev", (3,))):
+                        ("friction_prev", (layout.n_surfaces, 3)), ("actuator_force_prev", (3,))):
         finite(name, state.to_dict()[name], shape)
 
 
@@ -212,7 +212,7 @@ def scalar_field(name: str, good: Any) -> st.SearchStrategy[Any]:
 
 
 SCALARS = ("k", "ctrl_ready", "sensed", "sensor_has_prev", "rng")
-ARRAYS = ("q", "v", "tau_cmd", "active_cmd", "sensor_prev", "sensor_acc", "friction_prev", "avee_prev", "ctrl",
+ARRAYS = ("q", "v", "tau_cmd", "active_cmd", "sensor_prev", "sensor_acc", "friction_prev", "actuator_force_prev", "ctrl",
           "ctrl_info")
 
 
@@ -272,7 +272,7 @@ def test_restored_state_with_edited_layout_or_controller_steps_or_raises_fbmm_er
 
 
 # -- the State's setters ------------------------------------------------------------------------------------------
-@pytest.mark.parametrize("field", ["q", "v", "sensor_prev", "sensor_acc", "friction_prev", "avee_prev"])
+@pytest.mark.parametrize("field", ["q", "v", "sensor_prev", "sensor_acc", "friction_prev", "actuator_force_prev"])
 @BOUNDARY
 @given(setup_key=st.sampled_from(sorted(SETUPS)), data=st.data())
 def test_state_setter_steps_or_raises_fbmm_error(field, setup_key, data):

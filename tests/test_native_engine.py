@@ -85,7 +85,7 @@ def step_compare(sc: sims.Scenario, steps: int, noise: bool) -> None:
             x, y = getattr(a, name), getattr(b, name)
             np.testing.assert_allclose(y, x, rtol=1e-12, atol=1e-12 * (1 + np.max(np.abs(x))), err_msg=name)
         da, db = a.to_dict(), b.to_dict()
-        for key in ("tau_cmd", "active_cmd", "sensor_prev", "sensor_acc", "friction_prev", "avee_prev"):
+        for key in ("tau_cmd", "active_cmd", "sensor_prev", "sensor_acc", "friction_prev", "actuator_force_prev"):
             np.testing.assert_allclose(db[key], da[key], rtol=1e-10, atol=1e-10 * (1 + np.max(np.abs(da[key]))),
                                        err_msg=key)
         assert da["rng"] == db["rng"] and da["k"] == db["k"]

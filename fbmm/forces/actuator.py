@@ -138,6 +138,13 @@ class PointActuator(Actuator):
             if u != 0.0:
                 tau += pin.getFrameJacobian(model, data, fid, RF)[:3].T @ (u * self.direction)
 
+    def world_force(self) -> np.ndarray:
+        """The world force it applied at its last :meth:`compute`, summed over its frames [N], (3,)."""
+        f = np.zeros(3)
+        for u in self.values["force"]:
+            f = f + u * self.direction
+        return f
+
     def tau_derivatives(self, model: pin.Model, data: pin.Data, q: np.ndarray, v: np.ndarray,
                         t: float) -> tuple[np.ndarray, np.ndarray] | None:
         """``∂τ/∂q = Σ_i u_i Σ_a d_a H_i[a]`` at the held command (:func:`~fbmm.forces.base.point_jacobians`).

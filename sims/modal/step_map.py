@@ -206,7 +206,7 @@ class ClosedLoopStepMap:
         self._plant: StepLinearisation | None = None
 
     def _latency(self, s: State) -> np.ndarray:
-        lat = np.array(s.avee_prev)
+        lat = np.array(s.actuator_force_prev)
         if self._latency_surface is not None:
             lat = s.friction_prev[self._latency_surface] + lat
         return lat
@@ -253,9 +253,9 @@ class ClosedLoopStepMap:
             fr = np.array(s.friction_prev)
             fr[self._latency_surface] = lat
             s.friction_prev = fr
-            s.avee_prev = np.zeros(3)
+            s.actuator_force_prev = np.zeros(3)
         else:
-            s.avee_prev = lat
+            s.actuator_force_prev = lat
         return s
 
     def state(self) -> np.ndarray:
@@ -397,9 +397,9 @@ class ClosedLoopStepMap:
                     fr[self._latency_surface, idx] += h
                     s.friction_prev = fr
                 else:
-                    av = np.array(s.avee_prev)
+                    av = np.array(s.actuator_force_prev)
                     av[idx] += h
-                    s.avee_prev = av
+                    s.actuator_force_prev = av
             sim.step(s, 1)
             after = _controller_states(sim, s)
             return np.concatenate([np.asarray(s.core.tau_cmd, dtype=float), np.asarray(s.core.active_cmd, dtype=float),

@@ -165,6 +165,53 @@ void bind_points(nb::class_<fbmm::State>& cls, const char* name, fbmm::Points fb
       });
 }
 
+// One State field bound by its kind (FBMM_STATE_FIELDS): scalars read and written as numbers, fixed-size arrays as
+// read-only views written by copying (bind_vector, bind_points), kernel-sized vectors copied both ways, the noise
+// generator as its words.
+template <class Member>
+void bind_field(nb::class_<fbmm::State>& cls, const char* name, Member member, fbmm::state_kind::Index) {
+  cls.def_rw(name, member);
+}
+template <class Member>
+void bind_field(nb::class_<fbmm::State>& cls, const char* name, Member member, fbmm::state_kind::Flag) {
+  cls.def_rw(name, member);
+}
+void bind_field(nb::class_<fbmm::State>& cls, const char* name, Vec fbmm::State::*member, fbmm::state_kind::Vector) {
+  bind_vector(cls, name, member);
+}
+void bind_field(nb::class_<fbmm::State>& cls, const char* name, fbmm::Points fbmm::State::*member,
+                fbmm::state_kind::Points) {
+  bind_points(cls, name, member);
+}
+void bind_field(nb::class_<fbmm::State>& cls, const char* name, Vec fbmm::State::*member, fbmm::state_kind::Dynamic) {
+  cls.def_rw(name, member);
+}
+void bind_field(nb::class_<fbmm::State>& cls, const char* name, Vec3 fbmm::State::*member, fbmm::state_kind::Vector3) {
+  cls.def_prop_rw(
+      name,
+      [member](nb::handle self) {
+        fbmm::State& s = nb::cast<fbmm::State&>(self);
+        const std::size_t shape[1] = {3};
+        return ReadOnly((s.*member).data(), 1, shape, self);
+      },
+      [member](fbmm::State& s, const Vec3& value) { s.*member = value; });
+}
+void bind_field(nb::class_<fbmm::State>& cls, const char* name, fbmm::NoiseGenerator fbmm::State::*member,
+                fbmm::state_kind::Generator) {
+  cls.def_prop_rw(
+      name,
+      [member](const fbmm::State& s) {
+        const auto w = (s.*member).words();
+        return nb::make_tuple(w[0], w[1], w[2], w[3], (s.*member).has_spare(), (s.*member).spare());
+      },
+      [member](fbmm::State& s, const std::tuple<std::uint64_t, std::uint64_t, std::uint64_t, std::uint64_t, bool,
+                                                double>& t) {
+        (s.*member).set({std::get<0>(t), std::get<1>(t), std::get<2>(t), std::get<3>(t)}, std::get<4>(t),
+                        std::get<5>(t));
+      },
+      "The noise generator: (s0, s1, s2, s3, has_spare, spare).");
+}
+
 }  // namespace
 
 void fbmm_bind_trajectories(nb::module_& m) {
@@ -394,41 +441,20 @@ void fbmm_bind_engine(nb::module_& m) {
   // when the State is made, so a write of another size is a StateError and the memory never moves. ctrl and
   // ctrl_info (sized by a native kernel at its reset) are copied both ways.
   nb::class_<fbmm::State> state_class(m, "State", "The numbers of a run state (the core of fbmm.State).");
-  state_class.def(nb::init<>())
-      .def_rw("k", &fbmm::State::k)
-      .def_rw("ctrl_ready", &fbmm::State::ctrl_ready)
-      .def_rw("sensed", &fbmm::State::sensed)
-      .def_rw("sensor_has_prev", &fbmm::State::sensor_has_prev)
-      .def_rw("ctrl", &fbmm::State::ctrl)
-      .def_rw("ctrl_info", &fbmm::State::ctrl_info)
-      .def_prop_rw(
-          "rng",
-          [](const fbmm::State& s) {
-            const auto w = s.rng.words();
-            return nb::make_tuple(w[0], w[1], w[2], w[3], s.rng.has_spare(), s.rng.spare());
-          },
-          [](fbmm::State& s, const std::tuple<std::uint64_t, std::uint64_t, std::uint64_t, std::uint64_t, bool,
-                                              double>& t) {
-            s.rng.set({std::get<0>(t), std::get<1>(t), std::get<2>(t), std::get<3>(t)}, std::get<4>(t),
-                      std::get<5>(t));
-          },
-          "The noise generator: (s0, s1, s2, s3, has_spare, spare).")
-      .def("copy", [](const fbmm::State& s) { return fbmm::State(s); }, "An independent copy.");
-  bind_vector(state_class, "q", &fbmm::State::q);
-  bind_vector(state_class, "v", &fbmm::State::v);
-  bind_vector(state_class, "tau_cmd", &fbmm::State::tau_cmd);
-  bind_vector(state_class, "active_cmd", &fbmm::State::active_cmd);
-  bind_points(state_class, "sensor_prev", &fbmm::State::sensor_prev);
-  bind_points(state_class, "sensor_acc", &fbmm::State::sensor_acc);
-  bind_points(state_class, "friction_prev", &fbmm::State::friction_prev);
-  state_class.def_prop_rw(
-      "avee_prev",
-      [](nb::handle self) {
-        fbmm::State& s = nb::cast<fbmm::State&>(self);
-        const std::size_t shape[1] = {3};
-        return ReadOnly(s.avee_prev.data(), 1, shape, self);
+  state_class.def(nb::init<>()).def("copy", [](const fbmm::State& s) { return fbmm::State(s); }, "An independent copy.");
+#define FBMM_BIND_STATE_FIELD(kind, name) bind_field(state_class, #name, &fbmm::State::name, fbmm::state_kind::kind{});
+  FBMM_STATE_FIELDS(FBMM_BIND_STATE_FIELD)
+#undef FBMM_BIND_STATE_FIELD
+  m.def(
+      "state_fields",
+      []() {
+        std::vector<std::pair<std::string, std::string>> out;
+#define FBMM_STATE_FIELD_NAME(kind, name) out.emplace_back(#name, #kind);
+        FBMM_STATE_FIELDS(FBMM_STATE_FIELD_NAME)
+#undef FBMM_STATE_FIELD_NAME
+        return out;
       },
-      [](fbmm::State& s, const Vec3& value) { s.avee_prev = value; });
+      "The State's fields as the C++ declares them (FBMM_STATE_FIELDS): (name, kind) in order.");
 
   m.def(
       "rollout",
@@ -578,13 +604,14 @@ void fbmm_bind_engine(nb::module_& m) {
       .def(
           "add_point_actuator",
           [](fbmm::Engine& e, const std::string& name, std::vector<int> frame_ids, const Vec3& direction, int gate,
-             bool is_avee) {
+             bool sensed) {
             const fbmm::PlaneContact* g = gate >= 0 ? e.contacts().at(static_cast<std::size_t>(gate)) : nullptr;
             e.add_actuator(
                 std::make_shared<fbmm::PointActuator>(name, std::move(frame_ids), direction, g, e.model().nv),
-                is_avee);
+                sensed);
           },
-          "name"_a, "frame_ids"_a, "direction"_a, "gate"_a, "is_avee"_a)
+          "name"_a, "frame_ids"_a, "direction"_a, "gate"_a, "sensed"_a,
+          "A point actuator; sensed: it acts at the EE force sensor's frame and the sensor reads its force.")
       .def(
           "set_sensors",
           [](fbmm::Engine& e, std::vector<int> frames, double alpha, double q, double v, double force, double accel) {

@@ -117,4 +117,10 @@ void PointActuator::compute(const StepContext& ctx, const double* command, Vec& 
   }
 }
 
+Vec3 PointActuator::world_force() const {
+  Vec3 f = Vec3::Zero();
+  for (Eigen::Index i = 0; i < force_.size(); ++i) f += force_[i] * direction_;
+  return f;
+}
+
 }  // namespace fbmm

@@ -67,12 +67,24 @@ PlaneContact* Engine::add_contact(std::shared_ptr<PlaneContact> contact) {
   return raw;
 }
 
-void Engine::add_actuator(std::shared_ptr<Actuator> actuator, bool is_avee) {
+void Engine::add_actuator(std::shared_ptr<Actuator> actuator, bool sensed) {
+  if (sensed) {
+    const auto* point = dynamic_cast<const PointActuator*>(actuator.get());
+    if (point == nullptr)
+      throw std::invalid_argument("actuator '" + actuator->name() + "': only a point actuator can act at the EE "
+                                  "force sensor");
+    sensed_.push_back(point);
+  }
   actuator_offset_.push_back(n_active_);
   n_active_ += actuator->size();
-  if (is_avee) avee_ = dynamic_cast<const PointActuator*>(actuator.get());
   actuators_.push_back(std::move(actuator));
   cmd_.active = Vec::Zero(n_active_);
+}
+
+Vec3 Engine::sensed_force() const {
+  Vec3 f = Vec3::Zero();
+  for (const PointActuator* a : sensed_) f += a->world_force();
+  return f;
 }
 
 void Engine::set_controller(std::shared_ptr<ControllerKernel> controller) {
@@ -154,7 +166,8 @@ void Engine::check_fits(const State& s) const {
                        "; this simulator's states have shape " + shape_of(rows, 3) + " (one row per " + what + ")");
     if (finite && !all_finite(x)) throw StateError(std::string("state.") + name + " is not finite");
   };
-  if (s.k < 0) throw StateError("state.k = " + std::to_string(s.k) + " is negative; valid: a step index >= 0");
+  if (s.k < 0 || s.k > kMaxStepIndex)
+    throw StateError("state.k = " + std::to_string(s.k) + " is invalid; valid: a step index in [0, 2**53]");
   vector("q", s.q, nq, true);
   vector("v", s.v, nv, true);
   if (!pinocchio::isNormalized(model_, s.q, 1e-6))
@@ -165,7 +178,7 @@ void Engine::check_fits(const State& s) const {
   points("sensor_prev", s.sensor_prev, n_points(), "accelerometer point", true);
   points("sensor_acc", s.sensor_acc, n_points(), "accelerometer point", true);
   points("friction_prev", s.friction_prev, n_contacts(), "surface", true);
-  if (!all_finite(s.avee_prev)) throw StateError("state.avee_prev is not finite");
+  if (!all_finite(s.actuator_force_prev)) throw StateError("state.actuator_force_prev is not finite");
   const auto w = s.rng.words();
   if (w[0] == 0 && w[1] == 0 && w[2] == 0 && w[3] == 0)
     throw StateError("state.rng has all four generator words zero (xoshiro256++ would return zeros forever); valid: "
@@ -200,6 +213,9 @@ Status Engine::advance(State& state, std::int64_t n, Recorder* rec, bool final_r
   Claimed engine_claim(stepping_);
   check_fits(state);
   if (n < 0) throw std::invalid_argument("n = " + std::to_string(n) + " steps; valid: n >= 0");
+  if (n > kMaxStepIndex - state.k)
+    throw StateError("state.k = " + std::to_string(state.k) + " cannot advance " + std::to_string(n) +
+                     " steps; valid: a step index that stays within 2**53");
   struct Owner {  // State::owner for this call only
     State& s;
     ~Owner() { s.owner = nullptr; }
@@ -344,7 +360,7 @@ Status Engine::process_step(State& state, Recorder* rec, std::int64_t row, bool 
   }
   state.friction_prev.setZero();
   solve_friction(state);
-  state.avee_prev = avee_ != nullptr ? Vec3(avee_->force()[0] * avee_->direction()) : Vec3::Zero();
+  state.actuator_force_prev = sensed_force();
   if (row >= 0 && rec != nullptr) {
     record(state, *rec, row, t);
     if (hooks.record) hooks.record(row);
@@ -384,7 +400,7 @@ void Engine::control(State& state, double t) {
       in_contact = in_contact || c->in_contact;
     }
   }
-  ee_force = ee_force + state.avee_prev;
+  ee_force = ee_force + state.actuator_force_prev;
   // Noise, in fbmm.sensors.Sensors.measure's order: q (tangent), v, EE force, accelerometers, surface forces.
   m.t = t;
   m.q = state.q;
@@ -507,8 +523,7 @@ void Engine::record(const State& state, Recorder& rec, std::int64_t row, double 
   const Vec3 ee_vel = pinocchio::getFrameVelocity(model_, data_, ee_frame_, kLWA).linear();
   put(rec.ee_velocity, ee_vel.data());
   if (!contacts_.empty()) {
-    const Vec3 avee_now = avee_ != nullptr ? Vec3(avee_->force()[0] * avee_->direction()) : Vec3::Zero();
-    const Vec3 sensor = contacts_.front()->force() + avee_now;
+    const Vec3 sensor = contacts_.front()->force() + sensed_force();
     put(rec.ee_force_sensor, sensor.data());
   }
   if (contact_widths_.size() != contacts_.size() || element_widths_.size() != elements_.size()) {

@@ -210,6 +210,8 @@ class PointActuator final : public Actuator {
   void compute(const StepContext& ctx, const double* command, Vec& tau) override;
   int size() const override { return static_cast<int>(frame_ids_.size()); }
   const Vec3& direction() const { return direction_; }
+  /// The world force it applied at its last compute, summed over its frames [N].
+  Vec3 world_force() const;
 
  private:
   std::vector<int> frame_ids_;
@@ -258,20 +260,66 @@ class ControllerKernel {
   virtual bool calls_python() const { return false; }
 };
 
-/// Everything a step reads that an earlier step wrote (the fields of fbmm.State's core).
+/// The kinds of a State's fields: each one's C++ type and its value in a fresh State. Their names, lower-cased,
+/// are the kinds of fbmm.state.STATE_FIELDS.
+namespace state_kind {
+struct Index {  ///< the step index
+  using type = std::int64_t;
+  static type zero() { return 0; }
+};
+struct Flag {
+  using type = bool;
+  static type zero() { return false; }
+};
+struct Vector {  ///< a vector of a size fixed when the State is made (nq, nv, the actuators' values)
+  using type = Vec;
+  static type zero() { return Vec(); }
+};
+struct Points {  ///< (n, 3), n fixed when the State is made (accelerometer points, surfaces)
+  using type = fbmm::Points;
+  static type zero() { return type(); }
+};
+struct Vector3 {
+  using type = Vec3;
+  static type zero() { return Vec3::Zero(); }
+};
+struct Dynamic {  ///< a vector a native controller kernel sizes at its reset
+  using type = Vec;
+  static type zero() { return Vec(); }
+};
+struct Generator {  ///< the noise generator (xoshiro256++ and its spare normal)
+  using type = NoiseGenerator;
+  static type zero() { return NoiseGenerator(); }
+};
+}  // namespace state_kind
+
+/// Everything a step reads that an earlier step wrote, declared once: X(kind, name) for each field, in the order
+/// of fbmm.state.STATE_FIELDS (which documents each; tests/test_state_schema.py holds the two lists equal). The
+/// struct below, the Python binding's properties and state_fields() all expand this list.
+#define FBMM_STATE_FIELDS(X)  \
+  X(Index, k)                 \
+  X(Vector, q)                \
+  X(Vector, v)                \
+  X(Vector, tau_cmd)          \
+  X(Vector, active_cmd)       \
+  X(Flag, ctrl_ready)         \
+  X(Flag, sensed)             \
+  X(Points, sensor_prev)      \
+  X(Points, sensor_acc)       \
+  X(Flag, sensor_has_prev)    \
+  X(Generator, rng)           \
+  X(Points, friction_prev)    \
+  X(Vector3, actuator_force_prev) \
+  X(Dynamic, ctrl)            \
+  X(Dynamic, ctrl_info)
+
+/// The fields of fbmm.State's core (FBMM_STATE_FIELDS). ctrl is a native controller kernel's run state and
+/// ctrl_info its logged signals (held between controller calls); actuator_force_prev the world force of the
+/// actuators the EE force sensor reads, applied over the previous step (Engine::add_actuator).
 struct State {
-  std::int64_t k = 0;
-  Vec q, v;
-  Vec tau_cmd, active_cmd;
-  bool ctrl_ready = false;
-  bool sensed = false;
-  Points sensor_prev, sensor_acc;
-  bool sensor_has_prev = false;
-  NoiseGenerator rng;
-  Points friction_prev;
-  Vec3 avee_prev = Vec3::Zero();
-  Vec ctrl;       ///< native controller kernels' run state
-  Vec ctrl_info;  ///< native controller kernels' logged signals (held between controller calls)
+#define FBMM_STATE_MEMBER(kind, name) state_kind::kind::type name = state_kind::kind::zero();
+  FBMM_STATE_FIELDS(FBMM_STATE_MEMBER)
+#undef FBMM_STATE_MEMBER
   /// The Python object that owns this state while it is stepped (a borrowed handle given to Python callbacks;
   /// null outside Engine::advance). Not part of the state's numbers.
   void* owner = nullptr;
@@ -345,7 +393,9 @@ class Engine {
   // -- setup (in the order the Python Setup lists things) -----------------------------------------
   void add_element(std::shared_ptr<ForceElement> element);  ///< passive elements, then contacts
   PlaneContact* add_contact(std::shared_ptr<PlaneContact> contact);
-  void add_actuator(std::shared_ptr<Actuator> actuator, bool is_avee);
+  /// An active actuator; `sensed`: it acts at the EE force sensor's frame, between the sensor and the tool, so the
+  /// sensor reads its force (with one step of latency, as the friction): a PointActuator only.
+  void add_actuator(std::shared_ptr<Actuator> actuator, bool sensed);
   void set_sensors(std::vector<int> accel_frames, double alpha, NoiseLevels noise);
   void set_ee(int ee_frame, std::vector<int> ee_surfaces);
   void set_mask(const Vec& mask);
@@ -362,6 +412,9 @@ class Engine {
 
   /// A fresh state at (q, v) with the noise generator seeded.
   State new_state(const Vec& q, const Vec& v, std::uint64_t seed) const;
+
+  /// The largest step index a State may hold (t = k dt is exact in a double up to here; k + 1 never overflows).
+  static constexpr std::int64_t kMaxStepIndex = std::int64_t(1) << 53;
 
   /// Wall time between two calls of Hooks::interrupted [s] (a Ctrl-C is answered within about this).
   static constexpr double kInterruptPoll = 0.01;
@@ -380,7 +433,7 @@ class Engine {
                  void* owner = nullptr);
 
   /// Throws StateError unless every array of state has this engine's size, q, v and the held commands are
-  /// finite, q's quaternions are unit (within 1e-6), k >= 0, the noise generator's words are not all zero,
+  /// finite, q's quaternions are unit (within 1e-6), 0 <= k <= kMaxStepIndex, the noise generator's words are not all zero,
   /// and a started native controller's run state has the kernel's size.
   void check_fits(const State& state) const;
 
@@ -406,7 +459,8 @@ class Engine {
   std::vector<std::shared_ptr<Actuator>> actuators_;
   std::vector<int> actuator_offset_;
   int n_active_ = 0;
-  const PointActuator* avee_ = nullptr;
+  std::vector<const PointActuator*> sensed_;  ///< the actuators the EE force sensor reads (add_actuator)
+  Vec3 sensed_force() const;                  ///< their world force now
   std::vector<int> accel_frames_;
   double alpha_ = 1.0;
   NoiseLevels noise_;
