@@ -1,31 +1,46 @@
-"""Sweep throughput: runs per second with 1 worker (in process) and 2 Dask workers, and the parallel efficiency.
+"""Sweep throughput: runs per second in one thread, on 2 threads (``fbmm sweep --workers 2``) and on 2 Dask workers.
 
 The cases are a grid over the AVEE damping gain of the planar scenario (``K_eD``), each a full closed-loop run of
 ``--duration`` seconds (contact made at ~0.5 s: the approach is moved early), run by the sweep engine
 (:func:`fbmm.sweep.run_sweep` with ``sims.scenario_sweep.run_case``, writing ``results.csv`` as ``fbmm sweep`` does).
 
 1 worker
-    ``run_sweep(workers=1)``: in this process, after one warm-up run (imports, first scenario build), ``--repeats``
-    times (each sweep into a folder of its own).
-2 workers
+    ``run_sweep(workers=1)``: in this process, one case after the other, after one warm-up run (imports, first
+    scenario build), ``--repeats`` times (each sweep into a folder of its own).
+2 threads
+    ``run_sweep(workers=2)``: the same cases on two threads of this process, what ``fbmm sweep --workers 2`` does;
+    ``cpu_s_each`` is the process's CPU time of each sweep, ``busy`` the median's share of 2 CPUs × wall time.
+    Both here and with 1 worker every case is timed in the thread that runs it: ``case_wall_s``, ``case_cpu_s``
+    (thread CPU) and their difference ``case_wait_s``, the mean time a case waits (for the GIL, or for a CPU).
+2 Dask workers
     a ``distributed.LocalCluster`` of two single-threaded worker processes on 127.0.0.1; its start-up and a
     warm-up run on each worker (imports) are timed apart, then ``run_sweep(scheduler=address)`` is timed
-    ``--repeats`` times on that cluster: the steady-state throughput. ``cold_runs_per_s`` includes start-up,
-    warm-up and the first sweep (what a one-off sweep of this size sees).
+    ``--repeats`` times on that cluster: the steady-state throughput (``fbmm sweep --scheduler ADDRESS`` on a
+    cluster of this machine). ``cold_runs_per_s`` includes start-up, warm-up and the first sweep.
+rollout chunks (the design not taken)
+    every case's scenario and simulator built in this thread, the states advanced by ``fbmm.rollout`` on 2 threads
+    in chunks of ``2 × threads`` cases (a kill would lose one chunk), the metrics computed in this thread, each row
+    appended to a table: the stepping is parallel, everything else serial. ``rows_identical``: its rows equal
+    ``run_case``'s, bit for bit (elapsed time aside).
+time split
+    where a case's time goes, in one thread, per case (thread CPU time, mean over the cases): ``build_s`` (scenario,
+    simulator, reset: Python), ``step_s`` (the native run, GIL released), ``metrics_s`` (``case_metrics``), of which
+    ``fft_s`` in NumPy's FFT (GIL released); ``python_s`` = build + metrics − FFT holds the GIL.
+    ``threads_bound`` = total / (2 × max(python, total / 2)): the most 2 threads can reach when only the GIL-holding
+    part is serial.
 
 Each throughput is that of the median sweep. A sweep of the default size lasts well under a second, so a single
-one is at the mercy of whatever else the machine runs for that second (one sweep each gave efficiencies of 67 %,
-73 % and 97 % in three runs of a minute); the median of several, and the spread beside it, is the figure to quote.
+one is at the mercy of whatever else the machine runs for that second; the median of several, and the spread
+beside it, is the figure to quote.
 
-efficiency = (runs/s with 2 workers) / (2 × runs/s with 1 worker). On a 2-core machine the scheduler, the client
-and the table writes share the cores with the workers, so 1.0 is out of reach.
+efficiency = (runs/s with 2) / (2 × runs/s with 1 worker), for each way of running 2.
 
 two processes (the machine's own ceiling)
     two fresh interpreters, each running the 1-worker sweep ``--repeats`` times in process, started together (each
     waits, after its imports and warm-up, until both are ready). ``two_processes.efficiency``: the 1-worker median
     over the median of the slower of each pair of simultaneous sweeps: what two CPUs give two independent
-    processes that share nothing, the most any scheduler could reach here. On a virtual machine whose two CPUs
-    are shared with other guests it can be well below 1.0.
+    processes that share nothing. On a virtual machine whose two CPUs are shared with other guests it can be well
+    below 1.0.
 
 baseline
     ``--baseline DIR`` also measures the 1-worker throughput of another, pure-Python fbmm tree (e.g. the 0.1.0
@@ -36,13 +51,17 @@ Usage::
 
     python benchmarks/bench_sweep.py [--quick] [--json PATH] [--cases N] [--duration S] [--repeats N] [--baseline DIR]
 
-JSON keys: ``benchmark, quick, cases, duration_s, repeats, cpu_count, one_worker, two_workers, speedup,
-efficiency, efficiency_range, two_processes (elapsed_each_s: per process, every sweep; efficiency), baseline
-(null, or fbmm_version, commit, runs_per_s, elapsed_s), throughput_vs_baseline (null or a ratio), versions,
-machine, source``; ``one_worker``: ``elapsed_s`` (the median sweep), ``elapsed_each_s`` (every sweep),
-``runs_per_s``; ``two_workers``: the same and ``cluster_start_s, warmup_s, cold_runs_per_s``.
-``efficiency_range``: the lowest and highest efficiency of the i-th 1-worker and i-th 2-worker sweeps paired in
-order.
+JSON keys: ``benchmark, quick, cases, duration_s, repeats, cpu_count, one_worker, two_threads, two_workers,
+rollout_chunks, time_split, speedup, efficiency, efficiency_range, two_processes (elapsed_each_s: per process,
+every sweep; efficiency), baseline (null, or fbmm_version, commit, runs_per_s, elapsed_s), throughput_vs_baseline
+(null or a ratio), versions, machine, source``; ``one_worker``: ``elapsed_s`` (the median sweep),
+``elapsed_each_s`` (every sweep), ``runs_per_s``, ``cpu_s_each`` (the process's CPU time of each sweep) and
+``case_wall_s, case_cpu_s, case_wait_s``; ``two_threads``: the same and ``busy, speedup, efficiency,
+efficiency_range``; ``rollout_chunks``: the same as ``one_worker`` and ``chunk, speedup, efficiency,
+rows_identical``; ``two_workers`` (Dask): the same as ``one_worker`` and ``cluster_start_s, warmup_s,
+cold_runs_per_s``; the top-level ``speedup, efficiency, efficiency_range`` are Dask's (as in earlier runs);
+``time_split``: ``build_s, step_s, metrics_s, fft_s, python_s, total_s, threads_bound``. An
+``efficiency_range``: the lowest and highest efficiency of the i-th 1-worker and i-th other sweeps paired in order.
 """
 
 from __future__ import annotations
@@ -70,10 +89,33 @@ if str(Path(__file__).resolve().parent) not in sys.path:
 import bench_step as bs  # noqa: E402 - the sibling scripts: versions/machine/source, and the baseline runner
 from baseline import baseline_label, baseline_python, check_baseline, describe_baseline, run_timed  # noqa: E402
 
-from fbmm.sweep import execute, local_cluster, run_sweep  # noqa: E402
-from sims.scenario_sweep import build_cases, run_case  # noqa: E402
+from fbmm.sweep import PARAM_PREFIX, ResultsTable, execute, flatten, local_cluster, run_id, run_sweep  # noqa: E402
+from sims.scenario import load_scenario, simulator  # noqa: E402
+from sims.scenario_sweep import build_cases, case_metrics, run_case  # noqa: E402
 
 FAST = {"approach_start": 0.1, "approach_end": 0.6}
+
+
+#: (wall, thread CPU) of every case :func:`timed_case` ran, in the thread that ran it.
+CASE_TIMES: list[tuple[float, float]] = []
+
+
+def timed_case(params: dict[str, Any]) -> dict[str, Any]:
+    """``run_case``, its wall and thread CPU time kept in :data:`CASE_TIMES` (wall − CPU: waiting, for the GIL or a
+    CPU)."""
+    w0, c0 = time.perf_counter(), time.thread_time()
+    try:
+        return run_case(params)
+    finally:
+        CASE_TIMES.append((time.perf_counter() - w0, time.thread_time() - c0))
+
+
+def _case_times() -> dict[str, float]:
+    """Mean wall and thread CPU time of the cases run since the last call, and their difference."""
+    wall = sum(w for w, _ in CASE_TIMES) / max(1, len(CASE_TIMES))
+    cpu = sum(c for _, c in CASE_TIMES) / max(1, len(CASE_TIMES))
+    CASE_TIMES.clear()
+    return {"case_wall_s": wall, "case_cpu_s": cpu, "case_wait_s": wall - cpu}
 
 
 def cases(n: int, duration: float) -> list[dict[str, Any]]:
@@ -82,22 +124,111 @@ def cases(n: int, duration: float) -> list[dict[str, Any]]:
     return build_cases("planar", "avee", base={**FAST, "duration": duration}, grid_axes={"K_eD": gains})
 
 
-def _sweeps(todo: list[dict[str, Any]], out: Path, repeats: int, **how: Any) -> dict[str, Any]:
-    """``repeats`` sweeps of ``todo`` (``run_sweep(..., **how)``, each into a folder of its own), timed."""
-    each = []
+def _sweeps(todo: list[dict[str, Any]], out: Path, repeats: int, case: Any = run_case, **how: Any) -> dict[str, Any]:
+    """``repeats`` sweeps of ``todo`` (``run_sweep(case, ..., **how)``, each into a folder of its own), timed."""
+    each, cpu = [], []
     for i in range(repeats):
-        t0 = time.perf_counter()
-        summary = run_sweep(run_case, todo, out / str(i), progress=False, **how)
+        c0, t0 = time.process_time(), time.perf_counter()
+        summary = run_sweep(case, todo, out / str(i), progress=False, **how)
         each.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
         assert summary.ran == len(todo), summary
     median = statistics.median(each)
-    return {"elapsed_s": median, "elapsed_each_s": each, "runs_per_s": len(todo) / median}
+    return {"elapsed_s": median, "elapsed_each_s": each, "runs_per_s": len(todo) / median, "cpu_s_each": cpu}
 
 
 def bench_one(todo: list[dict[str, Any]], tmp: Path, repeats: int = 1) -> dict[str, Any]:
     """In-process throughput (after a warm-up run): the median of ``repeats`` sweeps."""
     execute(run_case, {**todo[0], "duration": 0.2})
-    return _sweeps(todo, tmp / "one", repeats, workers=1)
+    CASE_TIMES.clear()
+    return {**_sweeps(todo, tmp / "one", repeats, timed_case, workers=1), **_case_times()}
+
+
+def bench_threads(todo: list[dict[str, Any]], tmp: Path, repeats: int = 1, threads: int = 2) -> dict[str, Any]:
+    """``run_sweep(workers=threads)``: the sweeps on a thread pool of this process, with their CPU time."""
+    out = _sweeps(todo, tmp / "threads", repeats, timed_case, workers=threads)
+    out["busy"] = out["cpu_s_each"][out["elapsed_each_s"].index(out["elapsed_s"])] / (threads * out["elapsed_s"])
+    return {**out, **_case_times()}
+
+
+def _build(case: dict[str, Any]) -> tuple[Any, Any, int]:
+    """The simulator, start state and step count of a scenario case (what ``run_case`` builds before it runs)."""
+    p = dict(case)
+    sc = load_scenario(p.pop("scenario"), p.pop("vibration", "none"), p.pop("controller", "smic"), **p)
+    sim = simulator(sc)
+    return sim, sim.reset(sc.q0, sc.v0), int(round(sc.duration / sc.dt))
+
+
+def _rollout_sweep(todo: list[dict[str, Any]], out: Path, threads: int, chunk: int) -> list[dict[str, Any]]:
+    """The alternative design: build in this thread, ``fbmm.rollout`` per chunk, metrics here; rows appended."""
+    table = ResultsTable(out, list(todo[0]))
+    rows = []
+    for i in range(0, len(todo), chunk):
+        part = todo[i:i + chunk]
+        built = [_build(c) for c in part]
+        steps = {n for _, _, n in built}
+        assert len(steps) == 1, "one run length per chunk"
+        results = fbmm.rollout([b[0] for b in built], [b[1] for b in built], steps.pop(), threads=threads,
+                               record_every=1)
+        for case, res in zip(part, results, strict=True):
+            row = {"run_id": run_id(case), "status": "ok", "error": None, "elapsed_s": 0.0,
+                   **{PARAM_PREFIX + k: v for k, v in case.items()}, **flatten(case_metrics(res))}
+            table.append(row)
+            rows.append(row)
+    return rows
+
+
+def bench_rollout_chunks(todo: list[dict[str, Any]], tmp: Path, repeats: int = 1, threads: int = 2) -> dict[str, Any]:
+    """The sweep with its stepping in ``fbmm.rollout`` batches and the rest in this thread (the design not taken)."""
+    chunk = 2 * threads
+    each = []
+    rows: list[dict[str, Any]] = []
+    for i in range(repeats):
+        t0 = time.perf_counter()
+        rows = _rollout_sweep(todo, tmp / "rollout" / str(i), threads, chunk)
+        each.append(time.perf_counter() - t0)
+    reference = [execute(run_case, c) for c in todo]
+    same = all({k: v for k, v in a.items() if k != "elapsed_s"} == {k: v for k, v in b.items() if k != "elapsed_s"}
+               for a, b in zip(rows, reference, strict=True))
+    median = statistics.median(each)
+    return {"elapsed_s": median, "elapsed_each_s": each, "runs_per_s": len(todo) / median, "chunk": chunk,
+            "rows_identical": same}
+
+
+def time_split(todo: list[dict[str, Any]]) -> dict[str, Any]:
+    """Thread CPU time per case of building, stepping and measuring, in this thread (means over the cases)."""
+    fft = [0.0]
+    rfft = np.fft.rfft
+
+    def timed_rfft(*args: Any, **kwargs: Any) -> Any:
+        c0 = time.thread_time()
+        try:
+            return rfft(*args, **kwargs)
+        finally:
+            fft[0] += time.thread_time() - c0
+
+    split = {"build_s": 0.0, "step_s": 0.0, "metrics_s": 0.0}
+    np.fft.rfft = timed_rfft  # type: ignore[assignment] # fbmm.metrics looks it up at every call
+    try:
+        for case in todo:
+            c0 = time.thread_time()
+            sim, state, n = _build(case)
+            c1 = time.thread_time()
+            result = sim.run(state, n * sim.dt, 1)
+            c2 = time.thread_time()
+            flatten(case_metrics(result))
+            c3 = time.thread_time()
+            split["build_s"] += c1 - c0
+            split["step_s"] += c2 - c1
+            split["metrics_s"] += c3 - c2
+    finally:
+        np.fft.rfft = rfft  # type: ignore[assignment]
+    out = {k: v / len(todo) for k, v in split.items()}
+    out["fft_s"] = fft[0] / len(todo)
+    out["python_s"] = out["build_s"] + out["metrics_s"] - out["fft_s"]
+    out["total_s"] = out["build_s"] + out["step_s"] + out["metrics_s"]
+    out["threads_bound"] = out["total_s"] / (2.0 * max(out["python_s"], out["total_s"] / 2.0))
+    return out
 
 
 def bench_two(todo: list[dict[str, Any]], tmp: Path, repeats: int = 1) -> dict[str, Any]:
@@ -216,9 +347,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     base = check_baseline(args.baseline) if args.baseline else None
     with tempfile.TemporaryDirectory() as tmp:
         one = bench_one(todo, Path(tmp), repeats)
+        threads = bench_threads(todo, Path(tmp), repeats)
+        chunks = bench_rollout_chunks(todo, Path(tmp), repeats)
         two = bench_two(todo, Path(tmp), repeats)
+    split = time_split(todo)
     pair = bench_pair(n, duration, repeats, one["elapsed_s"])
     before = bench_baseline(base, n, duration) if base is not None else None
+    for other in (threads, chunks):
+        other["speedup"] = other["runs_per_s"] / one["runs_per_s"]
+        other["efficiency"] = other["speedup"] / 2.0
+        pairs = [a / (2.0 * b) for a, b in zip(one["elapsed_each_s"], other["elapsed_each_s"], strict=True)]
+        other["efficiency_range"] = [min(pairs), max(pairs)]
     speedup = two["runs_per_s"] / one["runs_per_s"]
     paired = [a / (2.0 * b) for a, b in zip(one["elapsed_each_s"], two["elapsed_each_s"], strict=True)]
     import distributed
@@ -226,7 +365,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     report = {
         "benchmark": "sweep", "quick": bool(args.quick), "cases": n, "duration_s": duration, "repeats": repeats,
-        "cpu_count": os.cpu_count(), "one_worker": one, "two_workers": two, "speedup": speedup,
+        "cpu_count": os.cpu_count(), "one_worker": one, "two_threads": threads, "two_workers": two,
+        "rollout_chunks": chunks, "time_split": split, "speedup": speedup,
         "efficiency": speedup / 2.0, "efficiency_range": [min(paired), max(paired)], "two_processes": pair,
         "baseline": before,
         "throughput_vs_baseline": one["runs_per_s"] / before["runs_per_s"] if before else None,
@@ -240,11 +380,24 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"sweep throughput: {n} planar runs of {duration:g} s simulated, {os.cpu_count()} CPUs, median of "
           f"{repeats} sweep(s)")
     print(f"  1 worker (in process) : {one['runs_per_s']:7.3f} runs/s  ({one['elapsed_s']:.2f} s; {each(one)})")
+    print(f"  2 threads             : {threads['runs_per_s']:7.3f} runs/s  ({threads['elapsed_s']:.2f} s; "
+          f"{each(threads)}; CPUs busy {threads['busy']:.0%}): efficiency {threads['efficiency']:.0%} (paired: "
+          f"{threads['efficiency_range'][0]:.0%} to {threads['efficiency_range'][1]:.0%})")
+    print(f"  a case on 2 threads   : wall {threads['case_wall_s'] * 1e3:.1f} ms, thread CPU "
+          f"{threads['case_cpu_s'] * 1e3:.1f} ms, waiting {threads['case_wait_s'] * 1e3:.1f} ms (alone: "
+          f"{one['case_wall_s'] * 1e3:.1f}, {one['case_cpu_s'] * 1e3:.1f}, {one['case_wait_s'] * 1e3:.1f} ms); "
+          f"process CPU a sweep {statistics.median(threads['cpu_s_each']):.2f} s (alone "
+          f"{statistics.median(one['cpu_s_each']):.2f} s)")
+    print(f"  rollout chunks of {chunks['chunk']}   : {chunks['runs_per_s']:7.3f} runs/s  ({chunks['elapsed_s']:.2f} s; "
+          f"{each(chunks)}): efficiency {chunks['efficiency']:.0%}, rows identical: {chunks['rows_identical']}")
     print(f"  2 workers (Dask)      : {two['runs_per_s']:7.3f} runs/s  ({two['elapsed_s']:.2f} s; {each(two)}; "
           f"cluster start {two['cluster_start_s']:.2f} s, warm-up {two['warmup_s']:.2f} s, cold "
-          f"{two['cold_runs_per_s']:.3f} runs/s)")
-    print(f"  speedup {speedup:.2f}x, efficiency {speedup / 2:.0%} (the i-th sweeps paired: {min(paired):.0%} to "
+          f"{two['cold_runs_per_s']:.3f} runs/s): efficiency {speedup / 2:.0%} (paired: {min(paired):.0%} to "
           f"{max(paired):.0%})")
+    print(f"  a case, in one thread : build {split['build_s'] * 1e3:.1f} ms, step {split['step_s'] * 1e3:.1f} ms, "
+          f"metrics {split['metrics_s'] * 1e3:.1f} ms (FFT {split['fft_s'] * 1e3:.1f} ms); holding the GIL "
+          f"{split['python_s'] * 1e3:.1f} ms of {split['total_s'] * 1e3:.1f}: 2 threads reach at most "
+          f"{split['threads_bound']:.0%}")
     print(f"  two independent in-process sweeps at once: efficiency {pair['efficiency']:.0%} (the machine's ceiling)")
     if before is not None:
         print(f"  baseline, 1 worker    : {before['runs_per_s']:7.3f} runs/s  ({before['elapsed_s']:.2f} s) "
