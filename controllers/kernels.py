@@ -94,21 +94,18 @@ def _task_part(ctrl: Any, spec: KernelSpec) -> NativePart | None:
                "endpoint": None if endpoint is None else {"omega": endpoint.omega, "gain": endpoint.gain,
                                                           "ramp": endpoint.ramp,
                                                           "contact_only": endpoint.contact_only}}
-    d, n_f = ctrl.dim, robot.flexible.size
-    # the logged signals, in TaskSpaceController's order
-    info: list[tuple[str, tuple[int, ...]]] = [(k, (d,)) for k in ("x", "x_d", "e", "e_f", "F_d")]
-    if damping is not None:
-        info += [("rho_des", (n_f,)), ("rho_arm", (n_f,)), ("coupling_sv_min", ())]
-    if endpoint is not None:
-        info.append(("x_ref", (d,)))
     if native_kind(ctrl) == "smic":
         g = ctrl.gains
         gains = {"F1": g.F1, "F2": g.F2, "F2_inv": np.linalg.inv(g.F2), "A": g.A, "K1": g.K1, "K2": g.K2,
                  "K3": g.K3, "k": g.k, "alpha": g.alpha, "beta": g.beta, "phi": g.phi, "z0": ctrl.z0}
-        part = _kernels().smic(spec.robot_fields(), options, gains)
-        return part, [*info, ("s", (d,)), ("Z", (d,))]
+        return _with_info(_kernels().smic(spec.robot_fields(), options, gains))
     gains = {"M_m": ctrl.M_m, "B_m": ctrl.B_m, "K_m": ctrl.K_m, "K_f": ctrl.K_f}
-    return _kernels().impedance(spec.robot_fields(), options, gains), info
+    return _with_info(_kernels().impedance(spec.robot_fields(), options, gains))
+
+
+def _with_info(part: Any) -> NativePart:
+    """A native part and the signals it logs, as the part itself reports them (``Part.info_layout``)."""
+    return part, [(name, () if scalar else (size,)) for name, size, scalar in part.info_layout()]
 
 
 def native_part(ctrl: Any, spec: KernelSpec) -> NativePart | None:
@@ -124,16 +121,14 @@ def native_part(ctrl: Any, spec: KernelSpec) -> NativePart | None:
             return None
         rows = ctrl.task_rows if ctrl.task_rows is not None else list(spec.robot.task_rows)
         g = ctrl.gains
-        part = _kernels().avee(spec.robot_fields(), ctrl.normal, traj, [int(r) for r in rows], g.K_I, g.K_D, g.K_P,
-                               spec.actuators["avee"][0])
-        return part, [("y_e", ())]
+        return _with_info(_kernels().avee(spec.robot_fields(), ctrl.normal, traj, [int(r) for r in rows], g.K_I,
+                                          g.K_D, g.K_P, spec.actuators["avee"][0]))
     if kind == "avcb":
         if "avcb" not in spec.actuators:
             return None
         g = ctrl.gains
-        n = len(spec.robot.suspension_frames)
-        part = _kernels().avcb(spec.robot_fields(), g.K_I, g.K_D, g.K_P, spec.actuators["avcb"][0], ctrl.reference_q)
-        return part, [("y_b", (n,))]
+        return _with_info(_kernels().avcb(spec.robot_fields(), g.K_I, g.K_D, g.K_P, spec.actuators["avcb"][0],
+                                          ctrl.reference_q))
     return None
 
 

@@ -2,22 +2,26 @@
 
 This is the readable statement of what fbmm simulates and the oracle the native engine is tested against
 (``fbmm.Simulator(..., engine="reference")``). It is also where a researcher prototypes a new force element:
-any :class:`fbmm.ForceElement` subclass works here unchanged. One step ``k`` of :func:`process_step`:
+any :class:`fbmm.ForceElement` subclass works here unchanged. One step ``k`` of :meth:`ReferenceEngine.process_step`
+is eight stages, each a method of the same name (``Engine::process_step`` in ``fbmm/native/src/engine.cpp`` has the
+same stages under the same names; docs/design.md §4, "The step"):
 
-1. kinematics of ``(q_k, v_k)``: ``forwardKinematics`` + ``updateFramePlacements`` + ``computeJointJacobians``
-   (one pass; everything below reads ``data``); the divergence checks of the state (kinetic energy from
-   this pass, penetration of every surface);
-2. passive force elements (suspension, tyres) and the surfaces' normal penalty forces into ``τ_p``;
-3. accelerometers: the true velocities of the EE and the suspension points feed the filter;
-4. every ``ctrl_every`` steps the controller gets a :class:`~fbmm.controller.Measurement` (the EE force
-   sensor reads the normal forces of step k plus each surface's friction and the AVEE force of step k − 1) and
-   returns a :class:`~fbmm.controller.Command`, held until its next call (the state's controller is reset at
-   its first call);
-5. actuation ``τ`` on the actuated coordinates plus the active actuators (AVCB, AVEE);
-6. ``a_free = ABA(q, v, τ_p + τ)``; Coulomb friction of all active contacts, solved jointly with ``M⁻¹``
-   (:func:`fbmm.forces.friction.solve_friction`), ``a = a_free + M⁻¹ Σ Jᵢᵀ fᵢ``;
-7. the sample is recorded (when step k is on the record grid);
-8. ``v_{k+1} = v_k + dt·a``, ``q_{k+1} = pin.integrate(q_k, v_{k+1}·dt)``; a non-finite state is a divergence.
+1. ``kinematics``: ``forwardKinematics`` + ``updateFramePlacements`` + ``computeJointJacobians`` of
+   ``(q_k, v_k)`` (one pass; everything below reads ``data``), then the divergence checks of the state (kinetic
+   energy, speeds, penetration of every surface);
+2. ``forces``: the passive force elements (suspension, tyres, ...) and the surfaces' normal penalty forces into
+   ``τ_p``;
+3. ``sensors``: the true velocities of the EE and the suspension points feed the accelerometer filter;
+4. ``controller``: every ``ctrl_every`` steps the controller gets a :class:`~fbmm.controller.Measurement` (the EE
+   force sensor reads the normal forces of step k plus each surface's friction and the force of the actuators
+   at its frame, of step k − 1) and returns a :class:`~fbmm.controller.Command`, held until its next call (the
+   state's controller is reset at its first call); stages 3 and 4 are skipped for a step already sensed;
+5. ``actuation``: the held ``τ`` on the actuated coordinates plus the active actuators (AVCB, AVEE);
+6. ``dynamics``: ``a_free = ABA(q, v, τ_p + τ)``; Coulomb friction of all active contacts, solved jointly with
+   ``M⁻¹`` (:func:`fbmm.forces.friction.solve_friction`), ``a = a_free + M⁻¹ Σ Jᵢᵀ fᵢ``;
+7. ``record``: the sample, when step k is on the record grid;
+8. ``integrate``: ``v_{k+1} = v_k + dt·a``, ``q_{k+1} = pin.integrate(q_k, v_{k+1}·dt)``; a non-finite state is
+   a divergence.
 
 The operations are those of fbmm 0.1's loop in the same order, so its results are reproduced bit for bit.
 """
@@ -147,36 +151,73 @@ class ReferenceEngine:
                 progress(min(1.0, i / n) if n else 1.0)
 
     def process_step(self, state: State, row: int | None, recorder: Recorder | None, *, integrate: bool) -> None:
-        """One step of ``state`` (see the module docstring); ``row`` is the record row or None."""
+        """One step of ``state``, stage by stage; ``row`` is the record row or None.
+
+        The stages are the module docstring's; ``Engine::process_step`` has the same ones under the same names.
+        """
         s = self.setup
         core: ReferenceCore = state.core
-        model, data = s.model, self.data
         k = core.k
         t = k * s.dt
-        q, v = core.q, core.v
-        pin.forwardKinematics(model, data, q, v)
+        self._kinematics(state, k, t)
+        tau_p = self._forces(core, t)
+        if not core.sensed:
+            sensor = self._sensors(core)
+            if state.controller is not None and k % s.layout.ctrl_every == 0:
+                self._controller(state, sensor, t)
+        core.sensed = False
+        tau_total, applied = self._actuation(core, t, tau_p)
+        a = self._dynamics(core, tau_total)
+        if row is not None and recorder is not None:
+            self._record(state, recorder, row, t, a, applied)
+        if not integrate:
+            core.sensed = True
+            return
+        self._integrate(core, a, k, t)
+
+    # -- the stages of a step ---------------------------------------------------------------------------
+    def _kinematics(self, state: State, k: int, t: float) -> None:
+        """Kinematics of ``(q_k, v_k)`` into ``data`` (one pass: everything below reads it); the state's bounds."""
+        model, data, core = self.setup.model, self.data, state.core
+        pin.forwardKinematics(model, data, core.q, core.v)
         pin.updateFramePlacements(model, data)
         pin.computeJointJacobians(model, data)  # from the placements above: one kinematic pass per step
         self._check_state(state, k, t)
-        tau_p = np.zeros(model.nv)
+
+    def _forces(self, core: ReferenceCore, t: float) -> np.ndarray:
+        """The passive elements' and the surfaces' normal forces, ``τ_p`` (nv,)."""
+        s = self.setup
+        tau_p = np.zeros(s.model.nv)
         for el in s.elements:
-            el.compute(model, data, q, v, t, tau_p)
-        if not core.sensed:
-            for i, fid in enumerate(s.accel_ids):
-                self._point_vel[i] = pin.getFrameVelocity(model, data, fid, RF).linear
-            sensor = SensorState(core.sensor_prev, core.sensor_has_prev, core.sensor_acc, core.rng)
-            s.sensors.update(sensor, self._point_vel, s.dt, s.alpha)
-            core.sensor_has_prev = sensor.has_prev
-            if state.controller is not None and k % s.layout.ctrl_every == 0:
-                self._control(state, sensor, t, q, v)
-        core.sensed = False
+            el.compute(s.model, self.data, core.q, core.v, t, tau_p)
+        return tau_p
+
+    def _sensors(self, core: ReferenceCore) -> SensorState:
+        """The accelerometers: the true velocities of their points into the filter."""
+        s = self.setup
+        for i, fid in enumerate(s.accel_ids):
+            self._point_vel[i] = pin.getFrameVelocity(s.model, self.data, fid, RF).linear
+        sensor = SensorState(core.sensor_prev, core.sensor_has_prev, core.sensor_acc, core.rng)
+        s.sensors.update(sensor, self._point_vel, s.dt, s.alpha)
+        core.sensor_has_prev = sensor.has_prev
+        return sensor
+
+    def _actuation(self, core: ReferenceCore, t: float, tau_p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The held command on the actuated coordinates and the active actuators: ``(τ_p + τ, τ applied)``."""
+        s = self.setup
         applied = np.where(s.mask > 0.0, core.tau_cmd, 0.0)
         tau_total = tau_p + applied
         offset = 0
         for act in s.actuators.values():
             act.set_command(core.active_cmd[offset:offset + act.size])
             offset += act.size
-            act.compute(model, data, q, v, t, tau_total)
+            act.compute(s.model, self.data, core.q, core.v, t, tau_total)
+        return tau_total, applied
+
+    def _dynamics(self, core: ReferenceCore, tau_total: np.ndarray) -> np.ndarray:
+        """``a = ABA(q, v, τ)`` plus the friction of every active contact, solved jointly; the latency forces."""
+        s = self.setup
+        model, data, q, v = s.model, self.data, core.q, core.v
         a = pin.aba(model, data, q, v, tau_total)
         active = [c for c in s.surfaces if c.in_contact and c.mu > 0.0]
         core.friction_prev[:] = 0.0
@@ -188,13 +229,13 @@ class ReferenceEngine:
                 a = a + minv @ (c.jacobian.T @ f)
                 core.friction_prev[s.surface_index[c.name]] = f
         core.actuator_force_prev = _sensed_force(s.sensed)
-        if row is not None and recorder is not None:
-            self._record(state, recorder, row, t, a, applied)
-        if not integrate:
-            core.sensed = True
-            return
-        v_next = v + s.dt * a
-        q_next = pin.integrate(model, q, v_next * s.dt)
+        return a
+
+    def _integrate(self, core: ReferenceCore, a: np.ndarray, k: int, t: float) -> None:
+        """Semi-implicit Euler: ``v⁺ = v + dt·a``, ``q⁺ = q ⊕ dt·v⁺``; a non-finite state is a divergence."""
+        s = self.setup
+        v_next = core.v + s.dt * a
+        q_next = pin.integrate(s.model, core.q, v_next * s.dt)
         core.q, core.v, core.k = q_next, v_next, k + 1
         if not (np.all(np.isfinite(v_next)) and np.all(np.isfinite(q_next))):
             bad_v = np.flatnonzero(~np.isfinite(v_next))
@@ -232,10 +273,11 @@ class ReferenceEngine:
                                          f"{s.max_penetration:g} m at t = {t:.6g} s (step {k})", time=t, step=k,
                                          coordinate=c.name)
 
-    def _control(self, state: State, sensor: SensorState, t: float, q: np.ndarray, v: np.ndarray) -> None:
+    def _controller(self, state: State, sensor: SensorState, t: float) -> None:
         """Measure, call the state's controller (reset at its first call) and hold its command."""
         s = self.setup
         core = state.core
+        q, v = core.q, core.v
         forces = np.zeros((len(s.surfaces), 3))
         contacts = np.zeros(len(s.surfaces), dtype=bool)
         ee_force = np.zeros(3)
@@ -259,6 +301,7 @@ class ReferenceEngine:
         state.info = command.info
 
     def _record(self, state: State, rec: Recorder, row: int, t: float, a: np.ndarray, applied: np.ndarray) -> None:
+        """The sample of step k, when it is on the record grid."""
         s = self.setup
         data = self.data
         core = state.core

@@ -87,7 +87,15 @@ NB_MODULE(_kernels, m) {
   m.doc() = "Native kernels of fbmm's built-in controllers (C++17 on Pinocchio). Built by the Python classes.";
   nb::module_::import_("fbmm._engine");  // the engine's interface types (ControllerKernel, Trajectory, ...)
 
-  nb::class_<controllers::Part>(m, "Part", "A native controller part (SMIC, impedance, AVEE, AVCB).");
+  nb::class_<controllers::Part>(m, "Part", "A native controller part (SMIC, impedance, AVEE, AVCB).")
+      .def(
+          "info_layout",
+          [](const controllers::Part& p) {
+            std::vector<std::tuple<std::string, int, bool>> out;
+            for (const auto& c : p.info_layout()) out.emplace_back(c.name, c.size, c.scalar);
+            return out;
+          },
+          "The signals the part logs, in order: (name, size, scalar); the names recorded as info.<name>.");
 
   m.def(
       "smic",

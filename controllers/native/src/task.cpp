@@ -4,6 +4,7 @@
 #include <Eigen/LU>
 #include <Eigen/SVD>
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <limits>
 #include <stdexcept>
@@ -127,7 +128,7 @@ std::vector<fbmm::Channel> TaskSpace::info_layout() const {
     const int nf = static_cast<int>(robot_.flexible.size());
     out.push_back({"rho_des", nf});
     out.push_back({"rho_arm", nf});
-    out.push_back({"coupling_sv_min", 1});
+    out.push_back({"coupling_sv_min", 1, true});
   }
   if (opt_.endpoint_correction) out.push_back({"x_ref", dim_});
   if (smic_) {
@@ -510,6 +511,9 @@ void TaskSpace::reset(const Kinematics& k, const fbmm::Measurement& m, double* s
   reset_law(e, e_dot, s);
 }
 
+// TaskSpaceController.__call__, split as it is (controllers/task.py): the task state (the slow model's, or the
+// measured one), the corrected reference, the errors and the law's error acceleration, then the torques of the
+// flexible model (_flexible_inverse) or of the slow one (_joint_accelerations, then RNEA), and the logged signals.
 void TaskSpace::compute(const Kinematics& k, const fbmm::Measurement& m, double* state, fbmm::Command& out,
                         double* info) {
   const fbmm::Model& model = k.model;
@@ -522,16 +526,47 @@ void TaskSpace::compute(const Kinematics& k, const fbmm::Measurement& m, double*
   const Vec& q = m.q;
   const Vec& v = m.v;
   if (opt_.arm_damping) advance_washout(q, dt, s);
-  if (opt_.slow_feedback && t - s.t_eq >= opt_.equilibrium_period) {
-    with_flexible_of(q, s.q_eq, w_.q_s);
-    s.q_eq = fbmm::static_equilibrium(model, own_, robot_.passive, w_.q_s, robot_.flexible, nullptr,
-                                      robot_.ee_frame);
-    s.t_eq = t;
+  if (opt_.slow_feedback && t - s.t_eq >= opt_.equilibrium_period) refresh_equilibrium(model, q, t, s);
+  task_state(k, q, v, s);
+  corrected_reference(t, dt, m.in_contact, s);
+  Vec &e = w_.e, &e_dot = w_.e_dot, &e_f = w_.e_f;
+  errors(w_.kin, w_.xd, w_.xd_dot, m, t, e, e_dot, e_f);
+  Vec& e_ddot = w_.e_ddot;
+  error_acceleration(dt, e, e_dot, e_f, s, e_ddot);
+  Vec& x_ddot_des = w_.x_ddot_des;
+  x_ddot_des = w_.xd_ddot + e_ddot;
+  // jac6_ holds the full EE Jacobian of the measured state: both branches of task_state end with kinematics() of
+  // the shared pass (k.data), which left it there.
+  Vec& tau_ext = w_.tau_ext;
+  if (opt_.force_feedforward)
+    tau_ext.noalias() = jac6_.topRows<3>().transpose() * m.ee_force;
+  else
+    tau_ext.setZero(model.nv);
+  if (opt_.flexible_dynamics) {
+    flexible_inverse(k, q, v, t, s);
+  } else {
+    joint_accelerations(model, q, v, t, s);
+    const Eigen::Ref<const Vec> qr(q), vr(v), ar(w_.a);
+    w_.tau = pinocchio::rnea(model, own_, qr, vr, ar) - tau_ext;
   }
+  out.tau += w_.tau;
+  write_info(s, info);
+}
+
+void TaskSpace::refresh_equilibrium(const fbmm::Model& model, const Vec& q, double t, View& s) {
+  // The equilibrium moves with the arm: refreshed at a slow rate (warm-started root solve).
+  with_flexible_of(q, s.q_eq, w_.q_s);
+  s.q_eq = fbmm::static_equilibrium(model, own_, robot_.passive, w_.q_s, robot_.flexible, nullptr, robot_.ee_frame);
+  s.t_eq = t;
+}
+
+void TaskSpace::task_state(const Kinematics& k, const Vec& q, const Vec& v, const View& s) {
+  const fbmm::Model& model = k.model;
   TaskKin &kin = w_.kin, &kin_m = w_.kin_m;
   Vec& jf_mask = w_.jf_mask;
   jf_mask.setConstant(dim_, opt_.slow_feedback ? 0.0 : 1.0);
   if (opt_.slow_feedback) {
+    // Forces and torques need the measured state's kinematics; the measured rows replace the slow ones.
     Vec& v_s = w_.v_s;
     v_s = v;
     for (int i : robot_.flexible) v_s[i] = 0.0;
@@ -548,141 +583,150 @@ void TaskSpace::compute(const Kinematics& k, const fbmm::Measurement& m, double*
   } else {
     kinematics(model, k.data, q, v, kin, false);
   }
+}
+
+void TaskSpace::corrected_reference(double t, double dt, bool in_contact, View& s) {
   Vec &xd = w_.xd, &xd_dot = w_.xd_dot, &xd_ddot = w_.xd_ddot;
   opt_.trajectory->eval(t, xd, xd_dot, xd_ddot);
-  if (opt_.endpoint_correction) {  // slow feedback only: kin_m is the measured state's
-    // EndpointCorrection.update: the low-passed EE error the deflection causes shifts the reference
-    w_.x_d_task = xd;
-    endpoint_gain_update(dt, m.in_contact, s);
-    const double w = opt_.endpoint.omega, g = endpoint_gain(s);
-    Vec &deflection = w_.deflection, &deflection_rate = w_.deflection_rate;
-    deflection = kin_m.x - kin.x;
-    deflection_rate = kin_m.x_dot - kin.x_dot;
-    s.estimate = s.estimate + dt * w * (g * deflection - s.estimate);
-    Vec& rate = w_.rate;
-    rate = w * (g * deflection - s.estimate);
-    xd = xd - s.estimate;
-    xd_dot = xd_dot - rate;
-    xd_ddot = xd_ddot - w * (g * deflection_rate - rate);
-  }
-  Vec &e = w_.e, &e_dot = w_.e_dot, &e_f = w_.e_f;
-  errors(kin, xd, xd_dot, m, t, e, e_dot, e_f);
-  Vec& e_ddot = w_.e_ddot;
-  error_acceleration(dt, e, e_dot, e_f, s, e_ddot);
-  Vec& x_ddot_des = w_.x_ddot_des;
-  x_ddot_des = xd_ddot + e_ddot;
-  // jac6_ holds the full EE Jacobian of the measured state: both branches above end with kinematics() of the
-  // shared pass (k.data), which left it there.
-  Vec& tau_ext = w_.tau_ext;
-  if (opt_.force_feedforward)
-    tau_ext.noalias() = jac6_.topRows<3>().transpose() * m.ee_force;
-  else
-    tau_ext.setZero(model.nv);
+  if (!opt_.endpoint_correction) return;
+  // slow feedback only: kin_m is the measured state's. EndpointCorrection.update: the low-passed EE error the
+  // deflection causes shifts the reference.
+  const TaskKin &kin = w_.kin, &kin_m = w_.kin_m;
+  w_.x_d_task = xd;
+  endpoint_gain_update(dt, in_contact, s);
+  const double w = opt_.endpoint.omega, g = endpoint_gain(s);
+  Vec &deflection = w_.deflection, &deflection_rate = w_.deflection_rate;
+  deflection = kin_m.x - kin.x;
+  deflection_rate = kin_m.x_dot - kin.x_dot;
+  s.estimate = s.estimate + dt * w * (g * deflection - s.estimate);
+  Vec& rate = w_.rate;
+  rate = w * (g * deflection - s.estimate);
+  xd = xd - s.estimate;
+  xd_dot = xd_dot - rate;
+  xd_ddot = xd_ddot - w * (g * deflection_rate - rate);
+}
+
+std::array<Eigen::Index, 3> TaskSpace::sizes() const {
+  return {static_cast<Eigen::Index>(robot_.base.size()), static_cast<Eigen::Index>(robot_.arm.size()),
+          static_cast<Eigen::Index>(robot_.flexible.size())};
+}
+
+void TaskSpace::base_part(const fbmm::Model& model, double t, const Vec& q, const Vec& v, const View& s) {
   Vec& a = w_.a;
   a.setZero(model.nv);
-  Vec& tau = w_.tau;
   const auto nb = static_cast<Eigen::Index>(robot_.base.size());
-  const auto na = static_cast<Eigen::Index>(robot_.arm.size());
-  const auto nf = static_cast<Eigen::Index>(robot_.flexible.size());
   Vec& a_base = w_.a_base;
   if (nb > 0)
     base_accelerations(t, q, v, s, a_base);
   else
     a_base.resize(0);
   for (Eigen::Index i = 0; i < nb; ++i) a[robot_.base[static_cast<std::size_t>(i)]] = a_base[i];
-  if (opt_.flexible_dynamics) {
-    // Passive forces of the controller's model at the measured state (the shared pass has its kinematics).
-    Vec& tau_pass = w_.tau_pass;
-    tau_pass.setZero(model.nv);
-    const fbmm::StepContext ctx{model, k.data, q, v, t, 0.0};
-    for (const auto& el : robot_.passive) el->compute(ctx, tau_pass);
-    const Eigen::Ref<const Vec> qr(q), vr(v);
-    mass_blocks(model, q);
-    const Mat &mass = w_.mass, &m_ff = w_.m_ff, &m_fa = w_.m_fa;
-    Vec& h = w_.h;
-    h = pinocchio::nonLinearEffects(model, own_, qr, vr);
-    Vec& b_all = w_.b_all;
-    b_all = tau_pass + tau_ext - h;
-    const auto nact = static_cast<Eigen::Index>(act_.size());
-    Mat& rhs = w_.rhs;
-    rhs.resize(nf, nact + 1);
-    rhs.leftCols(nact) = m_fa;
-    for (Eigen::Index i = 0; i < nf; ++i) rhs(i, nact) = b_all[robot_.flexible[static_cast<std::size_t>(i)]];
-    w_.lu.compute(m_ff);
-    Mat& gen = w_.gen;
-    gen = w_.lu.solve(rhs);
-    Mat& coupling = w_.coupling;
-    coupling = gen.leftCols(nact);
-    Vec& a_f0 = w_.a_f0;
-    a_f0 = gen.col(nact);
-    Mat &j_f = w_.j_f, &j_act = w_.j_act;
-    j_f.resize(dim_, nf);
-    j_act.resize(dim_, nact);
-    for (Eigen::Index i = 0; i < nf; ++i) j_f.col(i) = kin.jac.col(robot_.flexible[static_cast<std::size_t>(i)]);
-    for (int r = 0; r < dim_; ++r) j_f.row(r) *= jf_mask[r];
-    for (Eigen::Index j = 0; j < nact; ++j) j_act.col(j) = kin.jac.col(act_[static_cast<std::size_t>(j)]);
-    Mat& j_star = w_.j_star;
-    j_star = j_act - j_f * coupling;
-    Vec& rhs_task = w_.rhs_task;
-    rhs_task = x_ddot_des - kin.drift - j_f * a_f0 - j_star.leftCols(nb) * a_base;
-    Mat& j_arm = w_.j_arm;
-    j_arm = j_star.rightCols(na);
-    Vec& a_arm = w_.a_arm;
-    solve_arm(q, v, j_arm, rhs_task, s, a_arm);
-    for (Eigen::Index i = 0; i < na; ++i) a[robot_.arm[static_cast<std::size_t>(i)]] = a_arm[i];
-    if (opt_.arm_damping) {
-      damping_correction(model, q, v, t, j_star, m_ff, m_fa, s, w_.a_d);
-      for (Eigen::Index j = 0; j < nact; ++j) a[act_[static_cast<std::size_t>(j)]] += w_.a_d[j];
-    }
-    Vec& a_act = w_.a_act;
-    a_act.resize(nact);
-    for (Eigen::Index j = 0; j < nact; ++j) a_act[j] = a[act_[static_cast<std::size_t>(j)]];
-    Vec& a_f = w_.a_f;
-    a_f = a_f0 - coupling * a_act;
-    for (Eigen::Index i = 0; i < nf; ++i) a[robot_.flexible[static_cast<std::size_t>(i)]] = a_f[i];
-    tau = mass * a + h - tau_pass - tau_ext;
-  } else {
-    Mat &j_arm = w_.j_arm, &j_base = w_.j_base;
-    j_arm.resize(dim_, na);
-    j_base.resize(dim_, nb);
-    for (Eigen::Index i = 0; i < na; ++i) j_arm.col(i) = kin.jac.col(robot_.arm[static_cast<std::size_t>(i)]);
-    for (Eigen::Index i = 0; i < nb; ++i) j_base.col(i) = kin.jac.col(robot_.base[static_cast<std::size_t>(i)]);
-    Vec& rhs_task = w_.rhs_task;
-    rhs_task = x_ddot_des - kin.drift - (nb > 0 ? Vec(j_base * a_base) : Vec::Zero(dim_));
-    Vec& a_arm = w_.a_arm;
-    solve_arm(q, v, j_arm, rhs_task, s, a_arm);
-    for (Eigen::Index i = 0; i < na; ++i) a[robot_.arm[static_cast<std::size_t>(i)]] = a_arm[i];
-    if (opt_.arm_damping) {
-      // the slow model (no flexible accelerations) for the task; the reaction on the base from the full mass
-      const auto nact = static_cast<Eigen::Index>(act_.size());
-      mass_blocks(model, q);
-      Mat& j_act = w_.j_act;
-      j_act.resize(dim_, nact);
-      for (Eigen::Index j = 0; j < nact; ++j) j_act.col(j) = kin.jac.col(act_[static_cast<std::size_t>(j)]);
-      damping_correction(model, q, v, t, j_act, w_.m_ff, w_.m_fa, s, w_.a_d);
-      for (Eigen::Index j = 0; j < nact; ++j) a[act_[static_cast<std::size_t>(j)]] += w_.a_d[j];
-    }
-    const Eigen::Ref<const Vec> qr(q), vr(v), ar(a);
-    tau = pinocchio::rnea(model, own_, qr, vr, ar) - tau_ext;
+}
+
+void TaskSpace::flexible_inverse(const Kinematics& k, const Vec& q, const Vec& v, double t, View& s) {
+  const fbmm::Model& model = k.model;
+  base_part(model, t, q, v, s);
+  const TaskKin& kin = w_.kin;
+  const Vec& a_base = w_.a_base;
+  Vec& a = w_.a;
+  const auto [nb, na, nf] = sizes();
+  // Passive forces of the controller's model at the measured state (the shared pass has its kinematics).
+  Vec& tau_pass = w_.tau_pass;
+  tau_pass.setZero(model.nv);
+  const fbmm::StepContext ctx{model, k.data, q, v, t, 0.0};
+  for (const auto& el : robot_.passive) el->compute(ctx, tau_pass);
+  const Eigen::Ref<const Vec> qr(q), vr(v);
+  mass_blocks(model, q);
+  const Mat &mass = w_.mass, &m_ff = w_.m_ff, &m_fa = w_.m_fa;
+  Vec& h = w_.h;
+  h = pinocchio::nonLinearEffects(model, own_, qr, vr);
+  Vec& b_all = w_.b_all;
+  b_all = tau_pass + w_.tau_ext - h;
+  const auto nact = static_cast<Eigen::Index>(act_.size());
+  Mat& rhs = w_.rhs;
+  rhs.resize(nf, nact + 1);
+  rhs.leftCols(nact) = m_fa;
+  for (Eigen::Index i = 0; i < nf; ++i) rhs(i, nact) = b_all[robot_.flexible[static_cast<std::size_t>(i)]];
+  w_.lu.compute(m_ff);
+  Mat& gen = w_.gen;
+  gen = w_.lu.solve(rhs);
+  Mat& coupling = w_.coupling;
+  coupling = gen.leftCols(nact);
+  Vec& a_f0 = w_.a_f0;
+  a_f0 = gen.col(nact);
+  Mat &j_f = w_.j_f, &j_act = w_.j_act;
+  j_f.resize(dim_, nf);
+  j_act.resize(dim_, nact);
+  for (Eigen::Index i = 0; i < nf; ++i) j_f.col(i) = kin.jac.col(robot_.flexible[static_cast<std::size_t>(i)]);
+  for (int r = 0; r < dim_; ++r) j_f.row(r) *= w_.jf_mask[r];
+  for (Eigen::Index j = 0; j < nact; ++j) j_act.col(j) = kin.jac.col(act_[static_cast<std::size_t>(j)]);
+  Mat& j_star = w_.j_star;
+  j_star = j_act - j_f * coupling;
+  Vec& rhs_task = w_.rhs_task;
+  rhs_task = w_.x_ddot_des - kin.drift - j_f * a_f0 - j_star.leftCols(nb) * a_base;
+  Mat& j_arm = w_.j_arm;
+  j_arm = j_star.rightCols(na);
+  Vec& a_arm = w_.a_arm;
+  solve_arm(q, v, j_arm, rhs_task, s, a_arm);
+  for (Eigen::Index i = 0; i < na; ++i) a[robot_.arm[static_cast<std::size_t>(i)]] = a_arm[i];
+  if (opt_.arm_damping) {
+    damping_correction(model, q, v, t, j_star, m_ff, m_fa, s, w_.a_d);
+    for (Eigen::Index j = 0; j < nact; ++j) a[act_[static_cast<std::size_t>(j)]] += w_.a_d[j];
   }
-  out.tau += tau;
-  // info: x, x_d, e, e_f, F_d (, s, Z)
-  const Vec& f_d = w_.f_d;  // the desired force at t, as errors() evaluated it for this call
+  Vec& a_act = w_.a_act;
+  a_act.resize(nact);
+  for (Eigen::Index j = 0; j < nact; ++j) a_act[j] = a[act_[static_cast<std::size_t>(j)]];
+  Vec& a_f = w_.a_f;
+  a_f = a_f0 - coupling * a_act;
+  for (Eigen::Index i = 0; i < nf; ++i) a[robot_.flexible[static_cast<std::size_t>(i)]] = a_f[i];
+  w_.tau = mass * a + h - tau_pass - w_.tau_ext;
+}
+
+void TaskSpace::joint_accelerations(const fbmm::Model& model, const Vec& q, const Vec& v, double t, View& s) {
+  base_part(model, t, q, v, s);
+  const TaskKin& kin = w_.kin;
+  Vec& a = w_.a;
+  const auto [nb, na, nf] = sizes();
+  (void)nf;
+  Mat &j_arm = w_.j_arm, &j_base = w_.j_base;
+  j_arm.resize(dim_, na);
+  j_base.resize(dim_, nb);
+  for (Eigen::Index i = 0; i < na; ++i) j_arm.col(i) = kin.jac.col(robot_.arm[static_cast<std::size_t>(i)]);
+  for (Eigen::Index i = 0; i < nb; ++i) j_base.col(i) = kin.jac.col(robot_.base[static_cast<std::size_t>(i)]);
+  Vec& rhs_task = w_.rhs_task;
+  rhs_task = w_.x_ddot_des - kin.drift - (nb > 0 ? Vec(j_base * w_.a_base) : Vec::Zero(dim_));
+  Vec& a_arm = w_.a_arm;
+  solve_arm(q, v, j_arm, rhs_task, s, a_arm);
+  for (Eigen::Index i = 0; i < na; ++i) a[robot_.arm[static_cast<std::size_t>(i)]] = a_arm[i];
+  if (opt_.arm_damping) {
+    // the slow model (no flexible accelerations) for the task; the reaction on the base from the full mass
+    const auto nact = static_cast<Eigen::Index>(act_.size());
+    mass_blocks(model, q);
+    Mat& j_act = w_.j_act;
+    j_act.resize(dim_, nact);
+    for (Eigen::Index j = 0; j < nact; ++j) j_act.col(j) = kin.jac.col(act_[static_cast<std::size_t>(j)]);
+    damping_correction(model, q, v, t, j_act, w_.m_ff, w_.m_fa, s, w_.a_d);
+    for (Eigen::Index j = 0; j < nact; ++j) a[act_[static_cast<std::size_t>(j)]] += w_.a_d[j];
+  }
+}
+
+void TaskSpace::write_info(const View& s, double* info) const {
+  // info: x, x_d, e, e_f, F_d (, rho_des, rho_arm, coupling_sv_min) (, x_ref) (, s, Z): info_layout()'s order
   double* p = info;
   auto put = [&p](const Vec& x) {
     for (Eigen::Index i = 0; i < x.size(); ++i) *p++ = x[i];
   };
-  put(kin.x);
-  put(opt_.endpoint_correction ? w_.x_d_task : xd);  // x_d: the task's desired position (x_ref: corrected)
-  put(e);
-  put(e_f);
-  put(f_d);
+  put(w_.kin.x);
+  put(opt_.endpoint_correction ? w_.x_d_task : w_.xd);  // x_d: the task's desired position (x_ref: corrected)
+  put(w_.e);
+  put(w_.e_f);
+  put(w_.f_d);  // the desired force at t, as errors() evaluated it for this call
   if (opt_.arm_damping) {
     put(w_.rho_des);
     put(w_.rho_arm);
     *p++ = w_.coupling_sv_min;
   }
-  if (opt_.endpoint_correction) put(xd);
+  if (opt_.endpoint_correction) put(w_.xd);
   if (smic_) {
     put(s.s);
     put(s.Z);

@@ -94,7 +94,8 @@ std::vector<fbmm::Channel> Composite::info_channels() const {
   std::vector<fbmm::Channel> out;
   std::size_t n = 0;
   for (const auto& p : parts_)
-    for (const auto& c : p->info_layout()) out.push_back({n < prefixes_.size() ? prefixes_[n++] : c.name, c.size});
+    for (const auto& c : p->info_layout())
+      out.push_back({n < prefixes_.size() ? prefixes_[n++] : c.name, c.size, c.scalar});
   return out;
 }
 

@@ -317,63 +317,87 @@ Status Engine::check_state(const State& state, std::int64_t k, double t) {
   return Status{};
 }
 
+// One step, stage by stage: the stages of fbmm/reference.py (ReferenceEngine._kinematics ... _integrate) under the
+// same names, in the same order (docs/design.md §4, "The step").
 Status Engine::process_step(State& state, Recorder* rec, std::int64_t row, bool integrate, const Hooks& hooks) {
   const std::int64_t k = state.k;
   const double t = static_cast<double>(k) * dt_;
-  const Vec& q = state.q;
-  const Vec& v = state.v;
-  drift_ = controller_ != nullptr && controller_->wants_drift();
-  if (drift_)
-    pinocchio::forwardKinematics(model_, data_, q, v, zero_a_);  // the EE drift for the controller's pass
-  else
-    pinocchio::forwardKinematics(model_, data_, q, v);
-  pinocchio::updateFramePlacements(model_, data_);
-  pinocchio::computeJointJacobians(model_, data_);
-  Status st = check_state(state, k, t);
+  Status st = stage_kinematics(state, k, t);
   if (st.code != Status::kOk) return st;
-  const StepContext ctx{model_, data_, q, v, t, dt_, drift_};
-  tau_p_.setZero();
-  for (auto& el : elements_) el->compute(ctx, tau_p_);
+  const StepContext ctx{model_, data_, state.q, state.v, t, dt_, drift_};
+  stage_forces(ctx);
   if (!state.sensed) {
-    for (std::size_t i = 0; i < accel_frames_.size(); ++i)
-      point_vel_.row(static_cast<Eigen::Index>(i)) =
-          pinocchio::getFrameVelocity(model_, data_, accel_frames_[i], kLWA).linear().transpose();
-    if (state.sensor_has_prev) {
-      // raw = (v_k - v_{k-1}) / dt; acc += alpha (raw - acc)
-      state.sensor_acc += alpha_ * ((point_vel_ - state.sensor_prev) / dt_ - state.sensor_acc);
-    }
-    state.sensor_prev = point_vel_;
-    state.sensor_has_prev = true;
-    if (controller_ && k % ctrl_every_ == 0) control(state, t);
+    stage_sensors(state);
+    if (controller_ && k % ctrl_every_ == 0) stage_controller(state, t);
   }
   state.sensed = false;
-  for (Eigen::Index i = 0; i < applied_.size(); ++i) applied_[i] = mask_[i] > 0.0 ? state.tau_cmd[i] : 0.0;
-  tau_total_ = tau_p_ + applied_;
-  for (std::size_t i = 0; i < actuators_.size(); ++i)
-    actuators_[i]->compute(ctx, state.active_cmd.data() + actuator_offset_[i], tau_total_);
-  {
-    // Eigen::Ref arguments: the signature libpinocchio_default instantiates (nothing recompiled here). The WORLD
-    // convention leaves in data what computeMinverse(model, data) needs, so M^-1 costs no further pass when a
-    // contact has friction (Python's LOCAL-convention ABA gives the same accelerations to rounding).
-    const Eigen::Ref<const Vec> qr(q), vr(v), tr(tau_total_);
-    a_ = pinocchio::aba(model_, data_, qr, vr, tr, pinocchio::Convention::WORLD);
-  }
-  state.friction_prev.setZero();
-  solve_friction(state);
-  state.actuator_force_prev = sensed_force();
+  stage_actuation(ctx, state);
+  stage_dynamics(state);
   if (row >= 0 && rec != nullptr) {
-    record(state, *rec, row, t);
+    stage_record(state, *rec, row, t);
     if (hooks.record) hooks.record(row);
   }
   if (!integrate) {
     state.sensed = true;
     return Status{};
   }
-  v_next_ = v + dt_ * a_;
+  return stage_integrate(state, k, t);
+}
+
+Status Engine::stage_kinematics(const State& state, std::int64_t k, double t) {
+  drift_ = controller_ != nullptr && controller_->wants_drift();
+  if (drift_)
+    pinocchio::forwardKinematics(model_, data_, state.q, state.v, zero_a_);  // the EE drift for the controller
+  else
+    pinocchio::forwardKinematics(model_, data_, state.q, state.v);
+  pinocchio::updateFramePlacements(model_, data_);
+  pinocchio::computeJointJacobians(model_, data_);
+  return check_state(state, k, t);
+}
+
+void Engine::stage_forces(const StepContext& ctx) {
+  tau_p_.setZero();
+  for (auto& el : elements_) el->compute(ctx, tau_p_);
+}
+
+void Engine::stage_sensors(State& state) {
+  for (std::size_t i = 0; i < accel_frames_.size(); ++i)
+    point_vel_.row(static_cast<Eigen::Index>(i)) =
+        pinocchio::getFrameVelocity(model_, data_, accel_frames_[i], kLWA).linear().transpose();
+  if (state.sensor_has_prev) {
+    // raw = (v_k - v_{k-1}) / dt; acc += alpha (raw - acc)
+    state.sensor_acc += alpha_ * ((point_vel_ - state.sensor_prev) / dt_ - state.sensor_acc);
+  }
+  state.sensor_prev = point_vel_;
+  state.sensor_has_prev = true;
+}
+
+void Engine::stage_actuation(const StepContext& ctx, const State& state) {
+  for (Eigen::Index i = 0; i < applied_.size(); ++i) applied_[i] = mask_[i] > 0.0 ? state.tau_cmd[i] : 0.0;
+  tau_total_ = tau_p_ + applied_;
+  for (std::size_t i = 0; i < actuators_.size(); ++i)
+    actuators_[i]->compute(ctx, state.active_cmd.data() + actuator_offset_[i], tau_total_);
+}
+
+void Engine::stage_dynamics(State& state) {
+  {
+    // Eigen::Ref arguments: the signature libpinocchio_default instantiates (nothing recompiled here). The WORLD
+    // convention leaves in data what computeMinverse(model, data) needs, so M^-1 costs no further pass when a
+    // contact has friction (Python's LOCAL-convention ABA gives the same accelerations to rounding).
+    const Eigen::Ref<const Vec> qr(state.q), vr(state.v), tr(tau_total_);
+    a_ = pinocchio::aba(model_, data_, qr, vr, tr, pinocchio::Convention::WORLD);
+  }
+  state.friction_prev.setZero();
+  solve_friction(state);
+  state.actuator_force_prev = sensed_force();
+}
+
+Status Engine::stage_integrate(State& state, std::int64_t k, double t) {
+  v_next_ = state.v + dt_ * a_;
   dq_ = v_next_ * dt_;
-  pinocchio::integrate(model_, q, dq_, q_next_);
+  pinocchio::integrate(model_, state.q, dq_, q_next_);
   // Copied, not swapped: a State's buffers never move, so the views Python holds of them stay valid.
-  state.q = q_next_;  // q and v (references into state) are not used below
+  state.q = q_next_;
   state.v = v_next_;
   state.k = k + 1;
   for (Eigen::Index i = 0; i < state.v.size(); ++i)
@@ -383,7 +407,7 @@ Status Engine::process_step(State& state, Recorder* rec, std::int64_t row, bool 
   return Status{};
 }
 
-void Engine::control(State& state, double t) {
+void Engine::stage_controller(State& state, double t) {
   Measurement& m = meas_;
   const auto n_surf = static_cast<Eigen::Index>(contacts_.size());
   m.surface_forces.resize(n_surf, 3);
@@ -510,7 +534,7 @@ void Engine::solve_friction(State& state) {
   }
 }
 
-void Engine::record(const State& state, Recorder& rec, std::int64_t row, double t) {
+void Engine::stage_record(const State& state, Recorder& rec, std::int64_t row, double t) {
   auto put = [row](const Out& o, const double* src) {
     if (o.data != nullptr) std::copy(src, src + o.width, o.data + row * o.width);
   };

@@ -11,6 +11,7 @@
 
 #include <Eigen/LU>
 #include <Eigen/SVD>
+#include <array>
 #include <memory>
 #include <new>
 #include <string>
@@ -151,6 +152,15 @@ class TaskSpace final : public Part {
   void endpoint_gain_update(double dt, bool in_contact, View& s) const;
   double endpoint_gain(const View& s) const;
   void damped_pinv(const Mat& mat, double eps, double max_damping, Eigen::JacobiSVD<Mat>& svd, Mat& out) const;
+  // The parts of compute(), as TaskSpaceController.__call__'s (each leaves its results in w_).
+  void refresh_equilibrium(const fbmm::Model& model, const Vec& q, double t, View& s);
+  void task_state(const Kinematics& k, const Vec& q, const Vec& v, const View& s);  ///< w_.kin, kin_m, jf_mask
+  void corrected_reference(double t, double dt, bool in_contact, View& s);          ///< w_.xd, xd_dot, xd_ddot
+  std::array<Eigen::Index, 3> sizes() const;  ///< the numbers of base, arm and flexible coordinates
+  void base_part(const fbmm::Model& model, double t, const Vec& q, const Vec& v, const View& s);  ///< w_.a base
+  void flexible_inverse(const Kinematics& k, const Vec& q, const Vec& v, double t, View& s);      ///< w_.a, tau
+  void joint_accelerations(const fbmm::Model& model, const Vec& q, const Vec& v, double t, View& s);  ///< w_.a
+  void write_info(const View& s, double* info) const;
 
   RobotSpec robot_;
   TaskOptions opt_;
@@ -198,7 +208,7 @@ class AVEE final : public Part {
                double* info) override;
   std::vector<fbmm::Channel> state_layout() const override { return {}; }
   int dynamic_states() const override { return 0; }
-  std::vector<fbmm::Channel> info_layout() const override { return {{"y_e", 1}}; }
+  std::vector<fbmm::Channel> info_layout() const override { return {{"y_e", 1, true}}; }
 
  private:
   RobotSpec robot_;

@@ -90,6 +90,7 @@ struct StepContext {
 struct Channel {
   std::string name;
   int size;
+  bool scalar = false;  ///< a number (size 1), recorded with shape () rather than (1,)
 };
 
 /// A force the rigid-body dynamics does not have. compute() adds its generalised force into tau [v order] and
@@ -446,9 +447,16 @@ class Engine {
  private:
   Status check_state(const State& state, std::int64_t k, double t);
   Status advance_locked(State& state, std::int64_t n, Recorder* rec, bool final_record, const Hooks& hooks);
-  void control(State& state, double t);
+  // The stages of process_step, in order (fbmm/reference.py has the same ones under the same names).
+  Status stage_kinematics(const State& state, std::int64_t k, double t);  ///< one pass, then check_state
+  void stage_forces(const StepContext& ctx);                              ///< passive elements and contacts: tau_p
+  void stage_sensors(State& state);                                       ///< the accelerometers' filter
+  void stage_controller(State& state, double t);                          ///< measure, call, hold the command
+  void stage_actuation(const StepContext& ctx, const State& state);       ///< held command + actuators: tau_total
+  void stage_dynamics(State& state);                                      ///< ABA, joint friction, latency forces
+  void stage_record(const State& state, Recorder& rec, std::int64_t row, double t);
+  Status stage_integrate(State& state, std::int64_t k, double t);         ///< semi-implicit Euler
   void solve_friction(State& state);
-  void record(const State& state, Recorder& rec, std::int64_t row, double t);
 
   Model model_;
   Data data_;
