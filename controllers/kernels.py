@@ -160,9 +160,11 @@ def composite_kernel(parts: list[Any], spec: KernelSpec, prefixed: bool) -> Nati
     python_kernel = spec.python_parts(python_parts, sorted(used)) if python_parts else None
     kernel = _kernels().Composite(natives, [name for name, _ in info], spec.robot.nv, spec.n_active, python_kernel)
     states = []
+    slots = []
     for j, name, size, offset, dynamic in kernel.slots():
+        i = native_index[j]
+        slots.append((i, name, int(offset), int(size)))
         if dynamic:
-            i = native_index[j]
             prefix = f"{type(parts[i]).__name__}[{i}]." if prefixed else ""
             states.append((prefix + name, int(offset), int(size)))
-    return NativeController(kernel, info, states)
+    return NativeController(kernel, info, states, slots)

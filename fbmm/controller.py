@@ -106,8 +106,12 @@ class NativeController:
         kernel: a ``fbmm._engine.ControllerKernel``.
         info: the kernel's logged signals in order, ``(name, shape)``; recorded as ``info.<name>``.
         states: the continuous states in ``State.ctrl``, ``(key, offset, size)``, keyed as ``state()`` keys them.
+        slots: every entry of ``State.ctrl``, ``(part, name, offset, size)`` with ``part`` the index of the part
+            in the controller (0 for a single one): where a caller that steps states between control periods finds
+            what a part keeps there (the held action and observation of :class:`sims.gym_control.AgentPart`).
     """
 
     kernel: object
     info: list[tuple[str, tuple[int, ...]]]
     states: list[tuple[str, int, int]]
+    slots: list[tuple[int, str, int, int]] = field(default_factory=list)

@@ -88,7 +88,7 @@ def rollout(sims: Simulator | Sequence[Simulator], states: Sequence[State], n: i
     tasks, recorders, natives = [], [], []
     for i, (sim, state) in enumerate(members):
         thread = i * threads // len(members)  # as fbmm::rollout chunks the members
-        engine = _engine_for(sim, thread if id(sim) in shared and sim._fast_step is not None else 0)
+        engine = engine_pool(sim, thread if id(sim) in shared and sim._fast_step is not None else 0)
         recorder = native_rec = hook = None
         if record_every:
             recorder = Recorder(sim.channels(), record_rows(n, record_every), sim.aliases())
@@ -163,8 +163,12 @@ def _integer(name: str, value: Any, lo: int, hi: int, what: str) -> int:
     return int(value)
 
 
-def _engine_for(sim: Simulator, index: int) -> NativeEngine:
-    """Engine ``index`` of ``sim``'s pool: 0 is its own; the others are built from its setup once and kept."""
+def engine_pool(sim: Simulator, index: int) -> NativeEngine:
+    """Engine ``index`` of ``sim``'s pool: 0 is its own; the others are built from its setup once and kept.
+
+    One engine per thread that steps states of ``sim`` (an engine's workspace serves one step at a time); the
+    batch (:func:`rollout`) and the vector environments (:mod:`fbmm.vector`) share the pool.
+    """
     if index == 0:
         return sim._engine  # type: ignore[no-any-return]
     pool: list[NativeEngine] = sim.__dict__.setdefault("_engine_pool", [sim._engine])

@@ -7,6 +7,7 @@
 #include <memory>
 #include <mutex>
 #include <optional>
+#include <set>
 #include <string>
 #include <utility>
 #include <vector>
@@ -26,6 +27,7 @@
 #include "fbmm/equilibrium.hpp"
 #include "fbmm/model.hpp"
 #include "fbmm/trajectory.hpp"
+#include "fbmm/vector_env.hpp"
 
 namespace nb = nanobind;
 using namespace nb::literals;
@@ -311,6 +313,179 @@ nb::object exception_object(const std::exception_ptr& e) {
   } catch (...) {
     return nb::borrow(PyExc_RuntimeError)("unknown C++ exception");
   }
+}
+
+/// A native vector environment and the Python objects it points into: the engines, the states, the trajectories,
+/// the step's buffers (bound once: a step converts no argument) and the episode recorders.
+struct PyVectorEnv {
+  std::vector<nb::object> keep;      // engines, states, trajectories, buffers (declared first: destroyed last)
+  std::vector<nb::object> recorders; // per env (None: not recorded)
+  std::unique_ptr<fbmm::VectorEnv> env;
+  const double* actions = nullptr;
+  const std::uint8_t* reset = nullptr;
+  const std::uint64_t* seeds = nullptr;
+  double *observation = nullptr, *reward = nullptr, *costs = nullptr;
+  std::uint8_t *terminated = nullptr, *truncated = nullptr;
+};
+
+using U8 = nb::ndarray<std::uint8_t, nb::c_contig, nb::device::cpu>;
+using U64 = nb::ndarray<std::uint64_t, nb::c_contig, nb::device::cpu>;
+
+template <class Array>
+void check_buffer(const char* name, const Array& a, std::size_t rows, std::size_t cols) {
+  const bool ok = cols == 0 ? (a.ndim() == 1 && a.shape(0) == rows)
+                            : (a.ndim() == 2 && a.shape(0) == rows && a.shape(1) == cols);
+  if (!ok)
+    throw fbmm::StateError(std::string("vector environment buffer ") + name + ": expected shape (" +
+                           std::to_string(rows) + (cols == 0 ? "," : ", " + std::to_string(cols)) + ")");
+}
+
+void fbmm_bind_vector_env(nb::module_& m) {
+  nb::class_<PyVectorEnv>(m, "VectorEnv",
+                          "Many environments stepped one control period at a time, observation, reward and episode end "
+                          "computed natively (fbmm/native/include/fbmm/vector_env.hpp; fbmm.vector is its Python side).")
+      .def(
+          "__init__",
+          [](PyVectorEnv* self, const nb::dict& task, const std::vector<nb::object>& engines,
+             const std::vector<nb::object>& trajectories, const std::vector<nb::object>& states, const Vec& q0,
+             const Vec& v0) {
+            fbmm::EnvTask t;
+            auto get = [&task](const char* key) {
+              if (!task.contains(key)) throw std::invalid_argument(std::string("vector environment task: missing ") + key);
+              return task[key];
+            };
+            t.ctrl_every = nb::cast<int>(get("ctrl_every"));
+            t.dt = nb::cast<double>(get("dt"));
+            t.horizon = nb::cast<std::int64_t>(get("horizon"));
+            t.duration = nb::cast<double>(get("duration"));
+            t.action_offset = nb::cast<int>(get("action_offset"));
+            t.low = nb::cast<Vec>(get("low"));
+            t.high = nb::cast<Vec>(get("high"));
+            t.observation_offset = nb::cast<int>(get("observation_offset"));
+            t.observation_size = nb::cast<int>(get("observation_size"));
+            t.ee_frame = nb::cast<int>(get("ee_frame"));
+            t.suspension_frames = nb::cast<std::vector<int>>(get("suspension_frames"));
+            t.f_d = nb::cast<double>(get("f_d"));
+            t.rows = nb::cast<std::vector<int>>(get("rows"));
+            t.push = nb::cast<Vec>(get("push"));
+            t.effort_residual = nb::cast<bool>(get("effort_residual"));
+            t.has_avee = nb::cast<bool>(get("has_avee"));
+            t.avee_direction = nb::cast<Vec3>(get("avee_direction"));
+            t.period = nb::cast<double>(get("period"));
+            t.scale_base = nb::cast<double>(get("scale_base"));
+            t.scale_force = nb::cast<double>(get("scale_force"));
+            t.scale_track = nb::cast<double>(get("scale_track"));
+            t.scale_effort = nb::cast<double>(get("scale_effort"));
+            t.divergence_cost_rate = nb::cast<double>(get("divergence_cost_rate"));
+            std::vector<fbmm::Engine*> eng;
+            std::vector<std::shared_ptr<fbmm::Trajectory>> trajs;
+            std::vector<fbmm::State*> st;
+            PyVectorEnv made;  // built here, moved into self once nothing can throw
+            for (const auto& e : engines) {
+              eng.push_back(&nb::cast<fbmm::Engine&>(e));
+              made.keep.push_back(e);
+            }
+            for (const auto& tr : trajectories) trajs.push_back(nb::cast<std::shared_ptr<fbmm::Trajectory>>(tr));
+            for (const auto& s : states) {
+              st.push_back(&nb::cast<fbmm::State&>(s));
+              made.keep.push_back(s);
+            }
+            if (std::set<fbmm::State*>(st.begin(), st.end()).size() != st.size())
+              throw std::invalid_argument("a vector environment's states must be distinct");
+            made.recorders.assign(st.size(), nb::none());
+            made.env = std::make_unique<fbmm::VectorEnv>(std::move(t), std::move(eng), std::move(trajs),
+                                                         std::move(st), q0, v0);
+            new (self) PyVectorEnv(std::move(made));
+          },
+          "task"_a, "engines"_a, "trajectories"_a, "states"_a, "q0"_a, "v0"_a,
+          "task: the EnvTask's numbers by name; engines: one per thread; trajectories: the task trajectory's native "
+          "twin, one per thread; states: one per environment (native State objects).")
+      .def(
+          "bind",
+          [](PyVectorEnv& self, nb::object actions, nb::object reset, nb::object seeds, nb::object observation,
+             nb::object reward, nb::object terminated, nb::object truncated, nb::object costs) {
+            // No conversion: a buffer of another dtype or layout would be a temporary copy, written and lost.
+            const auto a = nb::cast<F64>(actions, false);
+            const auto r = nb::cast<U8>(reset, false);
+            const auto sd = nb::cast<U64>(seeds, false);
+            const auto ob = nb::cast<F64>(observation, false);
+            const auto rw = nb::cast<F64>(reward, false);
+            const auto te = nb::cast<Bool>(terminated, false);
+            const auto tr = nb::cast<Bool>(truncated, false);
+            const auto co = nb::cast<F64>(costs, false);
+            const auto n = static_cast<std::size_t>(self.env->num_envs());
+            check_buffer("actions", a, n, static_cast<std::size_t>(self.env->action_size()));
+            check_buffer("reset", r, n, 0);
+            check_buffer("seeds", sd, n, 0);
+            check_buffer("observation", ob, n, static_cast<std::size_t>(self.env->task().observation_size));
+            check_buffer("reward", rw, n, 0);
+            check_buffer("terminated", te, n, 0);
+            check_buffer("truncated", tr, n, 0);
+            check_buffer("costs", co, n, 4);
+            self.actions = a.data();
+            self.reset = r.data();
+            self.seeds = sd.data();
+            self.observation = ob.data();
+            self.reward = rw.data();
+            self.terminated = reinterpret_cast<std::uint8_t*>(te.data());
+            self.truncated = reinterpret_cast<std::uint8_t*>(tr.data());
+            self.costs = co.data();
+            for (const nb::object& h : {actions, reset, seeds, observation, reward, terminated, truncated, costs})
+              self.keep.push_back(h);
+          },
+          "actions"_a, "reset"_a, "seeds"_a, "observation"_a, "reward"_a, "terminated"_a, "truncated"_a, "costs"_a,
+          "The step's buffers, (n, n_action) float64, (n,) uint8, (n,) uint64, (n, n_obs) float64, (n,) float64, "
+          "(n,) bool, (n,) bool, (n, 4) float64 (C order, exactly these dtypes), read and written in place by every "
+          "step.")
+      .def(
+          "set_recorder",
+          [](PyVectorEnv& self, int i, nb::object recorder, std::int64_t filled) {
+            if (i < 0 || i >= self.env->num_envs()) throw std::out_of_range("environment index " + std::to_string(i));
+            fbmm::Recorder* rec = recorder.is_none() ? nullptr : &nb::cast<PyRecorder&>(recorder).rec;
+            self.env->set_recorder(i, rec, filled);
+            self.recorders[static_cast<std::size_t>(i)] = recorder;
+          },
+          "index"_a, "recorder"_a.none(), "filled"_a,
+          "Record environment `index`'s every integration step into `recorder` (a Recorder bound for every step, "
+          "from row `filled` on); None stops.")
+      .def(
+          "recorded", [](const PyVectorEnv& self, int i) { return self.env->recorded(i); }, "index"_a,
+          "The rows of environment `index`'s recorder filled so far.")
+      .def_prop_ro("num_envs", [](const PyVectorEnv& self) { return self.env->num_envs(); })
+      .def_prop_ro("threads", [](const PyVectorEnv& self) { return self.env->threads(); })
+      .def(
+          "step",
+          [](PyVectorEnv& self) -> nb::object {
+            if (self.actions == nullptr) throw fbmm::StateError("vector environment: bind() its buffers first");
+            const std::vector<fbmm::EnvOutcome>* out = nullptr;
+            {
+              nb::gil_scoped_release release;
+              out = &self.env->step(self.actions, self.reset, self.seeds, self.observation, self.reward,
+                                    self.terminated, self.truncated, self.costs);
+            }
+            bool all_ok = true;
+            for (std::size_t i = 0; i < out->size(); ++i) {
+              const fbmm::EnvOutcome& o = (*out)[i];
+              if (o.error) {
+                const std::string where = "environment " + std::to_string(i) + ": ";
+                try {
+                  std::rethrow_exception(o.error);
+                } catch (const fbmm::StateError& e) {
+                  throw fbmm::StateError(where + e.what());
+                } catch (const fbmm::ConcurrentUse& e) {
+                  throw fbmm::ConcurrentUse(where + e.what());
+                }
+              }
+              all_ok = all_ok && o.status.code == fbmm::Status::kOk;
+            }
+            if (all_ok) return nb::none();
+            nb::list statuses;
+            for (const auto& o : *out)
+              statuses.append(o.status.code == fbmm::Status::kOk ? nb::object(nb::none()) : nb::object(status_tuple(o.status)));
+            return statuses;
+          },
+          "Step every environment (see fbmm::VectorEnv::step) with the GIL released: None, or per environment the "
+          "status tuple of a period that diverged (None for the others).");
 }
 
 void fbmm_bind_engine(nb::module_& m) {
@@ -722,4 +897,5 @@ void fbmm_bind_engine(nb::module_& m) {
           "record_hook"_a.none(), "owner"_a.none(),
           "Process n steps of state (see Engine::advance); returns (code, step, time, index, value). owner: the "
           "Python object a Python controller's callback receives first (the fbmm.State).");
+  fbmm_bind_vector_env(m);
 }

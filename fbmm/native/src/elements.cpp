@@ -55,17 +55,24 @@ PlaneContact::PlaneContact(std::string name, int frame_id, const Vec3& point, co
   jacobian.setZero();
 }
 
-void PlaneContact::compute(const StepContext& ctx, Vec& tau) {
-  const Vec3 p = ctx.data.oMf[frame_id_].translation();
+double PlaneContact::normal_force_at(const Model& model, const Data& data, double* delta_out) const {
+  const Vec3 p = data.oMf[frame_id_].translation();
   const double delta = penetration(p);
+  if (delta_out != nullptr) *delta_out = delta;
+  double fn = 0.0;
+  if (delta > 0.0) {
+    const Vec3 vel = pinocchio::getFrameVelocity(model, data, frame_id_, kLWA).linear();
+    fn = std::max(0.0, stiffness_ * delta - damping_ * normal_.dot(vel));
+  }
+  return fn;
+}
+
+void PlaneContact::compute(const StepContext& ctx, Vec& tau) {
+  double delta = 0.0;
+  const double fn = normal_force_at(ctx.model, ctx.data, &delta);
   values_[1] = delta;
   for (int i = 2; i < 5; ++i) values_[i] = 0.0;  // friction comes later (the engine's joint solve)
   values_[8] = 0.0;
-  double fn = 0.0;
-  if (delta > 0.0) {
-    const Vec3 vel = pinocchio::getFrameVelocity(ctx.model, ctx.data, frame_id_, kLWA).linear();
-    fn = std::max(0.0, stiffness_ * delta - damping_ * normal_.dot(vel));
-  }
   in_contact = fn > 0.0;
   values_[0] = fn;
   const Vec3 force = fn * normal_;

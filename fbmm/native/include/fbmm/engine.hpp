@@ -154,6 +154,9 @@ class PlaneContact final : public ForceElement {
   }
   const double* values() const override { return values_; }
   double penetration(const Vec3& p) const { return normal_.dot(point_ - p); }
+  /// The normal force of compute() at the frame placements and joint velocities in data (forwardKinematics with
+  /// v, updateFramePlacements), without changing this element; delta_out (if given) gets the penetration [m].
+  double normal_force_at(const Model& model, const Data& data, double* delta_out = nullptr) const;
 
   bool in_contact = false;
   Eigen::Matrix<double, 3, Eigen::Dynamic> jacobian;  ///< linear rows of the frame Jacobian (in contact)
