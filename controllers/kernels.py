@@ -108,6 +108,41 @@ def _with_info(part: Any) -> NativePart:
     return part, [(name, () if scalar else (size,)) for name, size, scalar in part.info_layout()]
 
 
+#: The action modes of an ``"agent"`` part and their kernel codes.
+AGENT_MODES = {"force": 0, "residual": 1, "gains": 2}
+
+
+def _agent_part(ctrl: Any, spec: KernelSpec) -> NativePart | None:
+    """The kernel of a held-action part (``native_kind = "agent"``: :class:`sims.gym_control.AgentPart`).
+
+    Such a part has ``mode`` (a key of :data:`AGENT_MODES`), ``arm`` (the v indices residual torques act on) and, in
+    the force and gains modes, ``avee`` (the :class:`~controllers.avee.AVEE` whose law and normal it uses). Its
+    kernel keeps the held action and the last measurement in the run state (``action``, ``observation``; see
+    :attr:`fbmm.controller.NativeController.slots`), where the caller writes the one and reads the other.
+    """
+    mode = AGENT_MODES.get(getattr(ctrl, "mode", None), None)  # type: ignore[arg-type]
+    if mode is None:
+        return None
+    robot = dict(spec.robot_fields())
+    robot["arm"] = [int(i) for i in ctrl.arm]
+    offset = -1
+    traj = None
+    rows: list[int] = []
+    normal = np.zeros(3)
+    if mode != AGENT_MODES["residual"]:
+        if "avee" not in spec.actuators:
+            return None
+        offset = spec.actuators["avee"][0]
+        avee = ctrl.avee
+        normal = avee.normal
+        traj = avee.trajectory.to_native()
+        if traj is None:
+            return None
+        rows = [int(r) for r in (avee.task_rows if avee.task_rows is not None else spec.robot.task_rows)]
+    n_points = 1 + len(spec.robot.suspension_frames)
+    return _with_info(_kernels().agent(robot, mode, offset, n_points, normal, traj, rows))
+
+
 def native_part(ctrl: Any, spec: KernelSpec) -> NativePart | None:
     """The native part of one built-in controller, or None (it runs in Python)."""
     kind = native_kind(ctrl)
@@ -123,6 +158,8 @@ def native_part(ctrl: Any, spec: KernelSpec) -> NativePart | None:
         g = ctrl.gains
         return _with_info(_kernels().avee(spec.robot_fields(), ctrl.normal, traj, [int(r) for r in rows], g.K_I,
                                           g.K_D, g.K_P, spec.actuators["avee"][0]))
+    if kind == "agent":
+        return _agent_part(ctrl, spec)
     if kind == "avcb":
         if "avcb" not in spec.actuators:
             return None

@@ -63,21 +63,27 @@ import gymnasium
 import numpy as np
 import pinocchio as pin
 from gymnasium import spaces
+from gymnasium.utils import seeding
+from gymnasium.vector import AutoresetMode
+from gymnasium.vector.utils import batch_space
 
 from controllers import Composite
 from fbmm.errors import ParameterError, SimulationDiverged
+from fbmm.native_engine import divergence_error
+from fbmm.recorder import Recorder
 from fbmm.result import Result
 from fbmm.run_metrics import run_metrics
 from fbmm.sensors import Sensors
 from fbmm.simulator import ENGINES, Simulator
 from fbmm.state import State
 from fbmm.validation import check_positive
+from fbmm.vector import EnvTask, VectorStepper
 from fbmm.viz.live import LiveView
 from fbmm.viz.result_replay import replay_from_result
-from sims.gym_control import ACTION_MODES, ActionLimits, AgentPart, action_bounds, action_names
+from sims.gym_control import ACTION_MODES, ActionLimits, AgentPart, PythonAgentPart, action_bounds, action_names
 from sims.scenario import Scenario, load_scenario
 
-__all__ = ["ENV_IDS", "FbmmEnv", "RewardScales", "register_envs"]
+__all__ = ["ENV_IDS", "FbmmEnv", "FbmmVectorEnv", "RewardScales", "register_envs"]
 
 #: Registered environment ids and their scenarios.
 ENV_IDS = {"fbmm/PlanarRoof-v0": "planar", "fbmm/SpatialCircle-v0": "spatial"}
@@ -172,6 +178,10 @@ class FbmmEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         vibration: the scenario's own vibration controller: ``"none"``; ``"avee"`` or ``"avcb"`` only with
             ``action="residual"`` (the force and gains modes command the AVEE actuator themselves).
         engine: the simulator engine (default: :class:`fbmm.Simulator`'s).
+        native_step: on the native engine, step through :class:`fbmm.vector.VectorStepper` (default): the agent's
+            part, the observation, the reward and the episode's record in one native call per step. False runs the
+            agent's part in Python (:class:`sims.gym_control.PythonAgentPart`) and the reward with Pinocchio's
+            Python bindings: the reference the native step is tested against (the same numbers; slower).
         **overrides: scenario parameters (``fbmm info --scenario NAME``), except ``seed``.
 
     Raises:
@@ -182,7 +192,8 @@ class FbmmEnv(gymnasium.Env[np.ndarray, np.ndarray]):
 
     def __init__(self, scenario: str = "planar", action: str = "force", *, render_mode: str | None = None,
                  limits: ActionLimits | None = None, reward_scales: RewardScales | None = None,
-                 vibration: str = "none", engine: str | None = None, **overrides: Any) -> None:
+                 vibration: str = "none", engine: str | None = None, native_step: bool = True,
+                 **overrides: Any) -> None:
         if action not in ACTION_MODES:
             raise ParameterError("action", action, f"one of {list(ACTION_MODES)}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -216,7 +227,9 @@ class FbmmEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         if self.n_periods < 2:
             raise ParameterError("duration", self.duration, f">= 2 control periods ({2 * self.control_period:g} s)")
         robot = sc.robot
-        part = AgentPart(action, robot.arm, sc.surface.normal, sc.trajectory, sc.task_rows)
+        self.native_step = bool(native_step) and engine in (None, "native")
+        agent = AgentPart if self.native_step else PythonAgentPart
+        part = agent(action, robot.arm, sc.surface.normal, sc.trajectory, sc.task_rows)
         self._template = Composite(sc.controller, part)
         low, high = action_bounds(action, limits, len(robot.arm))
         self.action_space = spaces.Box(low, high, dtype=np.float64)
@@ -231,6 +244,8 @@ class FbmmEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         self._state: State | None = None
         self._part: AgentPart | None = None
         self._world: _World | None = None
+        self._stepper: VectorStepper | None = None
+        self._recorder: Recorder | None = None
         self._record: list[Result] = []
         self._contact_made = False
         self._costs = dict.fromkeys(COSTS, 0.0)
@@ -261,17 +276,53 @@ class FbmmEnv(gymnasium.Env[np.ndarray, np.ndarray]):
             raise ParameterError("options", options, "None (this environment has no reset options)")
         self.noise_seed = int(self.np_random.integers(0, 2**31 - 1))
         self._sim = self._make_simulator(self.noise_seed)
-        self._state = self._sim.reset(self.scenario.q0, self.scenario.v0)
-        self._part = self._state.controller.parts[-1]
-        self._world = _World(self._sim, self.scenario)
         self._contact_made = False
         self._costs = dict.fromkeys(COSTS, 0.0)
         self._return = 0.0
-        self._record = [self._sim.run(self._state, self.control_period, final_sample=False)]
+        sc = self.scenario
+        if self.native_step:
+            # One environment of the native stepper (fbmm.vector), recording the episode's every step in one Recorder.
+            stepper = VectorStepper(self._sim, 1, self._task(self._sim), sc.q0, sc.v0, threads=1)
+            rows = list(range(self.n_periods * self._sim.setup.layout.ctrl_every))
+            self._recorder = Recorder(self._sim.channels(), rows, self._sim.aliases())
+            stepper.record(0, self._recorder)
+            stepper.reset[0] = 1
+            stepper.seeds[0] = self.noise_seed
+            status = stepper.step()
+            stepper.reset[0] = 0
+            stepper.recorded(0)
+            self._stepper, self._state = stepper, stepper.states[0]
+            if status is not None:
+                raise divergence_error(self._sim.setup, self._state, status[0])
+        else:
+            self._state = self._sim.reset(sc.q0, sc.v0)
+            self._part = self._state.controller.parts[-1]
+            self._world = _World(self._sim, sc)
+            self._record = [self._sim.run(self._state, self.control_period, final_sample=False)]
         self._status = "running"
         if self.render_mode == "human":
             self.render()
         return self._observation(), {"t": self._state.t, "noise_seed": self.noise_seed}
+
+    def _task(self, sim: Simulator) -> EnvTask:
+        """The native stepper's :class:`fbmm.vector.EnvTask`: this environment's action box, reward and horizon."""
+        sc, s = self.scenario, self.reward_scales
+        robot = sc.robot
+        setup = sim.setup
+        box = self.action_space
+        assert isinstance(box, spaces.Box)
+        normal = setup.surfaces[0].normal if setup.surfaces else np.zeros(3)
+        rows = list(sc.task_rows)
+        n = -np.asarray(normal)[rows]
+        push = n / np.linalg.norm(n) if np.any(n) else n  # as _World's
+        f_d = float(sc.params["F_d"])
+        return EnvTask(horizon=self.n_periods * setup.layout.ctrl_every, duration=self.duration, low=box.low,
+                       high=box.high, agent_part=len(self._template.parts) - 1, ee_frame=setup.ee_id,
+                       suspension_frames=[robot.frame_id(f) for f in robot.suspension_frames], f_d=f_d, rows=rows,
+                       push=push, trajectory=sc.trajectory, effort="action" if self.mode == "residual" else "avee",
+                       avee_direction=setup.avee.direction if setup.avee is not None else None,
+                       period=self.control_period, scales=(s.base, s.force * f_d, s.track, s.effort),
+                       divergence_cost_rate=s.divergence_cost_rate)
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, SupportsFloat, bool, bool, dict[str, Any]]:
         """Apply ``action`` (clipped to the action box) for one control period.
@@ -280,15 +331,21 @@ class FbmmEnv(gymnasium.Env[np.ndarray, np.ndarray]):
             ParameterError: a non-finite action or one of the wrong shape; stepping before ``reset`` or after
                 the episode ended.
         """
-        if self._state is None or self._sim is None or self._part is None or self._world is None:
+        if self._state is None or self._sim is None:
             raise ParameterError("reset", None, "a call of reset() before step()")
         if self._status != "running":
             raise ParameterError("step", self._status, "a running episode: call reset() after it ended")
         box = self.action_space
         assert isinstance(box, spaces.Box)
-        a = np.asarray(action, dtype=float).reshape(-1)
+        try:
+            a = np.asarray(action, dtype=float).reshape(-1)
+        except (TypeError, ValueError):  # not numbers at all
+            a = np.zeros(0)
         if a.shape != box.shape or not np.all(np.isfinite(a)):
             raise ParameterError("action", action, f"{box.shape[0]} finite numbers {self.action_names}")
+        if self._stepper is not None:
+            return self._native_step(a)
+        assert self._part is not None and self._world is not None
         a = np.clip(a, box.low, box.high)
         self._part.action[:] = a
         remaining = self.duration - self._state.t
@@ -307,10 +364,15 @@ class FbmmEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         s = self.reward_scales
         scale = {"base": s.base, "force": s.force * self._world.f_d, "track": s.track, "effort": s.effort}
         reward = -self.control_period * sum((costs[k] / scale[k]) ** 2 for k in COSTS)
+        self._return += reward
+        return self._finish_step(costs, reward, self._state.k >= self.n_periods * self._sim.setup.layout.ctrl_every)
+
+    def _finish_step(self, costs: dict[str, float], reward: float,
+                     truncated: bool) -> tuple[np.ndarray, SupportsFloat, bool, bool, dict[str, Any]]:
+        """A step that did not diverge: the cost integrals, the info, the episode's end, the live view."""
+        assert self._state is not None
         for k in COSTS:
             self._costs[k] += self.control_period * costs[k] ** 2
-        self._return += reward
-        truncated = self._state.k >= self.n_periods * self._sim.setup.layout.ctrl_every
         info: dict[str, Any] = {"t": self._state.t, "costs": costs}
         if truncated:
             self._status = "ok"
@@ -318,6 +380,23 @@ class FbmmEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         if self.render_mode == "human":
             self.render()
         return self._observation(), reward, False, truncated, info
+
+    def _native_step(self, a: np.ndarray) -> tuple[np.ndarray, SupportsFloat, bool, bool, dict[str, Any]]:
+        """:meth:`step` on the native stepper: the action clipped, held, observed and rewarded in one native call."""
+        stepper, state, sim = self._stepper, self._state, self._sim
+        assert stepper is not None and state is not None and sim is not None
+        stepper.actions[0] = a
+        status = stepper.step()
+        stepper.recorded(0)
+        reward = float(stepper.reward[0])
+        self._return += reward
+        if status is not None:
+            exc = divergence_error(sim.setup, state, status[0])
+            self._status = "diverged"
+            return self._observation(), reward, True, False, {"t": exc.time, "diverged": str(exc),
+                                                              "metrics": self.episode_metrics()}
+        return self._finish_step(dict(zip(COSTS, stepper.costs[0].tolist(), strict=True)), reward,
+                                 bool(stepper.truncated[0]))
 
     def _step_costs(self, world: dict[str, Any], action: np.ndarray) -> dict[str, float]:
         fn = world["normal_force"]
@@ -327,11 +406,20 @@ class FbmmEnv(gymnasium.Env[np.ndarray, np.ndarray]):
                 "track": world["e_tangential"], "effort": effort}
 
     def _observation(self) -> np.ndarray:
+        if self._stepper is not None:
+            return self._stepper.observation[0].copy()
         m = self._part.measurement if self._part is not None else None
         if m is None:  # pragma: no cover - reset always takes a measurement
             raise ParameterError("reset", None, "a call of reset() first")
         return np.concatenate([[m.t], m.q, m.v, m.ee_force, [1.0 if m.in_contact else 0.0], m.ee_acceleration,
                                np.asarray(m.base_acceleration).reshape(-1)]).astype(np.float64)
+
+    @property
+    def held_action(self) -> np.ndarray | None:
+        """The action held over the last period, as clipped to the box (None before the first reset)."""
+        if self._stepper is not None:
+            return self._stepper.held_action(0)
+        return None if self._part is None else self._part.action.copy()
 
     @property
     def simulator(self) -> Simulator | None:
@@ -350,9 +438,13 @@ class FbmmEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         It is ``fbmm.simulate`` of the same closed loop without its last sample (the state the episode ends in,
         which no period has evaluated yet).
         """
-        if self._sim is None or self._state is None or not self._record:
+        if self._sim is None or self._state is None or (not self._record and self._recorder is None):
             raise ParameterError("reset", None, "a call of reset() first")
-        result = Result.concatenate(self._record, overlap=False)
+        if self._stepper is not None and self._recorder is not None:
+            n = self._recorder.filled
+            result = Result(self._recorder.view(n), self._sim.result_meta(n * self._sim.dt, 1), robot=self._sim.robot)
+        else:
+            result = Result.concatenate(self._record, overlap=False)
         result.meta.update({"status": self._status, "noise_seed": self.noise_seed, "gym_action": self.mode})
         return result
 
@@ -390,11 +482,184 @@ class FbmmEnv(gymnasium.Env[np.ndarray, np.ndarray]):
             self._view = None
 
 
+class FbmmVectorEnv(gymnasium.vector.VectorEnv):
+    """``num_envs`` copies of :class:`FbmmEnv` stepped together in one native call (docs/gym.md, "Vector environments").
+
+    ``gymnasium.make_vec("fbmm/PlanarRoof-v0", num_envs=N, vectorization_mode="vector_entry_point")`` makes one.
+    Every copy is a state of one simulator; :meth:`step` advances all of them by one control period on native threads
+    (:class:`fbmm.vector.VectorStepper`), observation, reward and episode end computed natively, and environment
+    ``i`` equals a :class:`FbmmEnv` seeded alike bit for bit (observations, rewards, terminations, truncations).
+
+    * **Autoreset**: Gymnasium's default, ``AutoresetMode.NEXT_STEP`` (``metadata["autoreset_mode"]``): the step
+      after an environment's episode ended resets it — its action is ignored, the returned observation is the new
+      episode's first, its reward 0 and both flags False.
+    * **Seeding**: ``reset(seed=s)`` seeds environment ``i`` with ``s + i`` (a list seeds each), as
+      ``SyncVectorEnv`` does; each environment draws its episodes' sensor-noise seeds from its own generator, as
+      :class:`FbmmEnv` does from ``np_random``.
+    * **What it leaves out**: the per-step ``info`` is empty and nothing is recorded (no ``info["metrics"]``,
+      ``episode_result`` or replay; use :class:`FbmmEnv` for those); no rendering.
+
+    Args:
+        num_envs: The number of environments, an integer >= 1.
+        scenario: As :class:`FbmmEnv`.
+        action: As :class:`FbmmEnv`.
+        threads: Worker threads, an integer >= 1 (default: the CPU count; never more than ``num_envs``).
+        copy: Return copies of the observation, reward and flag arrays (default, as Gymnasium's vector
+            environments); False returns the stepper's own buffers, rewritten by the next step.
+        render_mode: None only.
+        limits: As :class:`FbmmEnv`.
+        reward_scales: As :class:`FbmmEnv`.
+        vibration: As :class:`FbmmEnv`.
+        engine: None or ``"native"`` (the vector environment steps natively).
+        **overrides: Scenario parameters, as :class:`FbmmEnv`.
+
+    Raises:
+        ParameterError: a bad argument (named), ``num_envs`` < 1 among them.
+    """
+
+    metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
+
+    def __init__(self, num_envs: int = 1, scenario: str = "planar", action: str = "force", *,
+                 threads: int | None = None, copy: bool = True, render_mode: str | None = None,
+                 limits: ActionLimits | None = None, reward_scales: RewardScales | None = None,
+                 vibration: str = "none", engine: str | None = None, **overrides: Any) -> None:
+        if isinstance(num_envs, bool | np.bool_) or not isinstance(num_envs, int | np.integer) or num_envs < 1:
+            raise ParameterError("num_envs", num_envs, "an integer >= 1 (environments)")
+        if render_mode is not None:
+            raise ParameterError("render_mode", render_mode, "None (the vector environment does not render; "
+                                 "FbmmEnv(render_mode='human') does)")
+        if engine not in (None, "native"):
+            raise ParameterError("engine", engine, "None or 'native' (the vector environment steps natively)")
+        # One FbmmEnv holds the validated configuration, the spaces and the task; it is never stepped.
+        self._config = FbmmEnv(scenario, action, limits=limits, reward_scales=reward_scales, vibration=vibration,
+                               **overrides)
+        cfg = self._config
+        self.num_envs = int(num_envs)
+        self.render_mode = None
+        self.copy = bool(copy)
+        self.single_observation_space = cfg.observation_space
+        self.single_action_space = cfg.action_space
+        self.observation_space = batch_space(cfg.observation_space, self.num_envs)
+        self.action_space = batch_space(cfg.action_space, self.num_envs)
+        self.observation_names = cfg.observation_names
+        self.action_names = cfg.action_names
+        sim = cfg._make_simulator(0)  # the noise seed is each state's, drawn at each reset
+        self._stepper = VectorStepper(sim, self.num_envs, cfg._task(sim), cfg.scenario.q0, cfg.scenario.v0,
+                                      threads=threads)
+        self._rngs: list[np.random.Generator | None] = [None] * self.num_envs
+        self._needs_reset = np.ones(self.num_envs, dtype=bool)
+        self._started = False
+
+    @property
+    def threads(self) -> int:
+        """The native worker threads."""
+        return self._stepper.threads
+
+    @property
+    def stepper(self) -> VectorStepper:
+        """The native stepper (its simulator, states and buffers; stepping it directly bypasses the autoreset)."""
+        return self._stepper
+
+    @property
+    def scenario(self) -> Scenario:
+        """The scenario every environment runs."""
+        return self._config.scenario
+
+    @property
+    def states(self) -> list[State]:
+        """The environments' true states (simulator internals: not for policies)."""
+        return self._stepper.states
+
+    @property
+    def costs(self) -> np.ndarray:
+        """The last step's four costs per environment ``(num_envs, 4)``: base, force, track, effort (a copy)."""
+        return self._stepper.costs.copy()
+
+    def _seed_of(self, i: int) -> int:
+        rng = self._rngs[i]
+        if rng is None:
+            rng, _ = seeding.np_random()
+            self._rngs[i] = rng
+        return int(rng.integers(0, 2**31 - 1))
+
+    def reset(self, *, seed: int | list[int | None] | None = None,
+              options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
+        """Start a new episode in every environment (see the class docstring for the seeds).
+
+        Returns:
+            the first observations ``(num_envs, n_obs)`` and an empty ``info``.
+
+        Raises:
+            ParameterError: options, or a seed list of another length.
+        """
+        if options:
+            raise ParameterError("options", options, "None (this environment has no reset options)")
+        if seed is None or isinstance(seed, int | np.integer):
+            super().reset(seed=None if seed is None else int(seed))
+            seeds = [None if seed is None else int(seed) + i for i in range(self.num_envs)]
+        else:
+            seeds = list(seed)
+            if len(seeds) != self.num_envs:
+                raise ParameterError("seed", seed, f"None, an integer or a list of {self.num_envs} seeds")
+        for i, s in enumerate(seeds):
+            if s is not None:
+                self._rngs[i], _ = seeding.np_random(int(s))
+        st = self._stepper
+        st.reset[:] = 1
+        for i in range(self.num_envs):
+            st.seeds[i] = self._seed_of(i)
+        self._run()
+        self._started = True
+        return self._out(st.observation), {}
+
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        """One control period of every environment (an environment whose episode ended last step is reset instead).
+
+        Raises:
+            ParameterError: actions of another shape than ``(num_envs, n_action)`` or not finite; a step before
+                ``reset``.
+        """
+        if not self._started:
+            raise ParameterError("reset", None, "a call of reset() before step()")
+        st = self._stepper
+        try:
+            a = np.asarray(actions, dtype=float)
+        except (TypeError, ValueError):  # not numbers at all
+            a = np.zeros(0)
+        if a.shape != st.actions.shape or not np.isfinite(a).all():
+            raise ParameterError("actions", actions, f"an array of shape {st.actions.shape} of finite numbers "
+                                 f"(one action {self.action_names} per environment)")
+        st.actions[...] = a
+        st.reset[...] = self._needs_reset
+        for i in np.flatnonzero(self._needs_reset):
+            st.seeds[i] = self._seed_of(int(i))
+        self._run()
+        return (self._out(st.observation), self._out(st.reward), self._out(st.terminated), self._out(st.truncated),
+                {})
+
+    def _run(self) -> None:
+        st = self._stepper
+        status = st.step()
+        if status is not None:
+            for i in np.flatnonzero(st.reset):  # a divergence in a reset's first period: the scenario itself fails
+                if status[i] is not None:
+                    raise divergence_error(st.sim.setup, st.states[int(i)], status[i])
+        np.logical_or(st.terminated, st.truncated, out=self._needs_reset)
+
+    def _out(self, array: np.ndarray) -> np.ndarray:
+        return array.copy() if self.copy else array
+
+
 def register_envs() -> None:
-    """Register :data:`ENV_IDS` with Gymnasium (done when this module is imported; repeated calls are no-ops)."""
+    """Register :data:`ENV_IDS` with Gymnasium (done when this module is imported; repeated calls are no-ops).
+
+    Each id has the single environment (:class:`FbmmEnv`) and the native vector environment
+    (:class:`FbmmVectorEnv`, ``gymnasium.make_vec(..., vectorization_mode="vector_entry_point")``).
+    """
     for env_id, scenario in ENV_IDS.items():
         if env_id not in gymnasium.registry:
-            gymnasium.register(id=env_id, entry_point="sims.gym:FbmmEnv", kwargs={"scenario": scenario})
+            gymnasium.register(id=env_id, entry_point="sims.gym:FbmmEnv",
+                               vector_entry_point="sims.gym:FbmmVectorEnv", kwargs={"scenario": scenario})
 
 
 register_envs()

@@ -32,7 +32,7 @@ from fbmm.robot import Robot
 from fbmm.trajectory import Trajectory
 from fbmm.validation import check_array, check_positive
 
-__all__ = ["ACTION_MODES", "ActionLimits", "AgentPart", "action_bounds", "action_names"]
+__all__ = ["ACTION_MODES", "ActionLimits", "AgentPart", "PythonAgentPart", "action_bounds", "action_names"]
 
 #: The action modes of :class:`AgentPart`.
 ACTION_MODES = ("force", "residual", "gains")
@@ -96,6 +96,11 @@ def action_names(mode: str, arm_names: Sequence[str]) -> list[str]:
 class AgentPart:
     """A controller part that applies the agent's held action (see the module docstring).
 
+    On the native engine it runs as its native kernel (``native_kind = "agent"``, ``controllers/native/``): the
+    held action and the last measurement then live in the state's native run state, where the environments'
+    stepper (:mod:`fbmm.vector`) writes the one and reads the other, and this object's :attr:`action` and
+    :attr:`measurement` are not used. :class:`PythonAgentPart` is the same part run in Python.
+
     Args:
         mode: one of :data:`ACTION_MODES`.
         arm: the arm's velocity indices (``robot.arm``), where residual torques act.
@@ -103,6 +108,8 @@ class AgentPart:
         trajectory: the task trajectory (AVEE's contact equilibrium).
         task_rows: world rows of the trajectory.
     """
+
+    native_kind = "agent"
 
     def __init__(self, mode: str, arm: Sequence[int] | np.ndarray, normal: np.ndarray, trajectory: Trajectory,
                  task_rows: Sequence[int]) -> None:
@@ -135,3 +142,11 @@ class AgentPart:
 
     def __repr__(self) -> str:
         return f"AgentPart(mode={self.mode!r}, action={self.action.tolist()})"
+
+
+class PythonAgentPart(AgentPart):
+    """:class:`AgentPart` run in Python, called back from the engine (no native kernel: a subclass that declares none).
+
+    The environments' reference path (``FbmmEnv(..., native_step=False)``): the action is this object's
+    :attr:`~AgentPart.action`, the observation its :attr:`~AgentPart.measurement`.
+    """

@@ -207,6 +207,14 @@ class _LateElement(fbmm.ForceElement):
         self.values = {"f": np.ones(1)}
 
 
+def _vector_env(*args, **kwargs):
+    """sims.gym.FbmmVectorEnv(*args, **kwargs), the last one made kept as ``_vector_env.last``."""
+    import sims.gym  # gymnasium, an optional extra, imported only for these rows
+
+    _vector_env.last = sims.gym.FbmmVectorEnv(*args, **kwargs)
+    return _vector_env.last
+
+
 def _late_element() -> None:
     robot = fbmm.load_robot("planar")
     robot.force_elements.append(_LateElement("late"))
@@ -233,7 +241,7 @@ def test_row(row, tmp_path, monkeypatch, capsys):
         "returns": _Returns, "Path": Path, "planar_result": _planar_result, "forged_npz": _forged_npz,
         "step_edited": _step_edited, "core_written": _core_written, "step_edited_blob": _step_edited_blob,
         "two_threads": _two_threads,
-        "reentrant": _reentrant, "logs": _Logs, "late_element": _late_element,
+        "reentrant": _reentrant, "logs": _Logs, "late_element": _late_element, "vector_env": _vector_env,
     }
     expected = CliError if exc_name == "CliError" else getattr(fbmm, exc_name)
     with pytest.raises(expected) as info:

@@ -215,9 +215,11 @@ def test_actions_are_clipped_to_the_box_in_physical_units() -> None:
     env = FbmmEnv("planar", "gains", duration=0.05)
     assert env.action_names == ["K_eI [kg]", "K_eD [N·s/m]", "K_eP [N/m]"]
     assert env.action_space.low.tolist() == [0.0, 0.0, 0.0] and env.action_space.high.tolist() == [3.0, 70.0, 10.0]
-    env.reset(seed=0)
-    env.step(np.array([100.0, -5.0, 4.0]))
-    assert env._part is not None and env._part.action.tolist() == [3.0, 0.0, 4.0]
+    for native_step in (True, False):
+        env = FbmmEnv("planar", "gains", duration=0.05, native_step=native_step)
+        env.reset(seed=0)
+        env.step(np.array([100.0, -5.0, 4.0]))
+        assert env.held_action is not None and env.held_action.tolist() == [3.0, 0.0, 4.0]
     residual = FbmmEnv("planar", "residual", duration=0.05)
     # 10 % of the largest gravity torque of the arm at the start pose (planar: 4.92 N·m at the shoulder)
     assert residual.action_space.high == pytest.approx([0.4925, 0.4925], abs=1e-4)

@@ -135,6 +135,16 @@ NB_MODULE(_kernels, m) {
       },
       "robot"_a, "normal"_a, "trajectory"_a, "rows"_a, "K_I"_a, "K_D"_a, "K_P"_a, "offset"_a);
   m.def(
+      "agent",
+      [](const nb::dict& robot, int mode, int offset, int n_points, const fbmm::Vec3& normal,
+         std::shared_ptr<fbmm::Trajectory> trajectory, std::vector<int> rows) -> std::shared_ptr<controllers::Part> {
+        return std::make_shared<controllers::Agent>(robot_spec(robot), mode, offset, n_points, normal,
+                                                    std::move(trajectory), std::move(rows));
+      },
+      "robot"_a, "mode"_a, "offset"_a, "n_points"_a, "normal"_a, "trajectory"_a.none(), "rows"_a,
+      "sims.gym_control.AgentPart's kernel: mode 0 force, 1 residual, 2 gains; offset: the AVEE actuator's command "
+      "(-1: none); n_points: the accelerometer points.");
+  m.def(
       "avcb",
       [](const nb::dict& robot, double K_I, double K_D, double K_P, int offset,
          nb::object reference_q) -> std::shared_ptr<controllers::Part> {

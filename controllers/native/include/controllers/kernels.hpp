@@ -219,6 +219,39 @@ class AVEE final : public Part {
   int offset_;
 };
 
+/// sims.gym_control.AgentPart: the agent's action, held in the run state ("action", written between control periods
+/// by whoever steps the state, e.g. fbmm::VectorEnv), turned into a command at every call, and that call's
+/// measurement kept in the run state ("observation": t, q, v, the EE force, the contact switch, every accelerometer)
+/// as the agent's next observation. Modes: kForce, the AVEE force itself; kResidual, torques added on the arm joints;
+/// kGains, the AVEE gains (K_eI, K_eD, K_eP) of AVEE's law (eq. 15, the same arithmetic as AVEE). Its command is
+/// added into the composite's, as controllers.Composite sums its parts'.
+class Agent final : public Part {
+ public:
+  enum Mode { kForce = 0, kResidual = 1, kGains = 2 };
+  /// n_points: the accelerometer points (the EE and the suspension points); offset: the AVEE actuator's command
+  /// (force and gains modes).
+  Agent(RobotSpec robot, int mode, int actuator_offset, int n_points, Vec3 normal,
+        std::shared_ptr<fbmm::Trajectory> trajectory, std::vector<int> rows);
+  void reset(const Kinematics&, const fbmm::Measurement&, double*) override {}
+  void compute(const Kinematics& k, const fbmm::Measurement& m, double* state, fbmm::Command& out,
+               double* info) override;
+  std::vector<fbmm::Channel> state_layout() const override {
+    return {{"action", action_size_}, {"observation", observation_size_}};
+  }
+  int dynamic_states() const override { return 0; }
+  std::vector<fbmm::Channel> info_layout() const override {
+    if (mode_ == kGains) return {{"y_e", 1, true}};
+    return {};
+  }
+
+ private:
+  RobotSpec robot_;
+  int mode_, offset_, n_points_, action_size_, observation_size_;
+  Vec3 normal_;
+  std::shared_ptr<fbmm::Trajectory> trajectory_;
+  std::vector<int> rows_;
+};
+
 /// controllers.avcb.AVCB: forces at the suspension points about their equilibrium heights.
 class AVCB final : public Part {
  public:
