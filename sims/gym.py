@@ -631,8 +631,9 @@ class FbmmVectorEnv(gymnasium.vector.VectorEnv):
                                  f"(one action {self.action_names} per environment)")
         st.actions[...] = a
         st.reset[...] = self._needs_reset
-        for i in np.flatnonzero(self._needs_reset):
-            st.seeds[i] = self._seed_of(int(i))
+        if self._needs_reset.any():
+            for i in np.flatnonzero(self._needs_reset):
+                st.seeds[i] = self._seed_of(int(i))
         self._run()
         return (self._out(st.observation), self._out(st.reward), self._out(st.terminated), self._out(st.truncated),
                 {})
