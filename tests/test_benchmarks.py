@@ -172,7 +172,7 @@ def test_bench_gym_quick_writes_json(tmp_path: Path, capsys: pytest.CaptureFixtu
     out = tmp_path / "gym.json"
     assert load_bench("bench_gym").main(["--quick", "--steps", "20", "--json", str(out)]) == 0
     report = json.loads(out.read_text())
-    assert {"benchmark", "quick", "steps", "repeats", "single", "vectorised"} <= set(report)
+    assert {"benchmark", "quick", "steps", "repeats", "single", "native_vector", "vectorised"} <= set(report)
     common_keys(report, "bench_gym")
     assert "gymnasium" in report["versions"]
     assert set(report["single"]) == {"planar", "spatial"}
@@ -181,10 +181,18 @@ def test_bench_gym_quick_writes_json(tmp_path: Path, capsys: pytest.CaptureFixtu
                 "simulator_step_us", "simulator_step_cpu_us", "env_over_simulator", "env_over_simulator_cpu",
                 "control_period_s"} <= set(r)
         assert r["env_steps_per_s"] > 0 and r["control_period_s"] == 1e-3
+        assert r["python_env_steps_per_s"] > 0 and r["native_over_python"] > 0
+    assert set(report["native_vector"]) == {"1", "2"} and set(report["native_vector"]["1"]) == {"1", "4", "16", "64"}
+    for table in report["native_vector"].values():
+        for v in table.values():
+            assert {"n_envs", "threads", "steps_per_s", "env_step_us", "stepper_steps_per_s", "batch_steps_per_s",
+                    "vs_batch", "speedup", "speedup_vs_python"} <= set(v)
+            assert v["steps_per_s"] > 0 and v["batch_steps_per_s"] > 0 and v["threads"] <= v["n_envs"]
     assert set(report["vectorised"]) == {"2", "4"}
     for n, v in report["vectorised"].items():
         assert v["n_envs"] == int(n) and v["steps_per_s"] > 0 and {"elapsed_s", "speedup"} <= set(v)
-    assert "AsyncVectorEnv" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "AsyncVectorEnv" in printed and "FbmmVectorEnv x16" in printed
 
 
 def test_bench_linearise_quick_writes_json(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
