@@ -8,8 +8,9 @@ scenario parameters).
 
 The loop. The environment is a :class:`fbmm.Simulator` of a ``sims`` scenario whose controller is SMIC composed
 with an :class:`~sims.gym_control.AgentPart` (:mod:`sims.gym_control`, the action modes). ``step(action)`` sets
-the part's action and advances the state one control period (``sim.step(state, ctrl_every)``): at the
-period's first integration step the simulator measures, calls SMIC and the part, and holds their command.
+the part's action and advances the state one control period (``ctrl_every`` integration steps; on the native
+engine one call of :class:`fbmm.vector.VectorStepper`, which also computes the observation and the reward): at
+the period's first integration step the simulator measures, calls SMIC and the part, and holds their command.
 The observation is that call's :class:`fbmm.Measurement` — what the controller saw, never the simulator's
 state: with the scenario's sensor noise on (``noise_q``, ``noise_v``, ``noise_force``, ``noise_accel``) it
 differs from the true state. So an observation is one control period older than the state the next action
@@ -49,6 +50,10 @@ sensor-noise seed (the scenario parameter ``seed`` is therefore not accepted); t
 episode bit for bit. With noise-free sensors (the default) the episodes do not depend on the seed.
 ``render_mode="human"`` shows the run in fbmm's loopback meshcat live view; :meth:`FbmmEnv.save_replay`
 writes the episode as a standalone HTML replay.
+
+Vector environments: ``gymnasium.make_vec(id, num_envs=N, vectorization_mode="vector_entry_point")`` makes a
+:class:`FbmmVectorEnv`, N copies stepped in one native call (Gymnasium's NEXT_STEP autoreset; copy ``i`` equals
+an :class:`FbmmEnv` seeded alike, bit for bit).
 """
 
 from __future__ import annotations
