@@ -118,7 +118,7 @@ class VectorStepper:
         if not isinstance(sim, Simulator) or sim.engine_name != "native":
             raise ParameterError("engine", getattr(sim, "engine_name", sim), "'native' (the vector environment steps "
                                  "its states natively)")
-        if sim._fast_step is None:
+        if not self.fits(sim):
             raise ParameterError("controller", sim.setup.controller_name, "a loop without Python (every force "
                                  "element and controller part native): a vector environment steps it natively")
         native = sim._engine.native_controller
@@ -175,6 +175,11 @@ class VectorStepper:
         offset, size = self._action_slot
         ctrl = np.asarray(self.states[i].core.ctrl)
         return ctrl[offset:offset + size].copy() if ctrl.size >= offset + size else np.zeros(size)
+
+    @staticmethod
+    def fits(sim: Simulator) -> bool:
+        """Whether a stepper can step ``sim``'s states: the native engine with nothing in the loop calling Python."""
+        return isinstance(sim, Simulator) and sim.engine_name == "native" and sim._fast_step is not None
 
     def step(self) -> list[Any] | None:
         """One period of every environment, from the buffers ``actions``, ``reset`` and ``seeds`` (module docstring).

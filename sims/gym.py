@@ -183,8 +183,9 @@ class FbmmEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         vibration: the scenario's own vibration controller: ``"none"``; ``"avee"`` or ``"avcb"`` only with
             ``action="residual"`` (the force and gains modes command the AVEE actuator themselves).
         engine: the simulator engine (default: :class:`fbmm.Simulator`'s).
-        native_step: on the native engine, step through :class:`fbmm.vector.VectorStepper` (default): the agent's
-            part, the observation, the reward and the episode's record in one native call per step. False runs the
+        native_step: on the native engine, step through :class:`fbmm.vector.VectorStepper` (default) when nothing
+            in the loop calls Python: the agent's part, the observation, the reward and the episode's record in one
+            native call per step (otherwise the step falls back to the reference path). False runs the
             agent's part in Python (:class:`sims.gym_control.PythonAgentPart`) and the reward with Pinocchio's
             Python bindings: the reference the native step is tested against (the same numbers; slower).
         **overrides: scenario parameters (``fbmm info --scenario NAME``), except ``seed``.
@@ -285,7 +286,7 @@ class FbmmEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         self._costs = dict.fromkeys(COSTS, 0.0)
         self._return = 0.0
         sc = self.scenario
-        if self.native_step:
+        if self.native_step and VectorStepper.fits(self._sim):
             # One environment of the native stepper (fbmm.vector), recording the episode's every step in one Recorder.
             stepper = VectorStepper(self._sim, 1, self._task(self._sim), sc.q0, sc.v0, threads=1)
             rows = list(range(self.n_periods * self._sim.setup.layout.ctrl_every))
