@@ -187,6 +187,11 @@ VectorEnv::VectorEnv(EnvTask task, std::vector<Engine*> engines, std::vector<std
 }
 
 void VectorEnv::set_recorder(int i, Recorder* rec, std::int64_t filled) {
+  if (!stepping_.try_claim()) throw ConcurrentUse("this vector environment is being stepped (set its recorder after)");
+  struct Release {
+    InUse& flag;
+    ~Release() { flag.release(); }
+  } release{stepping_};
   if (i < 0 || i >= num_envs()) throw std::out_of_range("environment index " + std::to_string(i));
   if (rec != nullptr && (rec->every != 1 || filled < 0 || filled > rec->n_rows))
     throw std::invalid_argument("an episode recorder records every step (every = 1), from a row inside it");
