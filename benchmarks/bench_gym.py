@@ -39,7 +39,6 @@ speedup_vs_python``; ``vectorised[str(n)]``: ``n_envs, steps_per_s, elapsed_s, s
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -210,19 +209,10 @@ def format_table(report: dict[str, Any]) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Command-line entry point; returns the exit code."""
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--quick", action="store_true", help="tiny sizes (a smoke test, not a measurement)")
-    parser.add_argument("--json", type=Path, metavar="PATH", help="write the report as JSON")
-    parser.add_argument("--steps", type=int, default=None, help="steps per measurement (default 2000, quick 50)")
-    parser.add_argument("--repeats", type=int, default=None, help="best of N (default 3, quick 1)")
-    args = parser.parse_args(argv)
-    if (args.steps is not None and args.steps < 1) or (args.repeats is not None and args.repeats < 1):
-        parser.error("--steps and --repeats must be >= 1")
-    report = run(quick=args.quick, steps=args.steps, repeats=args.repeats)
-    print(format_table(report))
-    bs.write_json(report, args.json)
-    return 0
-
+    ap = bs.parser(__doc__, "tiny sizes (a smoke test, not a measurement)", "best of N (default 3, quick 1)")
+    ap.add_argument("--steps", type=int, default=None, help="steps per measurement (default 2000, quick 50)")
+    args = bs.parse(ap, argv, "steps", "repeats")
+    return bs.publish(run(quick=args.quick, steps=args.steps, repeats=args.repeats), format_table, args.json)
 
 if __name__ == "__main__":  # pragma: no cover
     sys.exit(main())

@@ -33,7 +33,6 @@ rel_error``; ``modes_command`` has ``argv, fd_s, exact_s, fd_over_exact``.
 
 from __future__ import annotations
 
-import argparse
 import subprocess
 import sys
 import time
@@ -127,18 +126,9 @@ def format_table(report: dict[str, Any]) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Command-line entry point; returns the exit code."""
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--quick", action="store_true", help="fewer cases and repeats (a smoke test)")
-    parser.add_argument("--json", type=Path, metavar="PATH", help="write the report as JSON")
-    parser.add_argument("--repeats", type=int, default=None, help="best of N (default 5, quick 1)")
-    args = parser.parse_args(argv)
-    if args.repeats is not None and args.repeats < 1:
-        parser.error("--repeats must be >= 1")
-    report = run(quick=args.quick, repeats=args.repeats)
-    print(format_table(report))
-    bs.write_json(report, args.json)
-    return 0
-
+    ap = bs.parser(__doc__, "fewer cases and repeats (a smoke test)", "best of N (default 5, quick 1)")
+    args = bs.parse(ap, argv, "repeats")
+    return bs.publish(run(quick=args.quick, repeats=args.repeats), format_table, args.json)
 
 if __name__ == "__main__":  # pragma: no cover
     sys.exit(main())

@@ -54,7 +54,6 @@ static_within_1pc, track_max_abs_diff, ...``).
 
 from __future__ import annotations
 
-import argparse
 import importlib
 import sys
 import time
@@ -387,22 +386,13 @@ def format_table(report: dict[str, Any]) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Command-line entry point; returns the exit code."""
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--quick", action="store_true", help="tiny sizes (a smoke test, not a measurement)")
-    parser.add_argument("--json", type=Path, metavar="PATH", help="write the report as JSON")
-    parser.add_argument("--repeats", type=int, default=None, help="best of N (default 5, quick 1)")
-    parser.add_argument("--steps", type=int, default=None, help="mj_step calls per timing (default 20000)")
-    parser.add_argument("--dt", type=float, default=1e-3, help="time step [s] (default 1e-3)")
-    args = parser.parse_args(argv)
-    if args.repeats is not None and args.repeats < 1:
-        parser.error("--repeats must be >= 1")
-    if args.steps is not None and args.steps < 1:
-        parser.error("--steps must be >= 1")
+    bs = bench_step()
+    ap = bs.parser(__doc__, "tiny sizes (a smoke test, not a measurement)", "best of N (default 5, quick 1)")
+    ap.add_argument("--steps", type=int, default=None, help="mj_step calls per timing (default 20000)")
+    ap.add_argument("--dt", type=float, default=1e-3, help="time step [s] (default 1e-3)")
+    args = bs.parse(ap, argv, "repeats", "steps")
     report = run(quick=args.quick, repeats=args.repeats, steps=args.steps, dt=args.dt)
-    print(format_table(report))
-    bench_step().write_json(report, args.json)
-    return 0
-
+    return bs.publish(report, format_table, args.json)
 
 if __name__ == "__main__":
     sys.exit(main())

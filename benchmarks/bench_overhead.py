@@ -31,7 +31,6 @@ JSON keys: ``benchmark, quick, steps, repeats, robots, mujoco, versions, machine
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -151,17 +150,11 @@ def format_table(report: dict[str, Any]) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Command-line entry point."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="fewer steps and repeats (a smoke run)")
-    parser.add_argument("--json", metavar="PATH", help="write the report as JSON")
-    parser.add_argument("--repeats", type=int, help="best of N runs of each (default 7, quick 3)")
-    parser.add_argument("--steps", type=int, help="steps per run (default 5000, quick 500)")
-    args = parser.parse_args(argv)
-    report = run(args.quick, args.repeats, args.steps)
-    print(format_table(report))
-    bench_step().write_json(report, args.json)
-    return 0
-
+    bs = bench_step()
+    ap = bs.parser(__doc__, "fewer steps and repeats (a smoke run)", "best of N runs of each (default 7, quick 3)")
+    ap.add_argument("--steps", type=int, help="steps per run (default 5000, quick 500)")
+    args = bs.parse(ap, argv, "repeats", "steps")
+    return bs.publish(run(args.quick, args.repeats, args.steps), format_table, args.json)
 
 if __name__ == "__main__":
     raise SystemExit(main())

@@ -23,7 +23,6 @@ source``; ``closed_loop[robot][T]`` and ``passive[robot][T]``: ``wall_s, steps_p
 
 from __future__ import annotations
 
-import argparse
 import os
 import sys
 import time
@@ -122,18 +121,12 @@ def format_table(report: dict[str, Any]) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Command-line entry point."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="a few small batches (a smoke run)")
-    parser.add_argument("--json", metavar="PATH", help="write the report as JSON")
-    parser.add_argument("--repeats", type=int, help="best of N (default 3, quick 1)")
-    parser.add_argument("--members", type=int, help="states per batch (default 64, quick 4)")
-    parser.add_argument("--steps", type=int, help="steps per member (default 3000, quick 200)")
-    args = parser.parse_args(argv)
-    report = run(args.quick, args.repeats, args.members, args.steps)
-    print(format_table(report))
-    bench_step().write_json(report, args.json)
-    return 0
-
+    bs = bench_step()
+    ap = bs.parser(__doc__, "a few small batches (a smoke run)", "best of N (default 3, quick 1)")
+    ap.add_argument("--members", type=int, help="states per batch (default 64, quick 4)")
+    ap.add_argument("--steps", type=int, help="steps per member (default 3000, quick 200)")
+    args = bs.parse(ap, argv, "repeats", "members", "steps")
+    return bs.publish(run(args.quick, args.repeats, args.members, args.steps), format_table, args.json)
 
 if __name__ == "__main__":
     raise SystemExit(main())

@@ -39,7 +39,6 @@ rms_residual_us, max_rel_residual, quad_c_us_per_link2, quad_rms_residual_us, qu
 
 from __future__ import annotations
 
-import argparse
 import importlib
 import sys
 from collections.abc import Sequence
@@ -250,22 +249,15 @@ def format_table(report: dict[str, Any]) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Command-line entry point; returns the exit code."""
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--quick", action="store_true", help="tiny sizes (a smoke test, not a measurement)")
-    parser.add_argument("--json", type=Path, metavar="PATH", help="write the report as JSON")
-    parser.add_argument("--repeats", type=int, default=None, help="best of N passes (default 5, quick 1)")
-    parser.add_argument("--dt", type=float, default=1e-3, help="integration step [s] (default 1e-3)")
-    parser.add_argument("--n-max", type=int, default=30, help="largest arm (default 30)")
-    args = parser.parse_args(argv)
-    if args.repeats is not None and args.repeats < 1:
-        parser.error("--repeats must be >= 1")
+    bs = bench_step()
+    ap = bs.parser(__doc__, "tiny sizes (a smoke test, not a measurement)", "best of N passes (default 5, quick 1)")
+    ap.add_argument("--dt", type=float, default=1e-3, help="integration step [s] (default 1e-3)")
+    ap.add_argument("--n-max", type=int, default=30, help="largest arm (default 30)")
+    args = bs.parse(ap, argv, "repeats")
     if args.n_max < 4:
-        parser.error("--n-max must be >= 4")
+        ap.error("--n-max must be >= 4")
     report = run(quick=args.quick, repeats=args.repeats, dt=args.dt, n_max=args.n_max)
-    print(format_table(report))
-    bench_step().write_json(report, args.json)
-    return 0
-
+    return bs.publish(report, format_table, args.json)
 
 if __name__ == "__main__":
     sys.exit(main())

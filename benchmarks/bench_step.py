@@ -406,6 +406,38 @@ def source() -> dict[str, Any]:
     return {"commit": commit, "uncommitted": [line[3:] for line in dirty if line.strip()]}
 
 
+def parser(doc: str, quick: str, repeats: str) -> argparse.ArgumentParser:
+    """A script's parser with the options every benchmark takes: ``--quick``, ``--json PATH``, ``--repeats N``.
+
+    Args:
+        doc: The script's docstring; its first paragraph is the description.
+        quick: What ``--quick`` shortens (its help).
+        repeats: What ``--repeats`` repeats and its defaults (its help).
+    """
+    out = argparse.ArgumentParser(description=doc.split("\n\n")[0])
+    out.add_argument("--quick", action="store_true", help=quick)
+    out.add_argument("--json", type=Path, metavar="PATH", help="write the report as JSON")
+    out.add_argument("--repeats", type=int, default=None, help=repeats)
+    return out
+
+
+def parse(ap: argparse.ArgumentParser, argv: Sequence[str] | None, *counts: str) -> argparse.Namespace:
+    """``ap.parse_args(argv)``, refusing (exit 2) a count option of ``counts`` (e.g. ``"repeats"``) given below 1."""
+    args = ap.parse_args(argv)
+    given = {f"--{name.replace('_', '-')}": getattr(args, name) for name in counts}
+    bad = [option for option, value in given.items() if value is not None and value < 1]
+    if bad:
+        ap.error(f"{' and '.join(bad)} must be >= 1")
+    return args
+
+
+def publish(report: dict[str, Any], table: Callable[[dict[str, Any]], str], path: str | Path | None) -> int:
+    """Print ``table(report)``, write ``report`` as JSON to ``path`` (:func:`write_json`); the exit code 0."""
+    print(table(report))
+    write_json(report, path)
+    return 0
+
+
 def write_json(report: dict[str, Any], path: str | Path | None) -> None:
     """Write ``report`` to ``path`` (parents created) and print ``wrote PATH``; nothing when ``path`` is None/empty.
 
@@ -421,28 +453,21 @@ def write_json(report: dict[str, Any], path: str | Path | None) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Command-line entry point; returns the exit code."""
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--quick", action="store_true", help="tiny sizes (a smoke test, not a measurement)")
-    parser.add_argument("--json", type=Path, metavar="PATH", help="write the report as JSON")
-    parser.add_argument("--repeats", type=int, default=None, help="best of N runs (default 3, quick 1)")
-    parser.add_argument("--dt", type=float, default=1e-3, help="integration step [s] (default 1e-3)")
-    parser.add_argument("--memory-duration", type=float, default=None,
-                        help="length of the memory run [s] (default 60, quick 2)")
-    parser.add_argument("--profile", type=Path, metavar="PATH",
-                        help="only write a pyinstrument profile of a 4 s closed-loop spatial run to PATH")
-    args = parser.parse_args(argv)
-    if args.repeats is not None and args.repeats < 1:
-        parser.error("--repeats must be >= 1")
+    ap = parser(__doc__, "tiny sizes (a smoke test, not a measurement)", "best of N runs (default 3, quick 1)")
+    ap.add_argument("--dt", type=float, default=1e-3, help="integration step [s] (default 1e-3)")
+    ap.add_argument("--memory-duration", type=float, default=None,
+                    help="length of the memory run [s] (default 60, quick 2)")
+    ap.add_argument("--profile", type=Path, metavar="PATH",
+                    help="only write a pyinstrument profile of a 4 s closed-loop spatial run to PATH")
+    args = parse(ap, argv, "repeats")
     if args.memory_duration is not None and args.memory_duration <= 0:
-        parser.error("--memory-duration must be > 0")
+        ap.error("--memory-duration must be > 0")
     if args.profile is not None:
         print(profile_closed_loop(args.profile, dt=args.dt))
         print(f"wrote {args.profile}")
         return 0
     report = run(quick=args.quick, repeats=args.repeats, dt=args.dt, memory_duration=args.memory_duration)
-    print(format_table(report))
-    write_json(report, args.json)
-    return 0
+    return publish(report, format_table, args.json)
 
 
 if __name__ == "__main__":

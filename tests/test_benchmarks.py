@@ -36,6 +36,15 @@ def common_keys(report: dict, name: str) -> None:
     assert {"commit", "uncommitted"} <= set(report["source"])
 
 
+def quick_report(tmp_path: Path, name: str, *argv: str) -> dict:
+    """Run ``benchmarks/<name>.py --quick *argv --json FILE`` in process; its report, the common keys checked."""
+    out = tmp_path / f"{name}.json"
+    assert load_bench(name).main(["--quick", *argv, "--json", str(out)]) == 0
+    report = json.loads(out.read_text())
+    common_keys(report, name)
+    return report
+
+
 def test_bench_step_quick_writes_json(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "sub" / "bench.json"
     # --memory-duration keeps the tracemalloc run (several times slower than a plain run) short in the tests.
@@ -75,6 +84,15 @@ def test_bench_step_rejects_bad_arguments() -> None:
             load_bench().main(argv)
 
 
+@pytest.mark.parametrize(("name", "option"), [("bench_overhead", "--steps"), ("bench_rollout", "--members"),
+                                              ("bench_gym", "--repeats"), ("bench_scaling", "--repeats")])
+def test_every_script_refuses_a_count_below_one(name: str, option: str, capsys: pytest.CaptureFixture[str]) -> None:
+    """The scripts share bench_step's parser: a count option below 1 exits 2, naming it, before anything runs."""
+    with pytest.raises(SystemExit) as exc:
+        load_bench(name).main(["--quick", option, "0"])
+    assert exc.value.code == 2 and f"{option} must be >= 1" in capsys.readouterr().err
+
+
 def test_best_times_alternates_the_calls_and_keeps_each_ones_best(monkeypatch: pytest.MonkeyPatch) -> None:
     """The two run lengths' repeats alternate, so that a burst of load falls on both (bench_step's step times)."""
     bs = load_bench()
@@ -99,11 +117,8 @@ def test_best_times_alternates_the_calls_and_keeps_each_ones_best(monkeypatch: p
 
 
 def test_bench_mujoco_quick_writes_json(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    out = tmp_path / "mujoco.json"
-    assert load_bench("bench_mujoco").main(["--quick", "--json", str(out)]) == 0
-    report = json.loads(out.read_text())
+    report = quick_report(tmp_path, "bench_mujoco")
     assert {"benchmark", "quick", "dt", "steps", "repeats", "model_notes", "robots"} <= set(report)
-    common_keys(report, "bench_mujoco")
     for name, nv in (("planar", 4), ("spatial", 10)):
         r = report["robots"][name]
         assert r["nv"] == nv and r["mj_nv"] == nv
@@ -142,10 +157,7 @@ def test_bench_scaling_quick_writes_json(tmp_path: Path, capsys: pytest.CaptureF
 
 
 def test_bench_overhead_quick_writes_json(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    out = tmp_path / "overhead.json"
-    assert load_bench("bench_overhead").main(["--quick", "--steps", "50", "--repeats", "1", "--json", str(out)]) == 0
-    report = json.loads(out.read_text())
-    common_keys(report, "bench_overhead")
+    report = quick_report(tmp_path, "bench_overhead", "--steps", "50", "--repeats", "1")
     assert set(report["robots"]) == {"planar", "spatial"}
     for r in report["robots"].values():
         assert {"per_call_us", "per_call_with_reads_us", "inside_us", "overhead_us", "overhead_with_reads_us"} <= set(r)
@@ -155,10 +167,7 @@ def test_bench_overhead_quick_writes_json(tmp_path: Path, capsys: pytest.Capture
 
 
 def test_bench_rollout_quick_writes_json(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    out = tmp_path / "rollout.json"
-    assert load_bench("bench_rollout").main(["--quick", "--members", "2", "--steps", "20", "--json", str(out)]) == 0
-    report = json.loads(out.read_text())
-    common_keys(report, "bench_rollout")
+    report = quick_report(tmp_path, "bench_rollout", "--members", "2", "--steps", "20")
     for kind in ("closed_loop", "passive"):
         assert set(report[kind]) == {"planar", "spatial"}
         for table in report[kind].values():
@@ -169,11 +178,8 @@ def test_bench_rollout_quick_writes_json(tmp_path: Path, capsys: pytest.CaptureF
 
 
 def test_bench_gym_quick_writes_json(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    out = tmp_path / "gym.json"
-    assert load_bench("bench_gym").main(["--quick", "--steps", "20", "--json", str(out)]) == 0
-    report = json.loads(out.read_text())
+    report = quick_report(tmp_path, "bench_gym", "--steps", "20")
     assert {"benchmark", "quick", "steps", "repeats", "single", "native_vector", "vectorised"} <= set(report)
-    common_keys(report, "bench_gym")
     assert "gymnasium" in report["versions"]
     assert set(report["single"]) == {"planar", "spatial"}
     for r in report["single"].values():
@@ -196,11 +202,8 @@ def test_bench_gym_quick_writes_json(tmp_path: Path, capsys: pytest.CaptureFixtu
 
 
 def test_bench_linearise_quick_writes_json(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    out = tmp_path / "linearise.json"
-    assert load_bench("bench_linearise").main(["--quick", "--json", str(out)]) == 0
-    report = json.loads(out.read_text())
+    report = quick_report(tmp_path, "bench_linearise")
     assert {"benchmark", "quick", "repeats", "cases", "modes_command"} <= set(report)
-    common_keys(report, "bench_linearise")
     assert set(report["cases"]) == {"planar-avee", "spatial-avee"}
     for c in report["cases"].values():
         assert {"scenario", "vibration", "t_op_s", "states", "in_contact", "friction", "fd_ms", "fd_cpu_ms",
