@@ -38,7 +38,7 @@ import pinocchio as pin
 
 from fbmm.errors import ParameterError
 from fbmm.forces import ForceElement
-from fbmm.robot import Robot
+from fbmm.robot import Robot, symmetric
 from fbmm.validation import check_nonnegative, check_positive
 
 __all__ = ["ArmDamping", "CouplingNumbers", "KINDS", "coupling_in_task_null_space", "flexible_kinds",
@@ -258,8 +258,7 @@ def coupling_in_task_null_space(robot: Robot, q: np.ndarray, task_rows: list[int
     """
     model = robot.model
     data = model.createData()
-    mass = pin.crba(model, data, q)
-    mass = np.triu(mass) + np.triu(mass, 1).T
+    mass = symmetric(pin.crba(model, data, q))
     pin.computeJointJacobians(model, data, q)
     pin.updateFramePlacements(model, data)
     jac = pin.getFrameJacobian(model, data, robot.ee_frame_id, RF)[:3][task_rows]

@@ -37,6 +37,7 @@ import pinocchio as pin
 
 from fbmm.errors import ConcurrentUseError, SimulationDiverged
 from fbmm.forces.friction import solve_friction
+from fbmm.robot import symmetric
 from fbmm.sensors import SensorState
 from fbmm.state import ReferenceCore, State, check_core
 
@@ -222,8 +223,7 @@ class ReferenceEngine:
         active = [c for c in s.surfaces if c.in_contact and c.mu > 0.0]
         core.friction_prev[:] = 0.0
         if active:
-            minv = pin.computeMinverse(model, data, q)
-            minv = np.triu(minv) + np.triu(minv, 1).T
+            minv = symmetric(pin.computeMinverse(model, data, q))
             forces = solve_friction(active, v, a, minv, s.dt)
             for c, f in zip(active, forces, strict=True):
                 a = a + minv @ (c.jacobian.T @ f)

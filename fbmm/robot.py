@@ -101,6 +101,15 @@ BUILTIN_PARAMS: dict[str, dict[str, ParamSpec]] = {
 }
 
 
+def symmetric(upper: np.ndarray) -> np.ndarray:
+    """The full symmetric matrix of which ``upper`` holds the upper triangle.
+
+    Pinocchio's ``crba`` (M) and ``computeMinverse`` (M⁻¹) fill only the upper triangle; a caller that uses the
+    whole matrix mirrors it with this function.
+    """
+    return np.triu(upper) + np.triu(upper, 1).T
+
+
 def validate_params(robot: str, params: Mapping[str, Any]) -> dict[str, float | bool]:
     """Check parameter names and values of a built-in robot; returns the full set with defaults."""
     specs = BUILTIN_PARAMS[robot]
@@ -192,8 +201,7 @@ class Robot:
         if self.model.nv == 0:
             return
         qq = self.q0 if q is None else np.asarray(q, dtype=float)
-        M = pin.crba(self.model, self.model.createData(), qq)
-        M = np.triu(M) + np.triu(M, 1).T
+        M = symmetric(pin.crba(self.model, self.model.createData(), qq))
         w = np.linalg.eigvalsh(M) if np.all(np.isfinite(M)) else np.array([np.nan])
         if not (np.all(np.isfinite(w)) and w[0] > MASS_MATRIX_RCOND * w[-1]):
             raise ModelError(f"{self.source or self.name}: the mass matrix M(q0) is not positive definite "

@@ -37,7 +37,7 @@ from fbmm.native_engine import NativeEngine, divergence_error
 from fbmm.recorder import Recorder, record_rows
 from fbmm.reference import ReferenceEngine
 from fbmm.result import Result
-from fbmm.robot import Robot
+from fbmm.robot import Robot, symmetric
 from fbmm.sensors import Sensors
 from fbmm.state import State, StateLayout, _copy_controller, _load_controller, _PendingCore, check_core
 from fbmm.validation import DT_MAX, check_control_period, check_dt, check_positive
@@ -716,8 +716,7 @@ def stability_estimate(robot: Robot, q: np.ndarray, surfaces: Sequence[PlaneCont
     """
     model = robot.model
     data = model.createData()
-    minv = pin.computeMinverse(model, data, q)
-    minv = np.triu(minv) + np.triu(minv, 1).T
+    minv = symmetric(pin.computeMinverse(model, data, q))
     pin.computeJointJacobians(model, data, q)
     pin.updateFramePlacements(model, data)
     out: dict[str, float] = {}
