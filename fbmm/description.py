@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from fbmm.errors import ModelError
-from fbmm.files import atomic_write
+from fbmm.files import atomic_write, check_size
 from fbmm.forces import TAGS
 from fbmm.validation import PARAM_MAX
 
@@ -624,10 +624,7 @@ def check_mesh_file(path: str | Path, where: str = "", roots: Iterable[str | Pat
 def _read_limited(path: Path, where: str) -> bytes:
     if not path.is_file():
         raise ModelError(f"{where}: {str(path)!r} is not a file")
-    size = path.stat().st_size
-    if size > MAX_MESH_BYTES:
-        raise ModelError(f"{where}: {path.name!r} has {size} bytes; fbmm reads mesh and texture files of at most "
-                         f"{MAX_MESH_BYTES} bytes (MAX_MESH_BYTES)")
+    check_size(path, MAX_MESH_BYTES, "MAX_MESH_BYTES", "mesh and texture files", f"{where}: {path.name!r}", ModelError)
     try:
         return path.read_bytes()
     except OSError as exc:

@@ -10,6 +10,9 @@ Results (:meth:`fbmm.Result.save`), replays, screenshots and the sweep table's r
 folder of a file to write, before anything is computed or written there, so that a path under a file, or a folder
 without write permission, is a :class:`~fbmm.errors.ParameterError` naming the parameter instead of an ``OSError``
 after the work.
+
+:func:`check_size` is the other direction: the one bound on a file fbmm reads whole (a mesh, a texture, a result's
+metadata), checked before it is read.
 """
 
 from __future__ import annotations
@@ -23,7 +26,7 @@ from typing import BinaryIO
 
 from fbmm.errors import ParameterError
 
-__all__ = ["atomic_write", "output_folder", "output_file"]
+__all__ = ["atomic_write", "output_folder", "output_file", "check_size"]
 
 _WRITABLE = "a folder that exists or can be created, and that can be written to"
 
@@ -125,3 +128,22 @@ def _check_folder(folder: Path, name: str, shown: str, create: bool) -> None:
         except OSError as exc:
             reason = f"{exc.strerror or exc}: {exc.filename!r}" if exc.filename else str(exc)
     raise ParameterError(name, shown, _WRITABLE, f"parameter {name!r} = {shown!r} cannot be written: {reason}")
+
+
+def check_size(path: Path, limit: int, limit_name: str, what: str, label: str, error: type[Exception]) -> None:
+    """Refuse a file of more than ``limit`` bytes before it is read whole.
+
+    Args:
+        path: The file (it exists).
+        limit: The largest size read [bytes].
+        limit_name: The constant that holds ``limit`` (e.g. ``"MAX_MESH_BYTES"``), named in the message.
+        what: What the limit is for (e.g. ``"result metadata"``).
+        label: How the message names the file.
+        error: The exception raised (the caller's: :class:`~fbmm.errors.ModelError` for a description).
+
+    Raises:
+        Exception: ``error``, with the size and the limit.
+    """
+    size = path.stat().st_size
+    if size > limit:
+        raise error(f"{label} has {size} bytes; fbmm reads {what} of at most {limit} bytes ({limit_name})")

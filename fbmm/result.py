@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from fbmm.errors import ResultFileError
-from fbmm.files import atomic_write, output_file
+from fbmm.files import atomic_write, check_size, output_file
 from fbmm.robot import Robot
 from fbmm.run_metrics import run_metrics
 
@@ -388,10 +388,7 @@ def load_result(path: str | Path) -> Result:
     for p in (path, meta_path):
         if not p.is_file():
             raise ResultFileError(f"result file {str(p)!r} does not exist")
-    size = meta_path.stat().st_size
-    if size > MAX_META_BYTES:
-        raise ResultFileError(f"{meta_path.name} has {size} bytes; fbmm reads result metadata of at most "
-                              f"{MAX_META_BYTES} bytes (MAX_META_BYTES)")
+    check_size(meta_path, MAX_META_BYTES, "MAX_META_BYTES", "result metadata", meta_path.name, ResultFileError)
     try:
         meta = json.loads(meta_path.read_text(encoding="utf-8"))
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:

@@ -6,8 +6,9 @@ import stat
 import numpy as np
 import pytest
 
-from fbmm.errors import ParameterError
-from fbmm.files import atomic_write, output_file, output_folder
+from fbmm import description, result
+from fbmm.errors import ModelError, ParameterError, ResultFileError
+from fbmm.files import atomic_write, check_size, output_file, output_folder
 
 
 @pytest.mark.parametrize("data", [b"\x00\x01 bytes", "text é", lambda f: f.write(b"from a writer")])
@@ -87,3 +88,26 @@ def test_output_folder_reports_what_the_system_refused(tmp_path, monkeypatch):
     monkeypatch.setattr(type(tmp_path), "mkdir", refuse)
     with pytest.raises(ParameterError, match=r"cannot be written: Read-only file system: '.*new'"):
         output_folder(tmp_path / "new", "out")
+
+
+def test_check_size_refuses_only_a_file_above_the_limit_naming_the_constant(tmp_path):
+    path = tmp_path / "mesh.stl"
+    path.write_bytes(b"12345")
+    check_size(path, 5, "LIMIT", "things", "mesh.stl", ModelError)  # at the limit: read
+    with pytest.raises(ModelError, match=r"^mesh.stl has 5 bytes; fbmm reads things of at most 4 bytes \(LIMIT\)$"):
+        check_size(path, 4, "LIMIT", "things", "mesh.stl", ModelError)
+
+
+def test_a_mesh_and_a_result_s_metadata_are_bounded_by_their_own_constants(tmp_path, monkeypatch):
+    mesh = tmp_path / "m.stl"
+    mesh.write_bytes(b"solid x\nendsolid x\n")
+    monkeypatch.setattr(description, "MAX_MESH_BYTES", 8)
+    with pytest.raises(ModelError, match=r"^here: 'm.stl' has 19 bytes; .* mesh and texture files of at most 8 "
+                                         r"bytes \(MAX_MESH_BYTES\)$"):
+        description._read_limited(mesh, "here")
+    (tmp_path / "r.npz").write_bytes(b"")
+    (tmp_path / "r.json").write_text("{}")
+    monkeypatch.setattr(result, "MAX_META_BYTES", 1)
+    with pytest.raises(ResultFileError, match=r"^r.json has 2 bytes; .* result metadata of at most 1 bytes "
+                                              r"\(MAX_META_BYTES\)$"):
+        result.load_result(tmp_path / "r")
