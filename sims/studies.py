@@ -364,6 +364,16 @@ def robustness(out: str | Path = "results/studies", *, img: str | Path = "docs/i
 # --------------------------------------------------------------------------------------------------
 # Reports and the command
 # --------------------------------------------------------------------------------------------------
+def _gain_map(vib: str, d: Mapping[str, Any], metric: str) -> list[str]:
+    """The Markdown rows of one gain map: ``metric`` over the K_P rows and K_D columns, a tag where a run has one."""
+    rows = ["| " + GAINS[vib][1] + " \\ " + GAINS[vib][0] + " | " + " | ".join(f"{x:g}" for x in d["K_D"]) + " |",
+            "|---" * (len(d["K_D"]) + 1) + "|"]
+    for i, kp in enumerate(d["K_P"]):
+        rows.append(f"| {kp:g} | " + " | ".join(tag or _fmt(v) for v, tag in
+                                                zip(d[metric][i], d["tags"][metric][i], strict=True)) + " |")
+    return rows
+
+
 def markdown(name: str, s: Mapping[str, Any]) -> str:
     """A Markdown table of a study summary."""
     lines: list[str] = []
@@ -371,22 +381,9 @@ def markdown(name: str, s: Mapping[str, Any]) -> str:
         for vib in GAINS:
             d = s[vib]
             lines.append(f"\n{vib.upper()} base settling time [s] (rows {GAINS[vib][1]}, columns {GAINS[vib][0]}):\n")
-            lines.append("| " + GAINS[vib][1] + " \\ " + GAINS[vib][0] + " | " + " | ".join(f"{x:g}" for x in d["K_D"])
-                         + " |")
-            lines.append("|---" * (len(d["K_D"]) + 1) + "|")
-            for i, kp in enumerate(d["K_P"]):
-                lines.append(f"| {kp:g} | " + " | ".join(tag or _fmt(v) for v, tag in
-                                                         zip(d["base_settling_time_s"][i],
-                                                             d["tags"]["base_settling_time_s"][i], strict=True)) + " |")
+            lines += _gain_map(vib, d, "base_settling_time_s")
             lines.append(f"\n{vib.upper()} peak active force in contact [N]:\n")
-            lines.append("| " + GAINS[vib][1] + " \\ " + GAINS[vib][0] + " | " + " | ".join(f"{x:g}" for x in d["K_D"])
-                         + " |")
-            lines.append("|---" * (len(d["K_D"]) + 1) + "|")
-            for i, kp in enumerate(d["K_P"]):
-                lines.append(f"| {kp:g} | " + " | ".join(tag or _fmt(v) for v, tag in
-                                                         zip(d["peak_active_force_contact_N"][i],
-                                                             d["tags"]["peak_active_force_contact_N"][i], strict=True))
-                             + " |")
+            lines += _gain_map(vib, d, "peak_active_force_contact_N")
     elif name == "noise":
         for kind in ("accel", "force"):
             d = s[kind]
@@ -421,7 +418,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("study", choices=[*STUDIES, "all"])
     ap.add_argument("--out", default="results/studies", help="folder of the studies' results.csv tables")
     ap.add_argument("--img", default="docs/img", help="folder of the figures")
-    ap.add_argument("--workers", type=int, default=2, help="runs at once, on threads of this process (1: one at a time)")
+    ap.add_argument("--workers", type=int, default=2,
+                    help="runs at once, on threads of this process (1: one at a time)")
     ap.add_argument("--duration", type=float, default=3.0, help="simulated seconds per run")
     ap.add_argument("--size", type=int, default=4, help="gain-maps: grid size per axis")
     ap.add_argument("--samples", type=int, default=30, help="robustness: Monte-Carlo samples per controller")
