@@ -62,6 +62,21 @@ __all__ = [
     "REPLAYS",
 ]
 
+
+
+def _paper_planar(vibration: str, peak: float, window: list[float], damped_before: float) -> dict[str, Any]:
+    """A planar case of :data:`PAPER` as section VI reports it.
+
+    Its peak active force [N] and active window [s] in contact; base vibration and contact force both "damped
+    before" one time [s]; the contact force about 2.5 N (error 0.25 N against F_d = 2.25 N) in either case; the
+    case's gains.
+    """
+    return {"peak_active_force_contact_N": peak, "active_window_contact_s": window,
+            "base_settling_time_s": damped_before, "contact_force_settling_time_s": damped_before,
+            "contact_force_steady_N": 2.5, "contact_force_steady_error_N": 0.25,
+            "gains": {vibration: PAPER_GAINS[vibration].params()}}
+
+
 #: What the paper reports (section VI). ``cases`` holds numbers keyed like our metrics; metrics listed in
 #: ``upper_bounds`` are "damped before X s", those in ``approximate`` are "about X".
 PAPER: dict[str, dict[str, Any]] = {
@@ -70,26 +85,8 @@ PAPER: dict[str, dict[str, Any]] = {
         "y_d_m": 0.8,
         "F_d_N": 2.25,
         "wall_stiffness_N_per_m": 1000.0,
-        "cases": {
-            "avcb": {
-                "peak_active_force_contact_N": 1.71,
-                "active_window_contact_s": [1.6, 2.5],
-                "base_settling_time_s": 2.3,
-                "contact_force_settling_time_s": 2.3,
-                "contact_force_steady_N": 2.5,
-                "contact_force_steady_error_N": 0.25,
-                "gains": {"avcb": PAPER_GAINS["avcb"].params()},
-            },
-            "avee": {
-                "peak_active_force_contact_N": 1.52,
-                "active_window_contact_s": [1.6, 1.75],
-                "base_settling_time_s": 1.8,
-                "contact_force_settling_time_s": 1.8,
-                "contact_force_steady_N": 2.5,
-                "contact_force_steady_error_N": 0.25,
-                "gains": {"avee": PAPER_GAINS["avee"].params()},
-            },
-        },
+        "cases": {"avcb": _paper_planar("avcb", 1.71, [1.6, 2.5], 2.3),
+                  "avee": _paper_planar("avee", 1.52, [1.6, 1.75], 1.8)},
         "upper_bounds": ["base_settling_time_s", "contact_force_settling_time_s"],
         "approximate": ["peak_active_force_contact_N", "active_window_contact_s", "contact_force_steady_N",
                         "contact_force_steady_error_N"],
