@@ -130,13 +130,15 @@ class NativeEngine:
         eng.set_mask(setup.mask)
         eng.set_limits(setup.max_penetration, setup.max_kinetic_energy, setup.max_speed)
         self._eng = eng
-        self.native_controller: NativeController | None = None
+        # the built-in controller as a native kernel (None: it runs in Python); Simulator(native_controller=) is
+        # the switch that asks for one
+        self.controller_kernel: NativeController | None = None
         self._python_parts: list[int] | None = None  # parts of a Composite run in Python (None: the whole)
         if setup.controller is not None:
             builder = getattr(setup.controller, "native_kernel", None)
             native = builder(KernelSpec(self)) if callable(builder) and setup.native_controller else None
             if native is not None:
-                self.native_controller = native
+                self.controller_kernel = native
                 eng.set_controller(native.kernel)
             else:
                 eng.set_python_controller(self._weak(self._control))
@@ -174,7 +176,7 @@ class NativeEngine:
         True with no native kernel, or for a Composite's Python parts; False when a native kernel runs the whole
         controller and the Python copy is never touched.
         """
-        return self.setup.controller is not None and (self.native_controller is None or self._python_parts is not None)
+        return self.setup.controller is not None and (self.controller_kernel is None or self._python_parts is not None)
 
     # -- stepping -------------------------------------------------------------------------------------
     def advance(self, state: State, n: int, *, recorder: Recorder | None = None, record_every: int = 1,
@@ -219,8 +221,8 @@ class NativeEngine:
         for i, name in enumerate(s.actuators):
             arr = arrays[f"active.{name}"]
             rec.bind_actuator(i, arr, arr)
-        if self.native_controller is not None:
-            for name, shape in self.native_controller.info:
+        if self.controller_kernel is not None:
+            for name, shape in self.controller_kernel.info:
                 key = f"info.{name}"
                 if key not in arrays:
                     arrays[key] = np.zeros((recorder.n_rows, *shape))
@@ -244,22 +246,22 @@ class NativeEngine:
 
     def controller_state(self, state: State) -> dict[str, np.ndarray]:
         """The controller's continuous states (see :class:`fbmm.controller.StatefulController`)."""
-        if self.native_controller is None:
+        if self.controller_kernel is None:
             return _python_state(state.controller)
         ctrl = np.asarray(state.core.ctrl)
-        out = {key: ctrl[offset:offset + size].copy() for key, offset, size in self.native_controller.states}
+        out = {key: ctrl[offset:offset + size].copy() for key, offset, size in self.controller_kernel.states}
         if self._python_parts is not None:
             out.update(_python_state(state.controller, self._python_parts))
         return out
 
     def set_controller_state(self, state: State, values: dict[str, np.ndarray]) -> None:
         """Overwrite the continuous states (keys of :meth:`controller_state`)."""
-        if self.native_controller is None:
+        if self.controller_kernel is None:
             state.controller.set_state(values)
             return
         ctrl = np.array(state.core.ctrl)
         native_keys = set()
-        for key, offset, size in self.native_controller.states:
+        for key, offset, size in self.controller_kernel.states:
             if key in values:
                 value = np.asarray(values[key])
                 if value.dtype.kind not in "biuf" or value.size != size or not np.isfinite(value).all():

@@ -388,7 +388,7 @@ class Simulator:
         if state.layout != self.setup.layout:
             raise SimulationError(f"the state does not fit this simulator: state layout {state.layout}, simulator "
                                   f"layout {self.setup.layout}")
-        native_here = getattr(self._engine, "native_controller", None) is not None
+        native_here = getattr(self._engine, "controller_kernel", None) is not None
         moved = isinstance(state.core, _PendingCore) or state.engine != self.engine_name
         numbers = state.core.to_dict() if moved else None
         if numbers is not None:

@@ -121,7 +121,7 @@ class VectorStepper:
         if not self.fits(sim):
             raise ParameterError("controller", sim.setup.controller_name, "a loop without Python (every force "
                                  "element and controller part native): a vector environment steps it natively")
-        native = sim._engine.native_controller
+        native = sim._engine.controller_kernel
         slots = {(part, name): (offset, size) for part, name, offset, size in (native.slots if native else [])}
         action = slots.get((task.agent_part, "action"))
         observation = slots.get((task.agent_part, "observation"))

@@ -295,7 +295,7 @@ def test_states_copy_and_continue_bit_identically(native: bool) -> None:
     sc = sims.load_scenario("spatial", "arm", duration=0.6, endpoint_correction=True, approach_end=1.0)
     sim = fbmm.Simulator(sc.robot, sc.surface, sc.controller, sc.sensors, sc.dt, sc.params["control_period"],
                          native_controller=native)
-    assert (sim._engine.native_controller is not None) == native
+    assert (sim._engine.controller_kernel is not None) == native
     whole = sim.run(sim.reset(sc.q0, sc.v0), sc.duration)
     state = sim.reset(sc.q0, sc.v0)
     sim.step(state, 301)

@@ -464,7 +464,7 @@ def test_arm_damping_kernel_and_python_class_give_the_same_jacobian(name: str, o
     out = []
     for native in (True, False):
         loop = ClosedLoop.from_scenario(sc, native_controller=native)
-        assert (loop.sim._engine.native_controller is not None) == native
+        assert (loop.sim._engine.controller_kernel is not None) == native
         op = loop.advance(loop.initial(), sc.duration)
         smap = ClosedLoopStepMap(loop, op)
         out.append((smap.names, smap.state(), smap.jacobian()))

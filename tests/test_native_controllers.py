@@ -35,7 +35,7 @@ def pair(sc: sims.Scenario, **kw: Any) -> tuple[fbmm.Simulator, fbmm.Simulator]:
                               native_controller=native, meta=sc.meta(), **kw)
 
     a, b = make(True), make(False)
-    assert a._engine.native_controller is not None and b._engine.native_controller is None
+    assert a._engine.controller_kernel is not None and b._engine.controller_kernel is None
     return a, b
 
 
@@ -160,7 +160,7 @@ def test_composite_with_a_python_part_runs_the_rest_natively() -> None:
     smic, avee = sc.controller.parts
     mixed = Composite(smic, PythonAVEE(avee.normal, avee.trajectory, avee.gains, task_rows=avee.task_rows))
     sim = fbmm.Simulator(sc.robot, sc.surface, mixed, sc.sensors, sc.dt, sc.params["control_period"])
-    native = sim._engine.native_controller
+    native = sim._engine.controller_kernel
     assert native is not None and sim._engine._python_parts == [1]
     ref = fbmm.Simulator(sc.robot, sc.surface, sc.controller, sc.sensors, sc.dt, sc.params["control_period"],
                          engine="reference")

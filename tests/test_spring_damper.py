@@ -161,8 +161,8 @@ def test_python_element_keeps_the_native_kernels_and_the_equilibrium_solver() ->
 
     q_native, sim_native = run(fbmm.SpringDamper)
     q_python, sim_python = run(PythonSpring)
-    assert sim_native._engine.native_controller is not None
-    assert sim_python._engine.native_controller is not None  # the kernel runs with the Python element
+    assert sim_native._engine.controller_kernel is not None
+    assert sim_python._engine.controller_kernel is not None  # the kernel runs with the Python element
     np.testing.assert_allclose(q_python, q_native, rtol=0, atol=1e-10)
 
     robot = fbmm.load_robot("spatial")
