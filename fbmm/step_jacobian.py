@@ -37,7 +37,7 @@ gated on) are those of the point of linearisation.
 from __future__ import annotations
 
 import copy
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -51,7 +51,8 @@ from fbmm.forces.friction import solve_friction
 if TYPE_CHECKING:
     from fbmm.simulator import Setup
 
-__all__ = ["StepJacobian", "StepLinearisation", "element_derivatives", "own_derivative"]
+__all__ = ["StepJacobian", "StepLinearisation", "StepParameter", "element_derivatives", "element_param_derivatives",
+           "own_derivative"]
 
 RF = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 ARG0, ARG1 = pin.ArgumentPosition.ARG0, pin.ArgumentPosition.ARG1
@@ -69,6 +70,8 @@ class StepJacobian:
             (…, nu): each surface's friction (world, 3 each, zero for a surface without an active contact), then
             the AVEE force (world, 3).
         friction_fd: Whether friction was differentiated (a contact with friction was active).
+        P: ``∂z⁺/∂p`` (nz, n_params) for the parameters asked for (:class:`StepParameter`), or None.
+        latency_p: ``∂/∂p`` of the latency forces (n_latency, n_params), or None.
     """
 
     q: np.ndarray
@@ -80,6 +83,24 @@ class StepJacobian:
     latency_z: np.ndarray
     latency_u: np.ndarray
     friction_fd: bool
+    P: np.ndarray | None = None
+    latency_p: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class StepParameter:
+    """A model parameter the step is differentiated in: attribute ``attr`` shared by the elements ``elements``.
+
+    One value held by several elements (the four tyres' ``K1``) is one parameter. ``attr`` is one of each
+    element's :attr:`~fbmm.forces.ForceElement.PARAMETERS` (a surface's ``stiffness``, ``damping``, ``mu``).
+
+    Attributes:
+        elements: The names of the elements (passive elements or surfaces of the setup).
+        attr: The attribute.
+    """
+
+    elements: tuple[str, ...]
+    attr: str
 
 
 def _owner(cls: type, name: str) -> type | None:
@@ -141,6 +162,30 @@ def element_derivatives(element: ForceElement, model: pin.Model, q: np.ndarray, 
             e[k] = h
             du[:, k] = (tau(q, v, u0 + e) - tau(q, v, u0 - e)) / (2 * h)
     return dq, dv, du
+
+
+def element_param_derivatives(element: ForceElement, model: pin.Model, q: np.ndarray, v: np.ndarray, t: float,
+                              attr: str, eps: float = 1e-6) -> np.ndarray:
+    """``∂τ_e/∂p`` (nv) for the element's attribute ``attr`` by central differences of its ``compute`` alone.
+
+    On a deep copy with its own data (the kinematics of ``compute``'s contract at ``(q, v)``), the attribute
+    stepped by ``eps·max(1, |p|)``.
+    """
+    el = copy.deepcopy(element)
+    data = model.createData()
+    pin.forwardKinematics(model, data, q, v)
+    pin.updateFramePlacements(model, data)
+    pin.computeJointJacobians(model, data)
+    p0 = float(getattr(el, attr))
+    h = eps * max(1.0, abs(p0))
+    out = []
+    for value in (p0 + h, p0 - h):
+        setattr(el, attr, value)
+        tau = np.zeros(model.nv)
+        el.compute(model, data, q, v, t, tau)
+        out.append(tau)
+    setattr(el, attr, p0)
+    return (out[0] - out[1]) / (2 * h)
 
 
 def _central(fn: Callable[[np.ndarray], np.ndarray], x0: np.ndarray, steps: np.ndarray,
@@ -225,6 +270,49 @@ class StepLinearisation:
             dv[k] = (fn(q, v + e) - fn(q, v - e)) / (2 * h)
         return dq, dv
 
+    def _param_derivative(self, el: ForceElement, q: np.ndarray, v: np.ndarray, t: float, attr: str) -> np.ndarray:
+        """``∂τ_e/∂p`` of one element's attribute (its own derivative, or central differences of its compute)."""
+        if own_derivative(el, "param_derivatives"):
+            out = el.param_derivatives(self.model, self.data, q, v, t)
+            if out is not None and attr in out:
+                return np.asarray(out[attr], dtype=float)
+        return element_param_derivatives(el, self.model, q, v, t, attr, self.eps)
+
+    def _normal_force_param(self, c: PlaneContact, q: np.ndarray, v: np.ndarray, t: float, attr: str) -> float:
+        """``∂f_n/∂p`` of a surface's attribute (its own derivative, or central differences of its compute)."""
+        if own_derivative(c, "normal_force_param_derivatives"):
+            out = c.normal_force_param_derivatives(self.model, self.data, q, v)
+            if attr in out:
+                return float(out[attr])
+        probe, data, model = copy.deepcopy(c), self.model.createData(), self.model
+        pin.forwardKinematics(model, data, q, v)
+        pin.updateFramePlacements(model, data)
+        pin.computeJointJacobians(model, data)
+        p0 = float(getattr(probe, attr))
+        h = self.eps * max(1.0, abs(p0))
+        vals = []
+        for value in (p0 + h, p0 - h):
+            setattr(probe, attr, value)
+            probe.compute(model, data, q, v, t, np.zeros(model.nv))
+            vals.append(float(probe.values["normal_force"][0]))
+        return (vals[0] - vals[1]) / (2 * h)
+
+    def _friction_mu(self, active: list[PlaneContact], q: np.ndarray, w: np.ndarray, fn: np.ndarray,
+                     names: tuple[str, ...]) -> np.ndarray:
+        """Central difference of the solve in a friction coefficient shared by the active surfaces ``names``."""
+        minv, views = self._friction_setup(active, q)
+        chosen = [view for view in views if view.name in names]
+        if not chosen:
+            return np.zeros(self.model.nv + 3 * len(active))
+        mu0 = [view.mu for view in chosen]
+        h = self.eps * max(1.0, max(abs(m) for m in mu0))
+        out = []
+        for sign in (1.0, -1.0):
+            for view, m in zip(chosen, mu0, strict=True):
+                view.mu = m + sign * h
+            out.append(self._friction((minv, views), w, fn))
+        return (out[0] - out[1]) / (2 * h)
+
     # -- friction ---------------------------------------------------------------------------------------
     def _friction_setup(self, active: list[PlaneContact], q: np.ndarray) -> tuple[np.ndarray, list[PlaneContact]]:
         """What the solve needs of the configuration: ``M⁻¹`` and contact views holding their Jacobians at ``q``.
@@ -290,7 +378,7 @@ class StepLinearisation:
 
     # -- one step ---------------------------------------------------------------------------------------
     def jacobian(self, q: np.ndarray, v: np.ndarray, tau_cmd: np.ndarray, active_cmd: np.ndarray, t: float,
-                 has_prev: bool = True) -> StepJacobian:
+                 has_prev: bool = True, params: Sequence[StepParameter] = ()) -> StepJacobian:
         """The derivatives of the step from ``(q, v)`` at time ``t`` [s] under the held command.
 
         Args:
@@ -299,6 +387,10 @@ class StepLinearisation:
             active_cmd: The held active-actuator commands (the simulator's actuator order).
             t: The step's time [s] (passed to the elements).
             has_prev: Whether the accelerometers have a previous velocity (every step after the first).
+            params: Parameters to differentiate in as well (``P``, ``latency_p``): each element's
+                :meth:`~fbmm.forces.ForceElement.param_derivatives` (central differences of its ``compute`` when it
+                has none) through ABA, the friction solve (central differences, as for the state; ``μ`` by
+                central differences of the solve) and the integrator.
         """
         s = self.setup
         model, data, dyn = self.model, self.data, self._dyn
@@ -317,6 +409,12 @@ class StepLinearisation:
             dq, dv = self._derivatives(el, q, v, t)
             k_q += dq
             k_v += dv
+        n_par = len(params)
+        d_tau_p = np.zeros((nv, n_par))
+        for j, par in enumerate(params):
+            for el in [*self.passive, *self.surfaces]:
+                if el.name in par.elements and par.attr != "mu":
+                    d_tau_p[:, j] += self._param_derivative(el, q, v, t, par.attr)
         tau += np.where(s.mask > 0.0, tau_cmd, 0.0)
         b_u = np.zeros((nv, nu))
         b_u[:, :nv] = np.diag((s.mask > 0.0).astype(float))
@@ -338,8 +436,10 @@ class StepLinearisation:
         da_z[:, sl["dq"]] = d_aq + minv @ k_q
         da_z[:, sl["v"]] = d_av + minv @ k_v
         da_u = minv @ b_u
+        da_p = minv @ d_tau_p
         a = a_free
         lat_z, lat_u = np.zeros((self.n_latency, nz)), np.zeros((self.n_latency, nu))
+        lat_p = np.zeros((self.n_latency, n_par))
         active = [c for c in self.surfaces if c.in_contact and c.mu > 0.0]
         if active:
             fn = np.array([c.values["normal_force"][0] for c in active])
@@ -354,13 +454,23 @@ class StepLinearisation:
             dfr_z = d_w @ dw_z + d_fn @ dfn_z
             dfr_z[:, sl["dq"]] += d_q
             dfr_u = d_w @ (dt * da_u)
+            dfr_p = d_w @ (dt * da_p)
+            for j, par in enumerate(params):
+                if par.attr == "mu":
+                    dfr_p[:, j] += self._friction_mu(active, q, w, fn, par.elements)
+                else:
+                    dfn_p = np.array([self._normal_force_param(c, q, v, t, par.attr) if c.name in par.elements
+                                      else 0.0 for c in active])
+                    dfr_p[:, j] += d_fn @ dfn_p
             da_z = da_z + dfr_z[:nv]
             da_u = da_u + dfr_u[:nv]
+            da_p = da_p + dfr_p[:nv]
             for i, c in enumerate(active):
                 j = 3 * s.surface_index[c.name]
                 rows = slice(nv + 3 * i, nv + 3 * i + 3)
                 lat_z[j:j + 3] = dfr_z[rows]
                 lat_u[j:j + 3] = dfr_u[rows]
+                lat_p[j:j + 3] = dfr_p[rows]
         if self.avee is not None and self.avee.active:
             col = nv + self._actuator_offset("avee")
             lat_u[-3:, col] = self.avee.direction
@@ -396,7 +506,14 @@ class StepLinearisation:
             a_mat[sl["acc"], sl["acc"]] += (1.0 - alpha) * np.eye(n3)
         else:
             a_mat[sl["acc"], sl["acc"]] = np.eye(n3)
-        return StepJacobian(np.array(q), np.array(v), q_next, v_next, a_mat, b_mat, lat_z, lat_u, bool(active))
+        p_mat = None
+        if n_par:
+            p_mat = np.zeros((nz, n_par))
+            dv_p = dt * da_p
+            p_mat[sl["dq"]] = dt * d1 @ dv_p
+            p_mat[sl["v"]] = dv_p
+        return StepJacobian(np.array(q), np.array(v), q_next, v_next, a_mat, b_mat, lat_z, lat_u, bool(active),
+                            p_mat, lat_p if n_par else None)
 
     def _actuator_offset(self, name: str) -> int:
         offset = 0

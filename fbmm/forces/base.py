@@ -125,6 +125,8 @@ class ForceElement(ABC):
     #: None: the element has no twin. A subclass that redefines :meth:`compute` loses the twin of its parent
     #: (its physics differs), unless it names a twin of its own.
     native_class: ClassVar[str | None] = None
+    #: The attributes that are physical parameters of the element's law (identifiable by :mod:`fbmm.identify`).
+    PARAMETERS: tuple[str, ...] = ()
 
     def __init__(self, name: str) -> None:
         self.name = name
@@ -149,6 +151,18 @@ class ForceElement(ABC):
 
         The default returns None: no analytic derivative; the exact linearisation then takes central differences
         of this element's ``compute`` alone (:func:`fbmm.step_jacobian.element_derivatives`).
+        """
+        return None
+
+    def param_derivatives(self, model: pin.Model, data: pin.Data, q: np.ndarray, v: np.ndarray,
+                          t: float) -> dict[str, np.ndarray] | None:
+        """``∂τ_e/∂p`` (nv) for each of the element's parameters :attr:`PARAMETERS` (attribute name → array).
+
+        The derivative of the force :meth:`compute` adds at ``(q, v, t)`` with respect to the element's own
+        parameters (its attributes, e.g. a tyre's ``K1``), for identification (:mod:`fbmm.identify`). Same call
+        conditions as :meth:`tau_derivatives` (after :meth:`compute` at this state, the branch it took). The default
+        returns None: no analytic derivative; the step then takes central differences of ``compute`` in the
+        attribute (:func:`fbmm.step_jacobian.element_param_derivatives`).
         """
         return None
 

@@ -43,6 +43,8 @@ class PlaneContact(ForceElement):
         name: element name.
     """
 
+    PARAMETERS = ("stiffness", "damping", "mu")
+
     def __init__(self, point: npt.ArrayLike, normal: npt.ArrayLike, stiffness: float, damping: float = 0.0,
                  mu: float = 0.0, frame: str | None = None, slip_velocity: float = 1e-4,
                  name: str = "contact") -> None:
@@ -126,6 +128,30 @@ class PlaneContact(ForceElement):
         """
         fn, dfn_dq, dfn_dv, n_jac, n_hess = self._normal_derivatives(model, data, v)
         return np.outer(n_jac, dfn_dq) + fn * n_hess, np.outer(n_jac, dfn_dv)
+
+    def normal_force_param_derivatives(self, model: pin.Model, data: pin.Data, q: np.ndarray,
+                                       v: np.ndarray) -> dict[str, float]:
+        """``∂f_n/∂K_w = δ``, ``∂f_n/∂c_w = −nᵀJ v`` in contact (zero out of contact); ``∂f_n/∂μ = 0``.
+
+        ``data`` holds the kinematics of :meth:`compute`'s contract at ``(q, v)``.
+        """
+        jac = np.asarray(pin.getFrameJacobian(model, data, self.frame_id, RF)).reshape(6, model.nv)[:3]
+        delta = self.penetration(data.oMf[self.frame_id].translation)
+        n_vel = float(self.normal @ (jac @ v))
+        if not (delta > 0.0 and self.stiffness * delta - self.damping * n_vel > 0.0):
+            return {"stiffness": 0.0, "damping": 0.0, "mu": 0.0}
+        return {"stiffness": delta, "damping": -n_vel, "mu": 0.0}
+
+    def param_derivatives(self, model: pin.Model, data: pin.Data, q: np.ndarray, v: np.ndarray,
+                          t: float) -> dict[str, np.ndarray] | None:
+        """``∂τ/∂p = Jᵀn ∂f_n/∂p`` of the normal penalty force (:meth:`normal_force_param_derivatives`).
+
+        ``μ`` does not enter :meth:`compute` (zero here); it acts through the step's friction solve, whose
+        derivative the step takes (:class:`fbmm.step_jacobian.StepLinearisation`).
+        """
+        jac = np.asarray(pin.getFrameJacobian(model, data, self.frame_id, RF)).reshape(6, model.nv)[:3]
+        n_jac = self.normal @ jac
+        return {name: n_jac * d for name, d in self.normal_force_param_derivatives(model, data, q, v).items()}
 
     def friction(self, v: np.ndarray, a_free: np.ndarray, minv: np.ndarray, dt: float) -> np.ndarray | None:
         """Implicit Coulomb friction force (world, (3,)) of this contact alone, or None out of contact.

@@ -29,6 +29,7 @@ class LinearSuspension(ForceElement):
         name: element name.
     """
 
+    PARAMETERS = ("k", "c")
     native_class = "LinearSuspension"
 
     def __init__(self, joint: str, k: float, c: float, rest: float = 0.0, name: str = "suspension") -> None:
@@ -73,6 +74,17 @@ class LinearSuspension(ForceElement):
         dq[self.iv, self.iv] = -self.k
         dv[self.iv, self.iv] = -self.c
         return dq, dv
+
+    def param_derivatives(self, model: pin.Model, data: pin.Data, q: np.ndarray, v: np.ndarray,
+                          t: float) -> dict[str, np.ndarray] | None:
+        """``∂τ/∂k = −(q_j − rest)`` and ``∂τ/∂c = −q̇_j`` on the joint's entry.
+
+        See :meth:`ForceElement.param_derivatives`.
+        """
+        dk, dc = np.zeros(model.nv), np.zeros(model.nv)
+        dk[self.iv] = -(q[self.iq] - self.rest)
+        dc[self.iv] = -v[self.iv]
+        return {"k": dk, "c": dc}
 
     def native_args(self, nv: int) -> tuple[Any, ...]:
         """``fbmm._engine.LinearSuspension(name, iq, iv, k, c, rest)``."""

@@ -39,6 +39,7 @@ class Tyre(ForceElement):
         name: Element name; an operational frame of that name is added to the model at the point.
     """
 
+    PARAMETERS = ("K1", "K2", "c")
     native_class = "Tyre"
 
     def __init__(self, link: str, point: npt.ArrayLike, K1: float, K2: float, c: float, z0: float = 0.0,
@@ -99,6 +100,19 @@ class Tyre(ForceElement):
         df_dq = -df_ddelta * jz - self.c * (v @ hz)
         df_dv = -self.c * jz
         return np.outer(jz, df_dq) + f * hz, np.outer(jz, df_dv)
+
+    def param_derivatives(self, model: pin.Model, data: pin.Data, q: np.ndarray, v: np.ndarray,
+                          t: float) -> dict[str, np.ndarray] | None:
+        """``∂τ/∂K1 = J_zᵀ δ²``, ``∂τ/∂K2 = J_zᵀ δ``, ``∂τ/∂c = J_zᵀ δ̇`` (see :meth:`ForceElement.param_derivatives`).
+
+        Zero on the branch where a unilateral tyre exerts nothing (lifted off, or its law would pull).
+        """
+        jz = np.asarray(pin.getFrameJacobian(model, data, self.frame_id, RF)).reshape(6, model.nv)[2]
+        delta = self.z0 - data.oMf[self.frame_id].translation[2]
+        delta_dot = -float(jz @ v)
+        if self.unilateral and (delta < 0.0 or (self.K1 * delta + self.K2) * delta + self.c * delta_dot < 0.0):
+            return {name: np.zeros(model.nv) for name in self.PARAMETERS}
+        return {"K1": jz * delta * delta, "K2": jz * delta, "c": jz * delta_dot}
 
     def native_args(self, nv: int) -> tuple[Any, ...]:
         """``fbmm._engine.Tyre(name, frame, K1, K2, c, z0, unilateral, nv)``."""
