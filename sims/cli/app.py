@@ -15,12 +15,12 @@ from collections.abc import Sequence
 from typing import NoReturn
 
 from fbmm.errors import FbmmError
-from sims.cli import bench, compare, damping, info, modes, replay, reproduce, run, sweep
+from sims.cli import bench, compare, damping, identify, info, modes, replay, reproduce, run, sweep
 
 __all__ = ["main", "build_parser", "COMMANDS", "Parser"]
 
 #: The sub-command modules, in the order ``fbmm --help`` lists them; each has ``register(subparsers)``.
-COMMANDS = (info, run, compare, damping, reproduce, replay, bench, modes, sweep)
+COMMANDS = (info, run, compare, damping, reproduce, replay, bench, modes, sweep, identify)
 
 
 class Parser(argparse.ArgumentParser):

@@ -1,0 +1,1187 @@
+r"""Identification of a flexible base's parameters from what a real robot's sensors record (docs/design.md §12).
+
+A :class:`Recording` holds what a robot measures — the encoders of the arm and the drive, the base IMU
+(``base_acceleration``: the accelerometers at the suspension points), the EE force sensor — and the commands it
+was given, sample by sample at the simulator's step. :func:`identify` fits chosen model parameters (a tyre's K1,
+K2, damping; a suspension's k, c; a surface's stiffness, damping and μ) by nonlinear least squares
+(``scipy.optimize.least_squares``) on the response the model simulates to the recorded commands.
+
+**Segments.** Replayed open loop, the recorded torques do not hold the arm where it was: its links stand above
+their joints, an unstable open-loop system whose prediction error grows like :math:`e^{\lambda t}`, and the
+base's initial deflection is not measured. The recording is therefore cut into segments (default 1 s); each
+starts from its own unknown state :math:`(q_j, v_j)` (tangent increments :math:`\xi_j` from a guess made of the
+encoders and the static equilibrium) estimated with the parameters. Short segments keep the residual map close
+to linear in the parameters from a start 50 % off, and its Jacobian well conditioned; segments are independent
+(no continuity constraint: a segment's end is not required to meet the next one's start), which costs a little
+information and keeps the Jacobian block-sparse.
+
+**Sensitivities.** Forward, through the step: with :math:`z` the plant state of :mod:`fbmm.step_jacobian`,
+:math:`S_{k+1} = A_k S_k + [P_k\ 0]` over each segment, :math:`A_k = \partial z_{k+1}/\partial z_k` and
+:math:`P_k = \partial z_{k+1}/\partial p` from :class:`~fbmm.step_jacobian.StepLinearisation` (Pinocchio's ABA
+derivatives, each element's :meth:`~fbmm.forces.ForceElement.param_derivatives`, central differences of the
+friction solve), :math:`S_0 = \partial z_0/\partial \xi_j`. Forward rather than adjoint: the Gauss–Newton fit
+needs the whole Jacobian of every residual (thousands of rows, tens of columns), which the forward pass gives in
+one sweep while the adjoint needs one backward sweep per row. The plain responses (the residuals) come from the
+native engine replaying the commands; the sensitivity pass runs the Python step, and equals it to rounding.
+
+**Channels.** ``encoders`` (the actuated coordinates: the arm's joints and the drive; a free-flying base's
+``x_b``, ``y_b`` are the world position of its origin and ``yaw_b`` its yaw, as odometry gives them),
+``base_acceleration`` (3 per suspension point, world axes, the filtered accelerometers of :mod:`fbmm.sensors`),
+``ee_force`` (3, world). Each residual column is weighted by its noise level (given, or estimated from the
+recording's second differences), so that the fit's residual variance is about 1 where the model fits.
+
+**Statistics.** At the optimum, the covariance of the estimate is :math:`s^2 (J^T J)^{-1}` (weighted Jacobian,
+:math:`s^2` the residual variance per degree of freedom), of which the parameters' block is reported with
+standard errors, the correlation matrix, and an identifiability verdict per parameter: not identifiable when its
+standard error exceeds :data:`NOT_IDENTIFIABLE_REL_SE` of its value or when it lies along a direction of the
+reduced Fisher matrix whose singular value is below :data:`SINGULAR_REL` of the largest.
+"""
+
+from __future__ import annotations
+
+import copy
+import csv
+import json
+import math
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+from scipy import optimize, sparse
+
+from fbmm.controller import Command, Measurement
+from fbmm.errors import ParameterError, ResultFileError, SimulationError
+from fbmm.forces import LinearSuspension, PlaneContact, Tyre
+from fbmm.result import Result, load_result
+from fbmm.robot import Robot, load_robot
+from fbmm.simulator import Simulator
+from fbmm.step_jacobian import StepLinearisation, StepParameter
+
+__all__ = ["Recording", "Fit", "FitParameter", "identify", "recording_from_result", "resolve_parameters",
+           "predict", "CHANNELS", "CSV_UNITS", "write_template", "load_recording", "NOT_IDENTIFIABLE_REL_SE",
+           "SINGULAR_REL", "parameter_names"]
+
+#: The measured channels a recording may hold.
+CHANNELS = ("encoders", "base_acceleration", "ee_force")
+#: Units of the CSV columns by prefix.
+CSV_UNITS = {"t": "s", "base_acceleration": "m/s^2", "ee_force": "N", "active": "N"}
+#: A parameter whose standard error exceeds this fraction of its value is reported as not identifiable.
+NOT_IDENTIFIABLE_REL_SE = 0.25
+#: A direction of the (scaled) reduced Fisher matrix whose singular value is below this fraction of the largest is
+#: unidentifiable; the parameters it mostly moves are reported.
+SINGULAR_REL = 1e-8
+#: Accelerometer samples left out at the start of each segment (the filter starts from zero there).
+ACCEL_SKIP = 40
+#: Whether a segment's start guess is moved onto the penetration its measured normal force gives.
+ONTO_CONTACT = False
+#: Half width [samples] of the cubic fit to the encoders that gives a segment's start guess (position, velocity).
+GUESS_HALF_WIDTH = 60
+RF = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+ARG1 = pin.ArgumentPosition.ARG1
+
+
+# -- the recording --------------------------------------------------------------------------------------------
+@dataclass
+class Recording:
+    """What a robot's sensors recorded, and its commands, one row per step ``dt``.
+
+    Attributes:
+        t: Times [s], (N,), evenly spaced by ``dt``.
+        dt: The sample period, also the model's step [s].
+        channels: Measured channels by name (:data:`CHANNELS`), each (N, m): ``encoders`` (the actuated
+            coordinates, [m] or [rad]), ``base_acceleration`` (3 per suspension point [m/s²]), ``ee_force`` (3 [N]).
+        tau: The commanded generalised forces (N, nv) [N or N·m] (only the actuated coordinates act).
+        active: Commanded active-actuator forces by actuator name, (N, size) [N].
+        robot: Robot name; robot_params: its xacro parameters (the starting guesses of the model).
+        surfaces: The surfaces as ``fbmm.Result.meta["surfaces"]`` lists them (point, normal, stiffness, ...).
+        noise: Per-column noise standard deviation of each channel (None: estimated).
+        truth: Parameters the recording was made with (synthetic recordings), for reports only.
+    """
+
+    t: np.ndarray
+    dt: float
+    channels: dict[str, np.ndarray]
+    tau: np.ndarray
+    active: dict[str, np.ndarray]
+    robot: str
+    robot_params: dict[str, Any] = field(default_factory=dict)
+    surfaces: list[dict[str, Any]] = field(default_factory=list)
+    noise: dict[str, np.ndarray] | None = None
+    truth: dict[str, float] | None = None
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+
+def _encoder_values(robot: Robot, q: np.ndarray) -> np.ndarray:
+    """The encoders' reading of ``q``: the actuated coordinates (a free flyer's x, y and yaw in the world)."""
+    out = []
+    model = robot.model
+    for iv in robot.actuated:
+        name = robot.q_names[iv]
+        if robot.root == "free_flyer" and iv < 6:
+            if name in ("x_b", "y_b"):
+                out.append(q[0 if name == "x_b" else 1])
+            elif name == "yaw_b":
+                rot = pin.Quaternion(q[6], q[3], q[4], q[5]).toRotationMatrix()
+                out.append(math.atan2(rot[1, 0], rot[0, 0]))
+            else:  # pragma: no cover - the drive of a free flyer is x, y, yaw
+                raise ParameterError("encoders", name, "x_b, y_b, yaw_b for a free-flying base")
+        else:
+            jid = next(j for j in range(1, model.njoints) if model.joints[j].idx_v == iv)
+            out.append(q[model.joints[jid].idx_q])
+    return np.array(out)
+
+
+def _encoder_jacobian(robot: Robot, q: np.ndarray) -> np.ndarray:
+    """``∂ encoders/∂δq`` (n_enc, nv) along tangent perturbations ``q ⊕ δq``."""
+    nv = robot.nv
+    rows = []
+    rot = pin.Quaternion(q[6], q[3], q[4], q[5]).toRotationMatrix() if robot.root == "free_flyer" else None
+    for iv in robot.actuated:
+        row = np.zeros(nv)
+        name = robot.q_names[iv]
+        if rot is not None and iv < 6:
+            if name in ("x_b", "y_b"):
+                row[0:3] = rot[0 if name == "x_b" else 1]  # p ⊕ δ = p + R δ_lin
+            else:  # yaw = atan2(R10, R00), R ⊕ δω = R exp(δω×)
+                den = rot[0, 0] ** 2 + rot[1, 0] ** 2
+                for a in range(3):
+                    e = np.zeros(3)
+                    e[a] = 1.0
+                    d_rot = rot @ pin.skew(e)
+                    row[3 + a] = (rot[0, 0] * d_rot[1, 0] - rot[1, 0] * d_rot[0, 0]) / den
+        else:
+            row[iv] = 1.0
+        rows.append(row)
+    return np.array(rows)
+
+
+def _channel_names(robot: Robot) -> dict[str, list[str]]:
+    """Column names of each channel for ``robot``."""
+    points = list(robot.suspension_frames)
+    return {"encoders": [robot.q_names[i] for i in robot.actuated],
+            "base_acceleration": [f"{p}.{a}" for p in points for a in "xyz"],
+            "ee_force": list("xyz")}
+
+
+def _channels_from_states(sim: Simulator, q: np.ndarray, v: np.ndarray, normal_force: dict[str, np.ndarray],
+                          friction: dict[str, np.ndarray], avee: np.ndarray | None) -> dict[str, np.ndarray]:
+    """The noise-free channels of a recorded run (rows = steps from a fresh sensor state)."""
+    s = sim.setup
+    robot, model = s.robot, s.model
+    data = model.createData()
+    n = len(q)
+    enc = np.array([_encoder_values(robot, qk) for qk in q])
+    n_pts = len(s.accel_ids) - 1
+    acc = np.zeros((n, 3 * n_pts))
+    filt = np.zeros((n_pts, 3))
+    prev = np.zeros((n_pts, 3))
+    for k in range(n):
+        pin.forwardKinematics(model, data, q[k], v[k])
+        pin.updateFramePlacements(model, data)
+        pts = np.array([pin.getFrameVelocity(model, data, fid, RF).linear for fid in s.accel_ids[1:]])
+        if k > 0:
+            filt = filt + s.alpha * ((pts - prev) / s.dt - filt)
+        prev = pts
+        acc[k] = filt.ravel()
+    force = np.zeros((n, 3))
+    for i in s.ee_surfaces:
+        c = s.surfaces[i]
+        force += normal_force[c.name][:, None] * c.normal
+        force[1:] += friction[c.name][:-1]
+    if avee is not None and s.avee is not None:
+        force[1:] += avee[:-1, None] * s.avee.direction
+    return {"encoders": enc, "base_acceleration": acc, "ee_force": force}
+
+
+def recording_from_result(result: Result, noise: float = 0.01, seed: int = 0,
+                          truth: Mapping[str, float] | None = None) -> Recording:
+    """A recording of what the robot's sensors would have read in ``result``, with white noise.
+
+    The channels are computed from the run's true states and forces, as :mod:`fbmm.sensors` forms them (the
+    accelerometers' filter, the force sensor's one-step latency of friction and AVEE), then each column gets
+    Gaussian noise of ``noise`` times its RMS (numpy's generator, ``seed``). The base's deflection is not
+    recorded. The commands are the applied ``tau`` and the ``active.*`` forces.
+
+    Raises:
+        ParameterError: a result not recorded at every step, or a bad ``noise``.
+    """
+    meta = result.meta
+    if int(meta.get("record_every", 1)) != 1:
+        raise ParameterError("result", f"record_every = {meta.get('record_every')}",
+                             "a result recorded at every step (record_every = 1)")
+    if not (isinstance(noise, int | float) and 0.0 <= noise < 1.0):
+        raise ParameterError("noise", noise, "a fraction of each channel's RMS in [0, 1)")
+    robot = result.robot()
+    surfaces = _surfaces(robot, meta.get("surfaces") or [])
+    sim = Simulator(robot, surfaces, None, dt=float(meta["dt"]), engine="reference")
+    names = [c.name for c in surfaces]
+    series = result.arrays
+    avee = series.get("active.avee")
+    clean = _channels_from_states(sim, np.asarray(series["q"]), np.asarray(series["v"]),
+                                  {n: np.asarray(series[f"contact.{n}.normal_force"]) for n in names},
+                                  {n: np.asarray(series[f"contact.{n}.friction"]) for n in names},
+                                  None if avee is None else np.asarray(avee).reshape(len(result), -1)[:, 0])
+    rng = np.random.default_rng(seed)
+    channels, sigma = {}, {}
+    for name, arr in clean.items():
+        rms = np.sqrt(np.mean(arr * arr, axis=0))
+        sigma[name] = (noise or 0.01) * rms  # a noise-free recording is weighted as with 1 % noise
+        channels[name] = arr + rng.standard_normal(arr.shape) * (noise * rms)
+    active = {k.removeprefix("active."): np.asarray(v).reshape(len(result), -1)
+              for k, v in series.items() if k.startswith("active.")}
+    return Recording(np.asarray(series["t"]) - float(series["t"][0]), float(meta["dt"]), channels,
+                     np.asarray(series["tau"]), active, robot.name, dict(meta.get("robot_params") or {}),
+                     list(meta.get("surfaces") or []), sigma,
+                     dict(truth) if truth is not None else None)
+
+
+def _surfaces(robot: Robot, described: Sequence[Mapping[str, Any]]) -> list[PlaneContact]:
+    out = []
+    for d in described:
+        try:
+            out.append(PlaneContact(d["point"], d["normal"], d["stiffness"], d.get("damping", 0.0),
+                                    d.get("mu", 0.0), frame=d.get("frame"), name=d.get("name", "contact")))
+        except (KeyError, TypeError) as exc:
+            raise ParameterError("surfaces", d, "a surface as fbmm.Result.meta['surfaces'] lists it (name, point, "
+                                 "normal, stiffness, damping, mu, frame)") from exc
+    return out
+
+
+# -- parameters -----------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class FitParameter:
+    """A parameter to fit: its name, the elements that share it, their attribute, its unit."""
+
+    name: str
+    ref: StepParameter
+    unit: str
+
+    def value(self, elements: Mapping[str, Any]) -> float:
+        """The value the first element holds."""
+        return float(getattr(elements[self.ref.elements[0]], self.ref.attr))
+
+
+def parameter_names(robot: Robot, surfaces: Sequence[PlaneContact]) -> dict[str, FitParameter]:
+    """The parameters of ``robot`` and ``surfaces`` that can be fitted, by name.
+
+    Tyres: ``K1`` [N/m²], ``K2`` [N/m], ``c_t`` [N·s/m] (shared by every tyre); suspensions: ``k`` [N/m], ``c``
+    [N·s/m] (shared); each surface ``<name>.stiffness``, ``<name>.damping``, ``<name>.mu``, and for the first
+    surface also ``wall_stiffness``, ``wall_damping``, ``mu`` (the scenarios' names).
+    """
+    out: dict[str, FitParameter] = {}
+    tyres = tuple(e.name for e in robot.force_elements if isinstance(e, Tyre))
+    springs = tuple(e.name for e in robot.force_elements if isinstance(e, LinearSuspension))
+    if tyres:
+        out.update({"K1": FitParameter("K1", StepParameter(tyres, "K1"), "N/m²"),
+                    "K2": FitParameter("K2", StepParameter(tyres, "K2"), "N/m"),
+                    "c_t": FitParameter("c_t", StepParameter(tyres, "c"), "N·s/m")})
+    if springs:
+        out.update({"k": FitParameter("k", StepParameter(springs, "k"), "N/m"),
+                    "c": FitParameter("c", StepParameter(springs, "c"), "N·s/m")})
+    units = {"stiffness": "N/m", "damping": "N·s/m", "mu": "-"}
+    for i, srf in enumerate(surfaces):
+        for attr, unit in units.items():
+            out[f"{srf.name}.{attr}"] = FitParameter(f"{srf.name}.{attr}", StepParameter((srf.name,), attr), unit)
+            if i == 0:
+                short = {"stiffness": "wall_stiffness", "damping": "wall_damping", "mu": "mu"}[attr]
+                out[short] = FitParameter(short, StepParameter((srf.name,), attr), unit)
+    return out
+
+
+def resolve_parameters(robot: Robot, surfaces: Sequence[PlaneContact], names: Sequence[str]) -> list[FitParameter]:
+    """The :class:`FitParameter` of each name (case-insensitive where that is unambiguous: ``k1`` is ``K1``).
+
+    Raises:
+        ParameterError: an unknown or repeated name (``fit``), naming the valid ones.
+    """
+    table = parameter_names(robot, surfaces)
+    out: list[FitParameter] = []
+    if not names:
+        raise ParameterError("fit", list(names), f"one or more of {', '.join(table)}")
+    for name in names:
+        hit = table.get(name)
+        if hit is None:
+            folded = [k for k in table if k.lower() == str(name).lower()]
+            hit = table[folded[0]] if len(folded) == 1 else None
+        if hit is None:
+            raise ParameterError("fit", name, f"a parameter of robot {robot.name!r} and its surfaces: "
+                                 f"{', '.join(table)}")
+        if any(p.ref == hit.ref for p in out):
+            raise ParameterError("fit", name, "each parameter once")
+        out.append(hit)
+    return out
+
+
+# -- the model ------------------------------------------------------------------------------------------------
+class _Replay:
+    """A controller that holds the recorded command of each step (open loop)."""
+
+    def __init__(self, tau: np.ndarray, active: dict[str, np.ndarray], dt: float, t0: float) -> None:
+        self.tau, self.active, self.dt, self.t0 = tau, active, dt, t0
+
+    def reset(self, robot: Robot, measurement: Measurement) -> None:
+        """Nothing to reset."""
+
+    def __call__(self, t: float, measurement: Measurement) -> Command:
+        k = min(len(self.tau) - 1, max(0, int(round((t - self.t0) / self.dt))))
+        return Command(tau=self.tau[k], active={n: a[k] for n, a in self.active.items()})
+
+
+@dataclass
+class _Segment:
+    start: int
+    stop: int  # exclusive
+    q_ref: np.ndarray
+    v_ref: np.ndarray
+
+
+class _Problem:
+    """The residuals and their Jacobian over segments, for parameter values ``p`` and segment states ``ξ``."""
+
+    def __init__(self, rec: Recording, robot: Robot, surfaces: list[PlaneContact], params: list[FitParameter],
+                 channels: Sequence[str], segment: float, progress: Callable[[str], None] | None) -> None:
+        self.rec, self.robot, self.surfaces, self.params = rec, robot, surfaces, params
+        self.channels = list(channels)
+        self.progress = progress
+        self.nv = robot.nv
+        self.sim_ref = Simulator(robot, surfaces, None, dt=rec.dt, engine="reference")
+        self.lin = StepLinearisation(self.sim_ref.setup)
+        self.elements = {e.name: e for e in [*self.lin.passive, *self.lin.surfaces]}
+        self.start_values = np.array([p.value(self.elements) for p in params])
+        self.act_names = list(self.sim_ref.setup.actuators)
+        self.steps = 0
+        self.n_fun = self.n_jac = 0
+        n = len(rec)
+        seg = max(2, int(round(segment / rec.dt)))
+        bounds = list(range(0, n - 1, seg))
+        if len(bounds) > 1 and n - 1 - bounds[-1] < seg // 2:
+            bounds.pop()
+        bounds.append(n - 1)
+        self.segments = [_Segment(a, b, *self._guess(a)) for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
+        # columns that never change (the planar robot's y axis) carry nothing and are left out
+        self.columns = {c: np.flatnonzero(np.ptp(rec.channels[c], axis=0) > 0.0) for c in self.channels}
+        self.weights = {c: 1.0 / _noise(rec, c) for c in self.channels}
+        self.n_p = len(params)
+        self.n_x = self.n_p + 2 * self.nv * len(self.segments)
+        self.best_x: np.ndarray | None = None
+        self.best_cost = math.inf
+        self.fd_states = False
+
+    @classmethod
+    def sub(cls, full: _Problem, params: list[FitParameter], keep: list[int]) -> _Problem:
+        """The problem of some parameters on some segments, sharing ``full``'s model (its element values)."""
+        prob = copy.copy(full)
+        prob.params = list(params)
+        prob.segments = [full.segments[j] for j in keep]
+        prob.start_values = np.array([p.value(full.elements) for p in params])
+        prob.n_p = len(params)
+        prob.n_x = prob.n_p + 2 * prob.nv * len(prob.segments)
+        prob.steps = prob.n_fun = prob.n_jac = 0
+        prob.best_x, prob.best_cost = None, math.inf
+        return prob
+
+    def in_contact(self, seg: _Segment) -> bool:
+        """Whether the force sensor reads more than noise in a segment (5 noise levels)."""
+        if "ee_force" not in self.rec.channels:
+            return False
+        force = self.rec.channels["ee_force"][seg.start:seg.stop]
+        return bool(np.max(np.abs(force) - 5.0 * _noise(self.rec, "ee_force")) > 0.0)
+
+    # the start guess of a segment: encoders (local quadratic fit) and the flexible coordinates in equilibrium
+    def _guess(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        robot, rec = self.robot, self.rec
+        enc = rec.channels["encoders"]
+        lo, hi = max(0, k - GUESS_HALF_WIDTH), min(len(rec) - 1, k + GUESS_HALF_WIDTH)
+        tt = rec.t[lo:hi + 1] - rec.t[k]
+        coef = np.polyfit(tt, enc[lo:hi + 1], 3)
+        pos, vel = coef[3], coef[2]
+        q = robot.q0.copy()
+        v = np.zeros(robot.nv)
+        if robot.root == "free_flyer":
+            names = [robot.q_names[i] for i in robot.actuated]
+            x, y, yaw = (pos[names.index(n)] for n in ("x_b", "y_b", "yaw_b"))
+            quat = pin.Quaternion(pin.rpy.rpyToMatrix(0.0, 0.0, yaw))
+            q[0], q[1] = x, y
+            q[3:7] = quat.coeffs()
+            for j, iv in enumerate(robot.actuated):
+                if iv >= 6:
+                    q[self._iq(iv)] = pos[j]
+                    v[iv] = vel[j]
+            dx, dy, dyaw = (vel[names.index(n)] for n in ("x_b", "y_b", "yaw_b"))
+            v[0], v[1], v[5] = math.cos(yaw) * dx + math.sin(yaw) * dy, -math.sin(yaw) * dx + math.cos(yaw) * dy, dyaw
+        else:
+            for j, iv in enumerate(robot.actuated):
+                q[self._iq(iv)] = pos[j]
+                v[iv] = vel[j]
+        force = None
+        if "ee_force" in rec.channels:
+            force = np.mean(rec.channels["ee_force"][lo:hi + 1], axis=0)
+        q = robot.static_equilibrium(q, ee_force=force)
+        return (self._onto_contact(q, v, k) if ONTO_CONTACT else q), v
+
+    def _onto_contact(self, q: np.ndarray, v: np.ndarray, k: int) -> np.ndarray:
+        """Move the flexible coordinates (least norm) so that each surface's penetration is the one its measured
+        normal force and current stiffness give (the encoders' noise alone puts the tool mm off the surface)."""
+        rec, robot, model = self.rec, self.robot, self.robot.model
+        if "ee_force" not in rec.channels or robot.flexible.size == 0:
+            return q
+        lo, hi = max(0, k - GUESS_HALF_WIDTH), min(len(rec) - 1, k + GUESS_HALF_WIDTH)
+        force = np.mean(rec.channels["ee_force"][lo:hi + 1], axis=0)
+        sigma = float(np.max(_noise(rec, "ee_force")))
+        data = model.createData()
+        for srf in self.lin.surfaces:
+            f_n = float(force @ srf.normal)
+            if not f_n > 10.0 * sigma:
+                continue
+            target = f_n / srf.stiffness
+            for _ in range(3):
+                pin.computeJointJacobians(model, data, q)
+                pin.updateFramePlacements(model, data)
+                depth = srf.penetration(data.oMf[srf.frame_id].translation)
+                row = -(srf.normal @ np.asarray(pin.getFrameJacobian(model, data, srf.frame_id, RF))[:3])
+                flex = row[robot.flexible]
+                if not float(flex @ flex) > 0.0:
+                    break
+                step = np.zeros(model.nv)
+                step[robot.flexible] = flex * (target - depth) / float(flex @ flex)
+                q = pin.integrate(model, q, step)
+        return q
+
+    def _iq(self, iv: int) -> int:
+        model = self.robot.model
+        return next(model.joints[j].idx_q for j in range(1, model.njoints) if model.joints[j].idx_v == iv)
+
+    def set_params(self, p: np.ndarray) -> None:
+        """Parameter values into the model (the step's elements, and the robot's for its static equilibria)."""
+        own = {e.name: e for e in [*self.robot.force_elements, *self.surfaces]}
+        for par, value in zip(self.params, p, strict=True):
+            for name in par.ref.elements:
+                setattr(self.elements[name], par.ref.attr, float(value))
+                setattr(own[name], par.ref.attr, float(value))
+
+    def _state(self, seg: _Segment, xi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return pin.integrate(self.robot.model, seg.q_ref, xi[:self.nv]), seg.v_ref + xi[self.nv:]
+
+    def _rows(self, seg: _Segment) -> dict[str, np.ndarray]:
+        """The sample indices of each channel used in a segment (relative to its start)."""
+        n = seg.stop - seg.start
+        rows = {"encoders": np.arange(0, n), "base_acceleration": np.arange(min(ACCEL_SKIP, n), n),
+                "ee_force": np.arange(1, n)}
+        return {c: rows[c] for c in self.channels}
+
+    def split(self, x: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
+        p = np.exp(np.clip(x[:self.n_p], -10.0, 10.0)) * self.start_values
+        xis = [x[self.n_p + 2 * self.nv * j:self.n_p + 2 * self.nv * (j + 1)] for j in range(len(self.segments))]
+        return p, xis
+
+    # -- plain responses (native engine) ----------------------------------------------------------------
+    def _native_sim(self) -> tuple[Robot, list[PlaneContact]]:
+        robot = copy.copy(self.robot)
+        robot.force_elements = [copy.deepcopy(e) for e in self.robot.force_elements]
+        surfaces = copy.deepcopy(self.surfaces)
+        by_name = {e.name: e for e in [*robot.force_elements, *surfaces]}
+        for par in self.params:
+            for name in par.ref.elements:
+                setattr(by_name[name], par.ref.attr, getattr(self.elements[name], par.ref.attr))
+        return robot, surfaces
+
+    def simulate(self, seg: _Segment, xi: np.ndarray) -> dict[str, np.ndarray]:
+        """The predicted channels of one segment (native engine, the recorded commands replayed)."""
+        rec = self.rec
+        robot, surfaces = self._native_sim()
+        a, b = seg.start, seg.stop
+        ctrl = _Replay(rec.tau[a:b], {n: rec.active[n][a:b] for n in rec.active if n in self.act_names},
+                       rec.dt, 0.0)
+        sim = Simulator(robot, surfaces, ctrl, dt=rec.dt)
+        q0, v0 = self._state(seg, xi)
+        res = sim.run(sim.reset(q0, v0), (b - a - 1) * rec.dt)
+        self.steps += b - a - 1
+        names = [c.name for c in sim.setup.surfaces]
+        avee = res.arrays.get("active.avee")
+        return _channels_from_states(sim, np.asarray(res.q), np.asarray(res.v),
+                                     {n: np.asarray(res.arrays[f"contact.{n}.normal_force"]) for n in names},
+                                     {n: np.asarray(res.arrays[f"contact.{n}.friction"]) for n in names},
+                                     None if avee is None else np.asarray(avee).reshape(len(res), -1)[:, 0])
+
+    def residual_segment(self, seg: _Segment, pred: dict[str, np.ndarray]) -> np.ndarray:
+        rows = self._rows(seg)
+        out = []
+        for c in self.channels:
+            cols = self.columns[c]
+            meas = self.rec.channels[c][seg.start:seg.stop]
+            out.append(((pred[c] - meas) * self.weights[c])[rows[c]][:, cols].ravel())
+        return np.concatenate(out)
+
+    def residuals(self, x: np.ndarray) -> np.ndarray:
+        p, xis = self.split(x)
+        self.set_params(p)
+        self.n_fun += 1
+        parts = []
+        for seg, xi in zip(self.segments, xis, strict=True):
+            try:
+                parts.append(self.residual_segment(seg, self.simulate(seg, xi)))
+            except (SimulationError, ParameterError):  # a trial point far off (diverged, non-finite): a large
+                parts.append(np.full(self.n_rows(seg), 1e6))  # residual sends the step back
+        r = np.concatenate(parts)
+        cost = 0.5 * float(r @ r)
+        if cost < self.best_cost:
+            self.best_cost, self.best_x = cost, x.copy()
+        return r
+
+    def jacobian_fd(self, x: np.ndarray) -> sparse.csr_matrix:
+        """Forward differences of simulations (the anchors' method): one perturbed simulation of every segment per
+        parameter, one of its own segment per state column."""
+        self.n_jac += 1
+        p, xis = self.split(x)
+        self.set_params(p)
+        base = [self.residual_segment(seg, self.simulate(seg, xi)) for seg, xi in zip(self.segments, xis,
+                                                                                        strict=True)]
+        offsets = np.cumsum([0] + [len(b) for b in base])
+        jac = np.zeros((int(offsets[-1]), self.n_x))
+        flat = np.concatenate(base)
+        for m in range(self.n_p):
+            h = 1e-6
+            xp = x.copy()
+            xp[m] += h
+            self.set_params(self.split(xp)[0])
+            col = np.concatenate([self.residual_segment(seg, self.simulate(seg, xi))
+                                  for seg, xi in zip(self.segments, xis, strict=True)])
+            jac[:, m] = (col - flat) / h
+        self.set_params(p)
+        for j, (seg, xi) in enumerate(zip(self.segments, xis, strict=True)):
+            for c in range(2 * self.nv):
+                xp = xi.copy()
+                xp[c] += 1e-7
+                r = self.residual_segment(seg, self.simulate(seg, xp))
+                jac[int(offsets[j]):int(offsets[j + 1]), self.n_p + 2 * self.nv * j + c] = (r - base[j]) / 1e-7
+            if self.progress is not None:
+                self.progress(f"  finite differences: segment {j + 1}/{len(self.segments)}")
+        return sparse.csr_matrix(jac)
+
+    def n_rows(self, seg: _Segment) -> int:
+        """The number of residuals of a segment."""
+        rows = self._rows(seg)
+        return sum(len(rows[c]) * len(self.columns[c]) for c in self.channels)
+
+    # -- sensitivities (Python step) ---------------------------------------------------------------------
+    def sensitivities(self, seg: _Segment, xi: np.ndarray) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+        """Channels and their derivatives ``∂y/∂(p, ξ)`` (rows, m, n_p + 2nv) over one segment (Python step)."""
+        lin, rec, robot = self.lin, self.rec, self.robot
+        s = lin.setup
+        model, nv, dt = lin.model, self.nv, rec.dt
+        sl = lin.slices
+        n_th = self.n_p + 2 * nv
+        q, v = self._state(seg, xi)
+        sens = np.zeros((lin.nz, n_th))
+        sens[sl["dq"], self.n_p:self.n_p + nv] = pin.dIntegrate(model, seg.q_ref, xi[:nv], ARG1)
+        sens[sl["v"], self.n_p + nv:] = np.eye(nv)
+        n = seg.stop - seg.start
+        n3 = 3 * (len(s.accel_ids) - 1)
+        vals = {"encoders": np.zeros((n, len(robot.actuated))), "base_acceleration": np.zeros((n, n3)),
+                "ee_force": np.zeros((n, 3))}
+        ders = {c: np.zeros((n, vals[c].shape[1], n_th)) for c in vals}
+        lat_val = np.zeros(lin.n_latency)
+        lat_der = np.zeros((lin.n_latency, n_th))
+        refs = [p.ref for p in self.params]
+        acc = np.zeros(3 * len(s.accel_ids))
+        prev = np.zeros(3 * len(s.accel_ids))
+        for i in range(n):
+            k = seg.start + i
+            vals["encoders"][i] = _encoder_values(robot, q)
+            ders["encoders"][i] = _encoder_jacobian(robot, q) @ sens[sl["dq"]]
+            cmd = np.concatenate([rec.active[nm][k] if nm in rec.active else np.zeros(s.actuators[nm].size)
+                                  for nm in self.act_names]) if self.act_names else np.zeros(0)
+            jac = lin.jacobian(q, v, rec.tau[k], cmd, k * dt, has_prev=i > 0, params=refs)
+            self.steps += 1
+            # the force sensor at this step: normal forces now, friction and AVEE of the previous step
+            force, d_force = np.zeros(3), np.zeros((3, n_th))
+            for j in s.ee_surfaces:
+                c = lin.surfaces[j]
+                fn, d_q, d_v = c.normal_force_derivatives(model, lin.data, q, v)
+                d_fn = np.zeros(n_th)
+                d_fn += d_q @ sens[sl["dq"]] + d_v @ sens[sl["v"]]
+                dp = c.normal_force_param_derivatives(model, lin.data, q, v)
+                for m, par in enumerate(self.params):
+                    if c.name in par.ref.elements:
+                        d_fn[m] += dp[par.ref.attr]
+                force += fn * c.normal + lat_val[3 * j:3 * j + 3]
+                d_force += np.outer(c.normal, d_fn) + lat_der[3 * j:3 * j + 3]
+            if s.avee is not None:
+                force += lat_val[-3:]
+                d_force += lat_der[-3:]
+            vals["ee_force"][i], ders["ee_force"][i] = force, d_force
+            # the latency forces this step leaves (values from a friction solve at this state)
+            lat_val = self._latency(q, v, jac, cmd, k * dt)
+            lat_der = jac.latency_z @ sens
+            lat_der[:, :self.n_p] += jac.latency_p
+            new = jac.A @ sens
+            new[:, :self.n_p] += jac.P
+            sens = new
+            # the accelerometers after this step's update
+            pts = np.concatenate([pin.getFrameVelocity(model, lin.data, fid, RF).linear for fid in s.accel_ids])
+            if i > 0:
+                acc = acc + s.alpha * ((pts - prev) / dt - acc)
+            prev = pts
+            vals["base_acceleration"][i] = acc[3:]
+            ders["base_acceleration"][i] = sens[sl["acc"]][3:]
+            q, v = jac.q_next, jac.v_next
+        return vals, ders
+
+    def _latency(self, q: np.ndarray, v: np.ndarray, jac: Any, cmd: np.ndarray, t: float) -> np.ndarray:
+        """The friction and AVEE forces the step from ``(q, v)`` leaves (for the force sensor's next reading)."""
+        out = np.zeros(self.lin.n_latency)
+        s = self.lin.setup
+        a_free = None
+        active = [c for c in self.lin.surfaces if c.in_contact and c.mu > 0.0]
+        if active:
+            model, data = self.lin.model, self.lin._dyn
+            a_free = np.array(data.ddq)
+            minv, views = self.lin._friction_setup(active, q)
+            fn = np.array([c.values["normal_force"][0] for c in active])
+            value = self.lin._friction((minv, views), v + s.dt * a_free, fn)
+            for i, c in enumerate(active):
+                j = 3 * s.surface_index[c.name]
+                out[j:j + 3] = value[model.nv + 3 * i:model.nv + 3 * i + 3]
+        if self.lin.avee is not None and self.lin.avee.active:
+            out[-3:] = self.lin.avee.values["force"][0] * self.lin.avee.direction
+        return out
+
+    def segment_jacobian(self, seg: _Segment, xi: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """The weighted Jacobian of one segment's residuals in ``(log p, ξ)`` (rows, n_p + 2nv)."""
+        _, ders = self.sensitivities(seg, xi)
+        rows = self._rows(seg)
+        mats = []
+        for c in self.channels:
+            d = (ders[c] * self.weights[c][None, :, None])[rows[c]][:, self.columns[c]]
+            mats.append(d.reshape(-1, d.shape[-1]))
+        blk = np.vstack(mats)
+        blk[:, :self.n_p] *= p  # x is log(p / p_start)
+        return blk
+
+    def jacobian(self, x: np.ndarray) -> sparse.csr_matrix:
+        """The weighted Jacobian of :meth:`residuals` (block-sparse: each segment sees its own states)."""
+        p, xis = self.split(x)
+        self.set_params(p)
+        self.n_jac += 1
+        blocks = []
+        t0 = time.perf_counter()
+        for j, (seg, xi) in enumerate(zip(self.segments, xis, strict=True)):
+            blk = self.segment_jacobian(seg, xi, p)
+            off = self.n_p + 2 * self.nv * j
+            n = blk.shape[0]
+            blocks.append(sparse.hstack([sparse.csr_matrix(blk[:, :self.n_p]),
+                                         sparse.csr_matrix((n, off - self.n_p)), sparse.csr_matrix(blk[:, self.n_p:]),
+                                         sparse.csr_matrix((n, self.n_x - off - 2 * self.nv))]))
+            if self.progress is not None:
+                self.progress(f"  sensitivities: segment {j + 1}/{len(self.segments)} "
+                              f"({time.perf_counter() - t0:.1f} s)")
+        return sparse.vstack(blocks).tocsr()
+
+    def fit_states(self, x: np.ndarray, max_nfev: int, skip: Sequence[int] = ()) -> np.ndarray:
+        """Each segment's start state fitted alone with the parameters held (segments ``skip`` kept as they are)."""
+        p, xis = self.split(x)
+        self.set_params(p)
+        out = x.copy()
+        for j, (seg, xi) in enumerate(zip(self.segments, xis, strict=True)):
+            if j in skip:
+                continue
+            def fun(z: np.ndarray, seg: _Segment = seg) -> np.ndarray:
+                self.n_fun += 1
+                try:
+                    return self.residual_segment(seg, self.simulate(seg, z))
+                except (SimulationError, ParameterError):
+                    return np.full(self.n_rows(seg), 1e6)
+
+            def jac(z: np.ndarray, seg: _Segment = seg) -> np.ndarray:
+                self.n_jac += 1
+                if self.fd_states:
+                    base = fun(z)
+                    cols = []
+                    for c in range(z.size):
+                        zp = z.copy()
+                        zp[c] += 1e-7
+                        cols.append((fun(zp) - base) / 1e-7)
+                    return np.column_stack(cols)
+                return self.segment_jacobian(seg, z, p)[:, self.n_p:]
+
+            sol = optimize.least_squares(fun, xi, jac=jac, method="lm", x_scale="jac", max_nfev=max_nfev)
+            out[self.n_p + 2 * self.nv * j:self.n_p + 2 * self.nv * (j + 1)] = sol.x
+            if self.progress is not None:
+                self.progress(f"  start state of segment {j + 1}/{len(self.segments)}: cost {sol.cost:.6g} "
+                              f"[{self.steps} steps]")
+        return out
+
+
+def _noise(rec: Recording, channel: str) -> np.ndarray:
+    """Per-column noise level of a channel: the recording's, or estimated from its second differences."""
+    if channel not in rec.channels:
+        raise ParameterError("channels", channel, f"channels the recording has: {', '.join(rec.channels)}")
+    if rec.noise is not None and channel in rec.noise:
+        sigma = np.asarray(rec.noise[channel], dtype=float)
+    else:
+        y = rec.channels[channel]
+        sigma = np.std(y[2:] - 2 * y[1:-1] + y[:-2], axis=0) / math.sqrt(6.0)
+    scale = float(np.max(sigma)) if sigma.size and np.max(sigma) > 0 else 1.0
+    return np.maximum(sigma, 1e-3 * scale)  # a column with no signal and no noise (the planar robot's y)
+
+
+# -- the fit --------------------------------------------------------------------------------------------------
+@dataclass
+class Fit:
+    """The outcome of :func:`identify`.
+
+    Attributes:
+        names, units: The fitted parameters.
+        start, estimate, stderr: Start values, estimates and standard errors (same units).
+        correlation: The parameters' correlation matrix.
+        identifiable: Per parameter, whether the recording determines it (see the module docstring).
+        notes: Why a parameter is not identifiable, per name.
+        singular_values: Of the scaled reduced Fisher matrix (largest first).
+        residual_rms: Per channel, RMS of the residual per column (unweighted units); noise: the noise levels used.
+        converged: Whether least_squares met its tolerances; message: its message.
+        cost: Final cost (half the weighted sum of squares); sigma2: residual variance per degree of freedom.
+        steps: Simulated steps (plain and sensitivity passes); n_fun, n_jac: evaluations; wall: seconds.
+        jacobian: ``"analytic"`` or ``"fd"``.
+        truth: The recording's truth when it has one.
+        states: Each segment's estimated initial ``(q, v)``.
+        segments: The segments' sample ranges.
+    """
+
+    names: list[str]
+    units: list[str]
+    start: np.ndarray
+    estimate: np.ndarray
+    stderr: np.ndarray
+    correlation: np.ndarray
+    identifiable: list[bool]
+    notes: dict[str, str]
+    singular_values: np.ndarray
+    residual_rms: dict[str, np.ndarray]
+    noise: dict[str, np.ndarray]
+    converged: bool
+    message: str
+    cost: float
+    sigma2: float
+    steps: int
+    n_fun: int
+    n_jac: int
+    wall: float
+    jacobian: str
+    truth: dict[str, float] | None = None
+    states: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)
+    segments: list[tuple[int, int]] = field(default_factory=list)
+
+    def table(self) -> str:
+        """The estimates ± standard error beside the start (and the truth when known), one line each."""
+        lines = [f"{'parameter':<16} {'start':>12} {'estimate':>12} {'± SE':>10} {'truth':>12}  identifiable"]
+        for i, name in enumerate(self.names):
+            truth = "" if not self.truth or name not in self.truth else f"{self.truth[name]:12.5g}"
+            flag = "yes" if self.identifiable[i] else f"NO: {self.notes.get(name, '')}"
+            lines.append(f"{name:<16} {self.start[i]:12.5g} {self.estimate[i]:12.5g} {self.stderr[i]:10.3g} "
+                         f"{truth:>12}  {flag}")
+        return "\n".join(lines)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-friendly numbers."""
+        return {"parameters": [{"name": n, "unit": u, "start": float(s), "estimate": float(e), "stderr": float(se),
+                                "identifiable": ok, "note": self.notes.get(n, ""),
+                                "truth": None if not self.truth else self.truth.get(n)}
+                               for n, u, s, e, se, ok in zip(self.names, self.units, self.start, self.estimate,
+                                                             self.stderr, self.identifiable, strict=True)],
+                "correlation": self.correlation.tolist(), "singular_values": self.singular_values.tolist(),
+                "residual_rms": {k: v.tolist() for k, v in self.residual_rms.items()},
+                "noise": {k: v.tolist() for k, v in self.noise.items()},
+                "converged": self.converged, "message": self.message, "cost": self.cost, "sigma2": self.sigma2,
+                "simulated_steps": self.steps, "n_fun": self.n_fun, "n_jac": self.n_jac, "wall_s": self.wall,
+                "jacobian": self.jacobian, "segments": self.segments}
+
+
+def identify(recording: Recording, fit: Sequence[str], *, start: Mapping[str, float] | None = None,
+             channels: Sequence[str] = CHANNELS, segment: float = 0.5, jacobian: str = "analytic",
+             max_nfev: int = 30, state_nfev: int = 8, staged: bool = True, robot: Robot | None = None,
+             progress: Callable[[str], None] | None = None) -> Fit:
+    """Fit the parameters ``fit`` to ``recording`` (see the module docstring).
+
+    With ``staged`` (the default) the fit runs in three stages, each a ``least_squares`` (Levenberg–Marquardt) from
+    the start states that :meth:`_Problem.fit_states` fits with the parameters held: (1) the robot's parameters
+    (tyres, suspension) on the segments without contact (the force sensor reads noise there), (2) the surfaces'
+    parameters on the segments with contact, the robot's held, (3) all of them on every segment, whose Jacobian
+    gives the statistics. From a start far off, one joint fit wanders (the contact and friction parameters pull
+    the segments' states away while the base's are wrong); the stages keep each sub-problem near its optimum.
+
+    Args:
+        recording: The recording.
+        fit: Parameter names (:func:`parameter_names`).
+        start: Start values by name (default: the recording's robot parameters and surfaces).
+        channels: The measured channels to fit (:data:`CHANNELS`).
+        segment: Segment length [s], at least 10 steps.
+        jacobian: ``"analytic"`` (forward sensitivities) or ``"fd"`` (finite differences of simulations, each
+            column perturbing one parameter or one segment's state; for comparison).
+        max_nfev: Most residual evaluations of each stage's least_squares.
+        state_nfev: Most residual evaluations of each segment's start-state fit.
+        staged: Fit in the three stages above (else one joint fit).
+        robot: The robot (default: ``fbmm.load_robot(recording.robot, **recording.robot_params)``).
+        progress: Called with one line of text per evaluation.
+
+    Returns:
+        The :class:`Fit`. A fit that stops before converging (``max_nfev``, Ctrl-C) returns its best estimate with
+        ``converged = False``.
+
+    Raises:
+        ParameterError: an unknown parameter or channel, a channel the recording lacks, a bad option.
+    """
+    t_start = time.perf_counter()
+    if jacobian not in ("analytic", "fd"):
+        raise ParameterError("jacobian", jacobian, "'analytic' or 'fd'")
+    channels = list(channels)
+    if not channels:
+        raise ParameterError("channels", channels, f"one or more of {', '.join(CHANNELS)}")
+    for c in channels:
+        if c not in CHANNELS:
+            raise ParameterError("channels", c, f"one or more of {', '.join(CHANNELS)}")
+        if c not in recording.channels:
+            raise ParameterError("channels", c, f"channels the recording has: {', '.join(recording.channels)}")
+    if not (isinstance(segment, int | float) and segment >= 10 * recording.dt):
+        raise ParameterError("segment", segment, f">= 10 steps ({10 * recording.dt:g} s)")
+    if len(recording) < 20:
+        raise ParameterError("recording", f"{len(recording)} samples", "at least 20 samples")
+    base_robot = robot or load_robot(recording.robot, **recording.robot_params)
+    robot = copy.copy(base_robot)  # private element copies: the caller's robot keeps its parameters
+    robot.force_elements = [copy.deepcopy(e) for e in base_robot.force_elements]
+    surfaces = _surfaces(robot, recording.surfaces)
+    params = resolve_parameters(robot, surfaces, list(fit))
+    elements = {e.name: e for e in [*robot.force_elements, *surfaces]}
+    for name, value in dict(start or {}).items():
+        ref = resolve_parameters(robot, surfaces, [name])[0].ref
+        if isinstance(value, bool) or not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+            raise ParameterError(f"start[{name!r}]", value, "a finite value > 0")
+        for el_name in ref.elements:
+            setattr(elements[el_name], ref.attr, float(value))
+    for par in params:
+        if not par.value(elements) > 0:
+            raise ParameterError(f"start[{par.name!r}]", par.value(elements), "a start value > 0 (the fit is "
+                                 "scaled by it)")
+    friction_starts = {}
+    for par in params:
+        if par.ref.attr == "mu" and "ee_force" in recording.channels:
+            srf = next(x for x in surfaces if x.name == par.ref.elements[0])
+            mu0 = friction_ratio(recording, srf)
+            if mu0 is not None:
+                friction_starts[par.name] = (par.value(elements), mu0)
+                setattr(srf, "mu", mu0)
+                if progress is not None:
+                    progress(f"{par.name}: starts from the recording's friction ratio {mu0:.4g} (given "
+                             f"{friction_starts[par.name][0]:.4g})")
+    start_values = np.array([par.value(elements) for par in params])
+    full = _Problem(recording, robot, surfaces, params, channels, segment, progress)
+    counters = {"steps": 0, "n_fun": 0, "n_jac": 0}
+    states: dict[int, np.ndarray] = {}
+    interrupted = False
+    converged, message = False, ""
+
+    def stage(names: list[FitParameter], keep: list[int], label: str) -> tuple[_Problem, np.ndarray, bool, str]:
+        nonlocal interrupted
+        prob = _Problem.sub(full, names, keep)
+        prob.fd_states = jacobian == "fd"
+        if progress is not None:
+            progress(f"stage {label}: {', '.join(p.name for p in names)} on {len(keep)} of "
+                     f"{len(full.segments)} segments")
+        x = np.zeros(prob.n_x)
+        for j, idx in enumerate(keep):
+            if idx not in states:  # guessed again with the parameters of the stages before
+                seg = full.segments[idx]
+                seg.q_ref, seg.v_ref = full._guess(seg.start)
+            if idx in states:
+                x[prob.n_p + 2 * prob.nv * j:prob.n_p + 2 * prob.nv * (j + 1)] = states[idx]
+        ok, msg = False, "interrupted"
+        try:
+            x = prob.fit_states(x, state_nfev, skip=[j for j, idx in enumerate(keep) if idx in states])
+            x, ok, msg = _least_squares(prob, x, jacobian, max_nfev, progress, t_start)
+        except KeyboardInterrupt:
+            interrupted = True
+            x = prob.best_x if prob.best_x is not None else x
+        for j, idx in enumerate(keep):
+            states[idx] = x[prob.n_p + 2 * prob.nv * j:prob.n_p + 2 * prob.nv * (j + 1)]
+        prob.set_params(prob.split(x)[0])  # into the shared elements: the next stage starts there
+        for key in counters:
+            counters[key] += getattr(prob, key)
+        return prob, x, ok, msg
+
+    every = list(range(len(full.segments)))
+    if staged:
+        contact = [j for j, seg in enumerate(full.segments) if full.in_contact(seg)]
+        free = [j for j in every if j not in contact]
+        own = [p for p in params if not any(n in {s.name for s in surfaces} for n in p.ref.elements)]
+        wall = [p for p in params if p not in own]
+        if own and free and wall:
+            stage(own, free, "1 (robot, free motion)")
+        if wall and contact and own and not interrupted:
+            stage(wall, contact, "2 (surfaces, contact)")
+    prob, x, converged, message = (full, np.zeros(0), False, "interrupted") if interrupted else \
+        stage(params, every, "3 (all)" if staged else "joint")
+    if interrupted:
+        prob = _Problem.sub(full, params, every)
+        x = np.concatenate([np.log(np.array([par.value(full.elements) for par in params]) / start_values),
+                            *[states.get(j, np.zeros(2 * full.nv)) for j in every]])
+        message = "interrupted: the best estimate so far is kept"
+    else:
+        x[:prob.n_p] += np.log(prob.start_values / start_values)  # the last stage's start is this fit's reference
+    prob.start_values = start_values
+    r = prob.residuals(x)
+    jac_opt = prob.jacobian(x).toarray()
+    for key in counters:
+        counters[key] += getattr(prob, key) if interrupted else 0
+    out = _statistics(prob, x, r, jac_opt, converged and not interrupted, message, time.perf_counter() - t_start,
+                      jacobian, recording.truth)
+    out.steps, out.n_fun, out.n_jac = counters["steps"] + prob.steps, counters["n_fun"], counters["n_jac"]
+    return out
+
+
+def friction_ratio(recording: Recording, surface: PlaneContact) -> float | None:
+    """The median ratio of the force sensor's tangential to normal force where it reads contact, or None.
+
+    Where the tool slides, it is the friction coefficient (Coulomb: ``|f_t| = μ f_n``); where it sticks, less. The
+    fit of a ``mu`` starts from it: from a start far below the truth the contact segments' states drift and the
+    fit stalls (docs/design.md §12).
+    """
+    force = recording.channels["ee_force"]
+    f_n = force @ surface.normal
+    f_t = np.linalg.norm(force - np.outer(f_n, surface.normal), axis=1)
+    sigma = float(np.max(_noise(recording, "ee_force")))
+    pressed = f_n > max(10.0 * sigma, 0.05 * float(np.max(f_n, initial=0.0)))
+    if np.count_nonzero(pressed) < 20:
+        return None
+    return float(np.median(f_t[pressed] / f_n[pressed]))
+
+
+def _least_squares(prob: _Problem, x0: np.ndarray, jacobian: str, max_nfev: int,
+                   progress: Callable[[str], None] | None, t_start: float) -> tuple[np.ndarray, bool, str]:
+    """One Levenberg–Marquardt fit of ``prob`` from ``x0``: its solution (the best point seen), success, message."""
+    names = [p.name for p in prob.params]
+
+    def fun(x: np.ndarray) -> np.ndarray:
+        r = prob.residuals(x)
+        if progress is not None:
+            shown = ", ".join(f"{n}={v:.6g}" for n, v in zip(names, prob.split(x)[0], strict=True))
+            progress(f"evaluation {prob.n_fun}: cost {0.5 * float(r @ r):.6g} ({shown}) [{prob.steps} steps, "
+                     f"{time.perf_counter() - t_start:.1f} s]")
+        return r
+
+    jac = prob.jacobian if jacobian == "analytic" else prob.jacobian_fd
+    sol = optimize.least_squares(fun, x0, jac=lambda x: jac(x).toarray(), method="lm", x_scale="jac",
+                                 max_nfev=max_nfev, xtol=1e-10, ftol=1e-10, gtol=1e-10)
+    x = sol.x if prob.best_x is None or sol.cost <= prob.best_cost else prob.best_x
+    return x, bool(sol.status > 0), str(sol.message)
+
+
+def _statistics(prob: _Problem, x: np.ndarray, r: np.ndarray, jac: np.ndarray, converged: bool, message: str,
+                wall: float, kind: str, truth: dict[str, float] | None) -> Fit:
+    """Standard errors, correlation, identifiability and residuals at the optimum ``x``."""
+    n_p = prob.n_p
+    dof = max(1, r.size - prob.n_x)
+    sigma2 = float(r @ r) / dof
+    info = jac.T @ jac
+    # the parameters' block of the inverse: the inverse of the Schur complement (states eliminated)
+    a, b, d = info[:n_p, :n_p], info[:n_p, n_p:], info[n_p:, n_p:]
+    d_inv = np.linalg.pinv(d, rcond=1e-12, hermitian=True)
+    reduced = a - b @ d_inv @ b.T
+    diag = np.diag(reduced).copy()
+    names = [q.name for q in prob.params]
+    p = np.exp(x[:n_p]) * prob.start_values
+    notes: dict[str, str] = {}
+    blind = diag <= 1e-12 * max(float(np.max(diag, initial=0.0)), 1e-300)
+    for i in np.flatnonzero(blind):
+        notes[names[i]] = "the channels carry no information on it (zero sensitivity)"
+    seen = np.flatnonzero(~blind)
+    cov = np.full((n_p, n_p), np.nan)
+    sv = np.zeros(0)
+    if seen.size:
+        scale = np.sqrt(diag[seen])
+        scaled = reduced[np.ix_(seen, seen)] / np.outer(scale, scale)
+        u, sv, _ = np.linalg.svd(scaled)
+        weak = sv < SINGULAR_REL * sv[0]
+        cov_x = np.linalg.pinv(scaled, rcond=SINGULAR_REL, hermitian=True) / np.outer(scale, scale)
+        cov[np.ix_(seen, seen)] = sigma2 * cov_x * np.outer(p[seen], p[seen])  # x = log(p / p_start): ∂p/∂x = p
+        for k, i in enumerate(seen):
+            if any(weak[m] and abs(u[k, m]) > 0.3 for m in range(len(sv))):
+                notes[names[i]] = ("lies along a direction the recording does not determine (singular value "
+                                   f"{sv[-1] / sv[0]:.2g} of the largest)")
+                cov[i, :] = cov[:, i] = np.nan
+    stderr = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    stderr[~np.isfinite(np.diag(cov))] = np.inf
+    with np.errstate(invalid="ignore", divide="ignore"):
+        corr = cov / np.outer(stderr, stderr)
+    corr[~np.isfinite(corr)] = 0.0
+    np.fill_diagonal(corr, 1.0)
+    ok = []
+    for i, name in enumerate(names):
+        rel = stderr[i] / max(abs(p[i]), 1e-300)
+        if name not in notes and not rel <= NOT_IDENTIFIABLE_REL_SE:
+            notes[name] = f"standard error {100 * rel:.0f} % of the value"
+        ok.append(name not in notes)
+    # residuals per channel (unweighted)
+    res_rms: dict[str, list[np.ndarray]] = {c: [] for c in prob.channels}
+    pos = 0
+    for seg in prob.segments:
+        rows = prob._rows(seg)
+        for c in prob.channels:
+            cols = prob.columns[c]
+            blk = np.zeros((len(rows[c]), prob.rec.channels[c].shape[1]))
+            blk[:, cols] = r[pos:pos + len(rows[c]) * len(cols)].reshape(len(rows[c]), len(cols)) / \
+                prob.weights[c][cols]
+            res_rms[c].append(blk)
+            pos += len(rows[c]) * len(cols)
+    rms = {c: np.sqrt(np.mean(np.vstack(v) ** 2, axis=0)) for c, v in res_rms.items()}
+    _, xis = prob.split(x)
+    return Fit(names, [q.unit for q in prob.params], prob.start_values.copy(), p, stderr, corr, ok, notes, sv, rms,
+               {c: 1.0 / prob.weights[c] for c in prob.channels}, converged, message, 0.5 * float(r @ r), sigma2,
+               prob.steps, prob.n_fun, prob.n_jac, wall, kind,
+               None if truth is None else {n: truth[n] for n in names if n in truth},
+               [prob._state(seg, xi) for seg, xi in zip(prob.segments, xis, strict=True)],
+               [(seg.start, seg.stop) for seg in prob.segments])
+
+
+def predict(recording: Recording, fit: Fit, robot: Robot | None = None) -> dict[str, np.ndarray]:
+    """The fitted model's channels over the fit's segments (NaN outside them), for figures."""
+    robot = robot or load_robot(recording.robot, **recording.robot_params)
+    surfaces = _surfaces(robot, recording.surfaces)
+    params = resolve_parameters(robot, surfaces, fit.names)
+    prob = _Problem(recording, robot, surfaces, params, list(fit.noise), 1e9, None)
+    prob.set_params(fit.estimate)
+    out = {c: np.full_like(recording.channels[c], np.nan) for c in fit.noise}
+    model = robot.model
+    for (a, b), (q0, v0) in zip(fit.segments, fit.states, strict=True):
+        seg = _Segment(a, b, q0, v0)
+        pred = prob.simulate(seg, np.zeros(2 * model.nv))
+        for c in out:
+            out[c][a:b] = pred[c]
+    return out
+
+
+# -- files ----------------------------------------------------------------------------------------------------
+def _columns(robot: Robot) -> list[tuple[str, str]]:
+    """The CSV columns of a recording of ``robot`` with their units."""
+    cols = [("t", "s")]
+    names = _channel_names(robot)
+    for iv, name in zip(robot.actuated, names["encoders"], strict=True):
+        unit = "m" if name in ("x_b", "y_b") or _is_prismatic(robot, int(iv)) else "rad"
+        cols.append((f"encoders.{name}", unit))
+    cols += [(f"base_acceleration.{n}", "m/s^2") for n in names["base_acceleration"]]
+    cols += [(f"ee_force.{n}", "N") for n in names["ee_force"]]
+    for iv in robot.actuated:
+        name = robot.q_names[iv]
+        unit = "N" if name in ("x_b", "y_b") or _is_prismatic(robot, int(iv)) else "N*m"
+        cols.append((f"tau.{name}", unit))
+    return cols
+
+
+def _is_prismatic(robot: Robot, iv: int) -> bool:
+    """Whether velocity coordinate ``iv`` is a prismatic joint's (a free flyer's coordinates are not)."""
+    model = robot.model
+    jid = next((j for j in range(1, model.njoints) if model.joints[j].idx_v == iv and model.joints[j].nv == 1), None)
+    return jid is not None and "P" in model.joints[jid].shortname()
+
+
+def write_template(folder: str | Path, robot: Robot, surfaces: Sequence[Mapping[str, Any]] = ()) -> list[Path]:
+    """Write ``recording.csv`` (the header, with units, and one row of zeros) and ``recording.json``.
+
+    The JSON names the robot, its parameters (the starting guesses) and the surfaces (point, normal, stiffness,
+    damping, mu, frame) of the experiment; the CSV's columns are ``t [s]``, ``encoders.<coordinate> [m|rad]``,
+    ``base_acceleration.<point>.<axis> [m/s^2]``, ``ee_force.<axis> [N]`` and ``tau.<coordinate> [N|N*m]`` (the
+    commands), one row per sample at the model's step.
+    """
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    cols = _columns(robot)
+    csv_path = folder / "recording.csv"
+    with csv_path.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow([f"{n} [{u}]" for n, u in cols])
+        w.writerow(["0"] * len(cols))
+    meta = {"robot": robot.name, "robot_params": robot.params, "surfaces": list(surfaces),
+            "noise": None, "columns": {n: u for n, u in cols}}
+    json_path = folder / "recording.json"
+    json_path.write_text(json.dumps(meta, indent=2))
+    return [csv_path, json_path]
+
+
+def save_recording(rec: Recording, path: str | Path, robot: Robot) -> Path:
+    """Write ``rec`` as a CSV (:func:`write_template`'s columns) and its JSON side file."""
+    path = Path(path)
+    cols = _columns(robot)
+    data = [rec.t[:, None], rec.channels["encoders"], rec.channels["base_acceleration"], rec.channels["ee_force"],
+            rec.tau[:, robot.actuated]]
+    table = np.hstack(data)
+    with path.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow([f"{n} [{u}]" for n, u in cols])
+        for row in table:
+            w.writerow([repr(float(x)) for x in row])
+    meta = {"robot": rec.robot, "robot_params": rec.robot_params, "surfaces": rec.surfaces,
+            "noise": None if rec.noise is None else {k: np.asarray(v).tolist() for k, v in rec.noise.items()},
+            "truth": rec.truth}
+    path.with_suffix(".json").write_text(json.dumps(meta, indent=2))
+    return path
+
+
+def load_recording(path: str | Path, robot: str | None = None) -> Recording:
+    """A recording from an fbmm result (``.npz`` + ``.json``) or a CSV with :func:`write_template`'s columns.
+
+    A CSV's side file ``<name>.json`` gives the robot, its parameters and the surfaces (``robot`` overrides its
+    robot name). Every column of the template must be there, with its unit in brackets.
+
+    Raises:
+        ParameterError: a missing column or unit, a wrong unit, uneven times.
+        ResultFileError: a file that is not a recording.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise ParameterError("recording", str(path), "an existing .npz result or .csv recording")
+    if path.suffix == ".npz":
+        return recording_from_result(load_result(path), noise=0.0)
+    if path.suffix != ".csv":
+        raise ParameterError("recording", str(path), "a .npz result or a .csv recording")
+    side = path.with_suffix(".json")
+    meta = json.loads(side.read_text()) if side.exists() else {}
+    name = robot or meta.get("robot")
+    if not name:
+        raise ParameterError("robot", None, f"a robot name (--robot), or 'robot' in {side.name}")
+    rob = load_robot(name, **(meta.get("robot_params") or {}))
+    with path.open(newline="") as f:
+        rows = list(csv.reader(f))
+    if not rows:
+        raise ResultFileError(f"{path.name} is empty")
+    header = rows[0]
+    parsed = {}
+    for i, col in enumerate(header):
+        col = col.strip()
+        if not (col.endswith("]") and " [" in col):
+            raise ParameterError("recording column", col, "'name [unit]', e.g. 't [s]'")
+        n, u = col[:-1].split(" [", 1)
+        parsed[n] = (i, u)
+    table = np.array([[float(x) for x in r] for r in rows[1:] if r], dtype=float)
+    out: dict[str, list[np.ndarray]] = {"encoders": [], "base_acceleration": [], "ee_force": [], "tau": []}
+    for n, u in _columns(rob):
+        if n not in parsed:
+            raise ParameterError("recording", path.name, f"a column {n!r} [{u}] (see fbmm identify --template)")
+        if parsed[n][1] != u:
+            raise ParameterError(f"unit of {n}", parsed[n][1], f"[{u}]")
+    t = table[:, parsed["t"][0]]
+    dt = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
+    if len(t) < 2 or not np.allclose(np.diff(t), dt, rtol=1e-6, atol=1e-9) or dt <= 0:
+        raise ParameterError("t", "uneven or decreasing times", "samples evenly spaced by the model's step")
+    for n, _ in _columns(rob)[1:]:
+        out[n.split(".", 1)[0]].append(table[:, parsed[n][0]])
+    tau = np.zeros((len(t), rob.nv))
+    tau[:, rob.actuated] = np.column_stack(out["tau"])
+    channels = {c: np.column_stack(out[c]) for c in CHANNELS}
+    noise = meta.get("noise")
+    return Recording(t - t[0], dt, channels, tau, {}, name, dict(meta.get("robot_params") or {}),
+                     list(meta.get("surfaces") or []),
+                     None if not noise else {k: np.asarray(v) for k, v in noise.items()}, meta.get("truth"))

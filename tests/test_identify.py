@@ -1,0 +1,187 @@
+"""fbmm.identify (issue 31): parameter derivatives against central differences, the sensitivity pass against the
+native engine and against central differences, recovery of known parameters, honest standard errors,
+non-identifiability, bad input and the CLI."""
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+import fbmm
+from fbmm import identify as ident
+from fbmm.errors import ParameterError
+from fbmm.forces import PlaneContact
+from fbmm.step_jacobian import StepLinearisation, StepParameter, element_param_derivatives
+from sims.cli import main
+
+
+def _kinematics(model, data, q, v):
+    pin.forwardKinematics(model, data, q, v)
+    pin.updateFramePlacements(model, data)
+    pin.computeJointJacobians(model, data)
+
+
+@pytest.mark.parametrize("name", ["planar", "spatial"])
+def test_param_derivatives_against_central_differences(name):
+    robot = fbmm.load_robot(name)
+    model, data = robot.model, robot.model.createData()
+    rng = np.random.default_rng(3)
+    q = pin.integrate(model, robot.static_equilibrium(robot.q0), 0.01 * rng.standard_normal(model.nv))
+    v = 0.3 * rng.standard_normal(model.nv)
+    wall = PlaneContact(robot.ee_position(q) - 0.002 * np.array([0, 0, 1.0]), [0, 0, -1.0], 1000.0, 3.0, 0.3,
+                        name="w")
+    wall.bind(robot)
+    _kinematics(model, data, q, v)
+    for el in [*robot.force_elements, wall]:
+        el.compute(model, data, q, v, 0.0, np.zeros(model.nv))
+        own = el.param_derivatives(model, data, q, v, 0.0)
+        assert set(own) == set(el.PARAMETERS)
+        for attr in el.PARAMETERS:
+            ref = element_param_derivatives(el, model, q, v, 0.0, attr)
+            np.testing.assert_allclose(own[attr], ref, rtol=1e-6, atol=1e-7 * max(1.0, np.max(np.abs(ref))))
+    assert wall.in_contact
+
+
+def _sliding_state():
+    """The planar robot pressing and sliding on the roof (mu = 0.3): a state, its command, the simulator."""
+    sc = ident_scenario()
+    res = fbmm.simulate(sc.robot, sc.q0, sc.v0, 2.4, sc.dt, controller=sc.controller, surface=sc.surface)
+    k = len(res) - 1
+    assert res.arrays["contact.roof.in_contact"][k] and not res.arrays["contact.roof.sticking"][k]
+    return sc, res, k
+
+
+def ident_scenario():
+    import sims.identify
+
+    return sims.identify.excitation("planar")
+
+
+def test_step_parameter_derivative_against_central_differences():
+    sc, res, k = _sliding_state()
+    sim = fbmm.Simulator(sc.robot, sc.surface, None, dt=sc.dt, engine="reference")
+    lin = StepLinearisation(sim.setup)
+    refs = [StepParameter(("suspension_y",), "k"), StepParameter(("suspension_y",), "c"),
+            StepParameter(("roof",), "stiffness"), StepParameter(("roof",), "mu")]
+    q, v, tau = res.q[k], res.v[k], res.tau[k]
+    cmd = np.zeros(lin.nu - sc.robot.nv)
+    jac = lin.jacobian(q, v, tau, cmd, k * sc.dt, params=refs)
+    assert jac.friction_fd and jac.P.shape == (lin.nz, 4)
+    elements = {e.name: e for e in [*lin.passive, *lin.surfaces]}
+    for m, ref in enumerate(refs):
+        el = elements[ref.elements[0]]
+        p0 = getattr(el, ref.attr)
+        h = 1e-6 * max(1.0, abs(p0))
+        out = []
+        for value in (p0 + h, p0 - h):
+            setattr(el, ref.attr, value)
+            j = lin.jacobian(q, v, tau, cmd, k * sc.dt)
+            out.append((pin.difference(sc.robot.model, jac.q_next, j.q_next), j.v_next))
+        setattr(el, ref.attr, p0)
+        nv = sc.robot.nv
+        fd_q, fd_v = (out[0][0] - out[1][0]) / (2 * h), (out[0][1] - out[1][1]) / (2 * h)
+        scale = np.max(np.abs(fd_v))
+        assert scale > 0
+        np.testing.assert_allclose(jac.P[nv:2 * nv, m], fd_v, rtol=1e-4, atol=1e-6 * scale)
+        # δq⁺ = dt·D1·δv⁺ is of order dt·|δv⁺|; its differences carry the rounding of pin.difference
+        np.testing.assert_allclose(jac.P[:nv, m], fd_q, atol=1e-3 * sc.dt * scale + 1e-10)
+
+
+@pytest.fixture(scope="module")
+def planar_free():
+    """A planar recording without contact (the arm's approach only), noise-free, and its truth."""
+    sc = ident_scenario()
+    res = fbmm.simulate(sc.robot, sc.q0, sc.v0, 0.8, sc.dt, controller=sc.controller)
+    return res
+
+
+def test_sensitivity_pass_equals_native_and_central_differences():
+    sc, res, k = _sliding_state()
+    rec = ident.recording_from_result(res, noise=0.0)
+    robot = res.robot()
+    surfaces = ident._surfaces(robot, rec.surfaces)
+    params = ident.resolve_parameters(robot, surfaces, ["k", "wall_stiffness", "mu"])
+    prob = ident._Problem(rec, robot, surfaces, params, ident.CHANNELS, 0.05, None)
+    seg = prob.segments[-1]
+    seg.q_ref, seg.v_ref = res.q[seg.start], res.v[seg.start]
+    xi = np.zeros(2 * robot.nv)
+    native = prob.simulate(seg, xi)
+    vals, ders = prob.sensitivities(seg, xi)
+    for c in ident.CHANNELS:
+        np.testing.assert_allclose(vals[c], native[c], atol=1e-9 * max(1.0, np.max(np.abs(native[c]))))
+        rows = prob._rows(seg)[c]
+        np.testing.assert_allclose(native[c][rows], rec.channels[c][seg.start:seg.stop][rows],
+                                   atol=1e-6 * max(1.0, np.max(np.abs(native[c]))))
+    theta = np.concatenate([prob.start_values, xi])
+    for j in (0, 2, 3, 4 + robot.nv):
+        h = 1e-6 * max(1.0, abs(theta[j]))
+        out = []
+        for sign in (1, -1):
+            th = theta.copy()
+            th[j] += sign * h
+            prob.set_params(th[:3])
+            out.append(prob.sensitivities(seg, th[3:])[0])
+        prob.set_params(theta[:3])
+        for c in ident.CHANNELS:
+            fd = (out[0][c] - out[1][c]) / (2 * h)
+            floor = 1e-9 * max(1.0, np.max(np.abs(vals[c])))  # the rounding of the differences
+            np.testing.assert_allclose(ders[c][:, :, j], fd, atol=1e-5 * np.max(np.abs(fd)) + floor)
+
+
+def test_recovers_known_parameters_noise_free(planar_free):
+    rec = ident.recording_from_result(planar_free, noise=0.0, truth={"k": 2000.0, "c": 100.0})
+    fit = ident.identify(rec, ["k", "c"], start={"k": 3000.0, "c": 50.0})
+    assert fit.converged
+    np.testing.assert_allclose(fit.estimate, [2000.0, 100.0], rtol=1e-6)
+    assert all(fit.identifiable)
+
+
+def test_standard_errors_cover_the_truth(planar_free):
+    inside = 0
+    for seed in range(3):
+        rec = ident.recording_from_result(planar_free, noise=0.01, seed=seed)
+        fit = ident.identify(rec, ["k", "c"], start={"k": 2200.0, "c": 90.0}, segment=0.4)
+        inside += int(np.all(np.abs(fit.estimate - [2000.0, 100.0]) <= 2 * fit.stderr))
+        assert 0.5 < fit.sigma2 < 2.0  # the weights are the noise levels: unit residual variance
+    assert inside >= 2
+
+
+def test_friction_without_sliding_is_not_identifiable(planar_free):
+    rec = ident.recording_from_result(planar_free, noise=0.01)
+    rec.surfaces = [{"name": "roof", "point": [0.0, 0.0, 5.0], "normal": [0.0, 0.0, -1.0], "stiffness": 1000.0,
+                     "damping": 0.0, "mu": 0.3, "frame": "ee"}]  # never touched
+    fit = ident.identify(rec, ["k", "mu"], max_nfev=6)
+    assert fit.identifiable == [True, False]
+    assert "mu" in fit.notes
+
+
+def test_a_fit_stopped_early_says_so_and_keeps_its_best(planar_free):
+    rec = ident.recording_from_result(planar_free, noise=0.0)
+    fit = ident.identify(rec, ["k"], start={"k": 3000.0}, max_nfev=2, state_nfev=1)
+    assert not fit.converged
+    assert abs(fit.estimate[0] - 2000.0) < abs(3000.0 - 2000.0)
+
+
+def test_bad_input_is_a_named_error(planar_free, tmp_path):
+    rec = ident.recording_from_result(planar_free, noise=0.0)
+    with pytest.raises(ParameterError, match="'fit'.*valid: .*k, c"):
+        ident.identify(rec, ["K9"])
+    lacking = ident.Recording(rec.t, rec.dt, {"encoders": rec.channels["encoders"]}, rec.tau, {}, "planar")
+    with pytest.raises(ParameterError, match="'channels' = 'ee_force'.*encoders"):
+        ident.identify(lacking, ["k"], channels=["encoders", "ee_force"])
+    path = ident.save_recording(rec, tmp_path / "rec.csv", planar_free.robot())
+    text = path.read_text().splitlines()
+    path.write_text("\n".join([text[0].replace("ee_force.z [N]", "ee_force.z"), *text[1:4]]))
+    with pytest.raises(ParameterError, match="'recording column' = 'ee_force.z'"):
+        ident.load_recording(path)
+    path.write_text("\n".join([",".join(text[0].split(",")[:-1]), *[",".join(r.split(",")[:-1]) for r in text[1:4]]]))
+    with pytest.raises(ParameterError, match="a column 'tau.theta2'"):
+        ident.load_recording(path)
+
+
+def test_cli_template_and_errors(tmp_path, capsys):
+    assert main(["identify", "--template", str(tmp_path), "--robot", "spatial"]) == 0
+    header = (tmp_path / "recording.csv").read_text().splitlines()[0]
+    assert header.startswith("t [s],encoders.x_b [m],") and "base_acceleration.tyre_fl.z [m/s^2]" in header
+    assert main(["identify", str(tmp_path / "recording.csv"), "--fit", "K9", "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("fbmm: error:")
