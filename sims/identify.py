@@ -68,7 +68,7 @@ def write_motion(scenario: Scenario, result: Result, path: str | Path) -> Path:
     path = Path(path)
     robot = scenario.robot
     t = np.asarray(result.t)
-    ref = np.array([scenario.trajectory.position(tk) for tk in t])
+    ref = scenario.trajectory.sample(t)[0]
     cols = ["t [s]"] + [f"ee_ref.{'xyz'[r]} [m]" for r in scenario.task_rows] + \
         [f"tau.{robot.q_names[i]} [{'N' if robot.q_names[i] in ('x', 'x_b', 'y_b') else 'N*m'}]"
          for i in robot.actuated]

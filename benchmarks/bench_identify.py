@@ -1,0 +1,160 @@
+"""Identification (``fbmm.identify``): the analytic fit against the same fit with finite-difference Jacobians.
+
+case
+    the excitation experiment of ``--robot`` (``sims.identify.excitation``: approach, press and slide; planar: the
+    roof with mu = 0.3, 4 s; spatial: the wall, 10 s, or ``--duration``), recorded at every step by the native
+    engine, read as the encoders, the base IMU and the force sensor would, with white noise of ``--noise`` times
+    each channel's RMS (seed ``--seed``). The fitted parameters (planar ``k, c, wall_stiffness, mu``; spatial
+    ``K1, K2, c_t, wall_stiffness, mu``) start ``--offset`` off the truth, alternately above and below.
+fits
+    ``jacobian="analytic"`` (forward sensitivities through the step) and ``jacobian="fd"`` (forward differences
+    of simulations: one perturbed simulation of every segment per parameter and one of its segment per state
+    column, the anchors' method), the same stages, segments and tolerances. For each: simulated steps (plain
+    and sensitivity passes; a sensitivity step costs more than a plain one), wall time, residual evaluations,
+    Jacobians, the estimates, their standard errors and relative errors against the truth, and whether it
+    converged. ``--seeds N`` adds the coverage count of the analytic fit over N noise seeds: for each parameter,
+    in how many the ±2σ interval covers the truth.
+per step
+    the cost of one plain step (native engine, the recorded commands replayed by a Python controller, with the
+    channels computed) and one sensitivity step (the Python step's Jacobian with the parameters, in contact with
+    friction where the recording has it), from one segment each.
+
+Usage::
+
+    python benchmarks/bench_identify.py [--robot planar|spatial] [--json PATH] [--seeds N] [--no-fd]
+
+JSON keys: ``benchmark, robot, duration_s, noise, offset, truth, start, fits, per_step, coverage, versions,
+machine, source``; ``fits[analytic|fd]`` has ``steps, wall_s, n_fun, n_jac, converged, message, estimate,
+stderr, rel_error, sigma2``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+if str(Path(__file__).resolve().parent) not in sys.path:
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+import bench_step as bs  # noqa: E402 - the sibling script's versions/machine/source
+
+from fbmm import identify as ident  # noqa: E402
+from sims import identify as experiment  # noqa: E402
+
+
+def _fit(rec: ident.Recording, names: list[str], start: dict[str, float], kind: str, segment: float,
+         verbose: bool) -> dict[str, Any]:
+    fit = ident.identify(rec, names, start=start, jacobian=kind, segment=segment,
+                         progress=(lambda m: print(m, file=sys.stderr, flush=True)) if verbose else None)
+    truth = np.array([rec.truth[n] for n in names])
+    return {"steps": fit.steps, "wall_s": fit.wall, "n_fun": fit.n_fun, "n_jac": fit.n_jac,
+            "converged": fit.converged, "message": fit.message, "estimate": dict(zip(names, fit.estimate.tolist())),
+            "stderr": dict(zip(names, fit.stderr.tolist())),
+            "rel_error": dict(zip(names, ((fit.estimate - truth) / truth).tolist())),
+            "within_2sigma": dict(zip(names, (np.abs(fit.estimate - truth) <= 2 * fit.stderr).tolist())),
+            "identifiable": dict(zip(names, fit.identifiable)), "sigma2": fit.sigma2}
+
+
+def per_step(rec: ident.Recording, names: list[str], segment: float) -> dict[str, Any]:
+    """Milliseconds per plain step and per sensitivity step, on the segment with the most contact."""
+    robot = ident.load_robot(rec.robot, **rec.robot_params)
+    surfaces = ident._surfaces(robot, rec.surfaces)
+    prob = ident._Problem(rec, robot, surfaces, ident.resolve_parameters(robot, surfaces, names), ident.CHANNELS,
+                          segment, None)
+    seg = prob.segments[-1]
+    xi = np.zeros(2 * robot.nv)
+    n = seg.stop - seg.start - 1
+    t0 = time.perf_counter()
+    prob.simulate(seg, xi)
+    plain = (time.perf_counter() - t0) / n
+    t0 = time.perf_counter()
+    prob.sensitivities(seg, xi)
+    sens = (time.perf_counter() - t0) / (n + 1)
+    return {"segment": [seg.start, seg.stop], "in_contact": prob.in_contact(seg), "plain_ms": 1e3 * plain,
+            "sensitivity_ms": 1e3 * sens, "ratio": sens / plain}
+
+
+def run(robot: str = "planar", duration: float | None = None, noise: float = 0.01, offset: float = 0.5,
+        seed: int = 0, seeds: int = 0, fd: bool = True, segment: float = 0.5, verbose: bool = False) -> dict[str, Any]:
+    """Measure; returns the JSON-ready report."""
+    overrides = {} if duration is None else {"duration": duration}
+    scenario = experiment.excitation(robot, **overrides)
+    names = experiment.FIT_DEFAULTS[robot]
+    rec, _ = experiment.synthetic_recording(scenario, noise=noise, seed=seed)
+    truth = {n: rec.truth[n] for n in names}
+    start = {n: truth[n] * (1 + offset if i % 2 == 0 else 1 - offset) for i, n in enumerate(names)}
+    fits = {"analytic": _fit(rec, names, start, "analytic", segment, verbose)}
+    if fd:
+        fits["fd"] = _fit(rec, names, start, "fd", segment, verbose)
+        fits["fd_over_analytic_steps"] = fits["fd"]["steps"] / fits["analytic"]["steps"]
+        fits["fd_over_analytic_wall"] = fits["fd"]["wall_s"] / fits["analytic"]["wall_s"]
+    coverage = None
+    if seeds:
+        counts = dict.fromkeys(names, 0)
+        for s in range(seeds):
+            r, _ = experiment.synthetic_recording(scenario, noise=noise, seed=1000 + s)
+            out = _fit(r, names, start, "analytic", segment, False)
+            for n in names:
+                counts[n] += int(out["within_2sigma"][n])
+        coverage = {"seeds": seeds, "covered": counts}
+    return {"benchmark": "bench_identify", "robot": robot, "duration_s": scenario.duration, "noise": noise,
+            "offset": offset, "segment_s": segment, "truth": truth, "start": start, "fits": fits,
+            "per_step": per_step(rec, names, segment), "coverage": coverage, "versions": bs.versions(),
+            "machine": bs.machine(), "source": bs.source()}
+
+
+def format_table(report: dict[str, Any]) -> str:
+    """The report as plain text."""
+    lines = [f"{report['robot']}: {report['duration_s']:g} s excitation, noise {100 * report['noise']:g} % RMS, "
+             f"start {100 * report['offset']:g} % off"]
+    for kind in ("analytic", "fd"):
+        f = report["fits"].get(kind)
+        if f is None:
+            continue
+        errs = ", ".join(f"{n} {100 * e:+.3f} % (±{2 * f['stderr'][n] / abs(report['truth'][n]) * 100:.2f} %)"
+                         for n, e in f["rel_error"].items())
+        lines.append(f"{kind:<9} {f['steps']:>9} steps {f['wall_s']:8.1f} s  {f['n_fun']} evaluations, "
+                     f"{f['n_jac']} Jacobians, {'converged' if f['converged'] else 'NOT converged'}; {errs}")
+    if "fd_over_analytic_steps" in report["fits"]:
+        lines.append(f"fd / analytic: {report['fits']['fd_over_analytic_steps']:.2f}x the steps, "
+                     f"{report['fits']['fd_over_analytic_wall']:.2f}x the wall time")
+    p = report["per_step"]
+    lines.append(f"per step: plain {p['plain_ms']:.3f} ms, sensitivity {p['sensitivity_ms']:.3f} ms "
+                 f"({p['ratio']:.0f}x; segment {p['segment']}, {'in contact' if p['in_contact'] else 'free'})")
+    if report["coverage"]:
+        c = report["coverage"]
+        lines.append(f"coverage over {c['seeds']} seeds: " + ", ".join(f"{n} {k}/{c['seeds']}"
+                                                                    for n, k in c["covered"].items()))
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Command-line entry point; returns the exit code."""
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--robot", choices=("planar", "spatial"), default="planar")
+    ap.add_argument("--duration", type=float, help="experiment duration [s] (default: the scenario's)")
+    ap.add_argument("--noise", type=float, default=0.01)
+    ap.add_argument("--offset", type=float, default=0.5, help="start offset, fraction of the truth (default 0.5)")
+    ap.add_argument("--segment", type=float, default=0.5)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seeds", type=int, default=0, help="coverage over N more noise seeds (analytic fits)")
+    ap.add_argument("--no-fd", action="store_true", help="skip the finite-difference fit")
+    ap.add_argument("--verbose", action="store_true", help="progress lines on stderr")
+    ap.add_argument("--json", type=Path, metavar="PATH", help="write the report as JSON")
+    args = ap.parse_args(argv)
+    report = run(args.robot, args.duration, args.noise, args.offset, args.seed, args.seeds, not args.no_fd,
+                 args.segment, args.verbose)
+    print(format_table(report))
+    if args.json is not None:
+        args.json.write_text(json.dumps(report, indent=2, default=str))
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
