@@ -475,3 +475,28 @@ def test_the_fast_path_equals_the_checked_path(planar: sims.Scenario, engine: st
         sim.step(a, -1)
     with pytest.raises(ParameterError, match="'n'"):
         sim.step(a, 1.0)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("edit", ["quaternion", "nan"])
+def test_a_kernel_run_state_that_cannot_be_its_own_is_a_state_error(edit: str) -> None:
+    """The fuzz test's find under make sanitize: a spatial SMIC kernel's equilibrium configuration (q_eq, in
+    state.ctrl) with a non-unit quaternion reached Pinocchio's rotation code (an assertion in a checked build,
+    garbage in a release one); a NaN anywhere in state.ctrl likewise."""
+    sc = sims.load_scenario("spatial", task_feedback="slow")
+    sim = sims.simulator(sc)
+    state = sim.reset(sc.q0, sc.v0)
+    sim.step(state, 3)
+    kernel = sim._engine.controller_kernel
+    assert kernel is not None
+    (offset, size), = [(o, n) for _, name, o, n in kernel.slots if name == "q_eq"]
+    d = state.__getstate__()
+    ctrl = np.array(d["core"]["ctrl"])
+    if edit == "quaternion":
+        ctrl[offset + 3:offset + 7] *= 1.5  # the free flyer's quaternion, x y z w after the position
+    else:
+        ctrl[offset] = np.nan
+    d["core"]["ctrl"] = ctrl
+    bad = fbmm.State.__new__(fbmm.State)
+    bad.__setstate__(d)
+    with pytest.raises(StateError, match="q_eq|not finite"):
+        sim.step(bad, 1)

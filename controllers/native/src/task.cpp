@@ -12,6 +12,7 @@
 #include <pinocchio/algorithm/crba.hpp>
 #include <pinocchio/algorithm/frames.hpp>
 #include <pinocchio/algorithm/jacobian.hpp>
+#include <pinocchio/algorithm/joint-configuration.hpp>
 #include <pinocchio/algorithm/kinematics.hpp>
 #include <pinocchio/algorithm/rnea.hpp>
 #include <pinocchio/math/rpy.hpp>
@@ -136,6 +137,14 @@ std::vector<fbmm::Channel> TaskSpace::info_layout() const {
     out.push_back({"Z", dim_});
   }
   return out;
+}
+
+void TaskSpace::check_run_state(const fbmm::Model& model, const double* state) const {
+  if (slot_.q_eq < 0) return;
+  const Eigen::Map<const Vec> q_eq(state + offset_[static_cast<std::size_t>(slot_.q_eq)], robot_.nq);
+  if (!pinocchio::isNormalized(model, q_eq, 1e-6))
+    throw fbmm::StateError("state.ctrl holds the controller's equilibrium configuration (q_eq) with a quaternion "
+                           "that is not of unit norm (within 1e-06); valid: the run state the kernel wrote");
 }
 
 TaskSpace::View TaskSpace::view(double* p) const {

@@ -144,6 +144,11 @@ bool Composite::wants_drift() const {
   return std::any_of(parts_.begin(), parts_.end(), [](const auto& p) { return p->needs_drift(); });
 }
 
+void Composite::check_state(const fbmm::Model& model, const fbmm::State& state) const {
+  for (std::size_t i = 0; i < parts_.size(); ++i)
+    parts_[i]->check_run_state(model, state.ctrl.data() + state_offset_[i]);
+}
+
 std::vector<fbmm::Channel> Composite::info_channels() const {
   std::vector<fbmm::Channel> out;
   std::size_t n = 0;

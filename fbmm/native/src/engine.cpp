@@ -194,6 +194,8 @@ void Engine::check_fits(const State& s) const {
       throw StateError("state.ctrl_info (the native controller's logged signals) has " +
                        std::to_string(s.ctrl_info.size()) + " values; this simulator's controller logs " +
                        std::to_string(info) + " (a state of another controller?)");
+    if (!all_finite(s.ctrl)) throw StateError("state.ctrl (the native controller's run state) is not finite");
+    controller_->check_state(model_, s);
   }
 }
 

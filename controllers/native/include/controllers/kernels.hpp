@@ -69,6 +69,11 @@ class Part {
   virtual std::vector<fbmm::Channel> info_layout() const = 0;
   /// Whether the part reads the EE drift from the shared pass (accelerations in data).
   virtual bool needs_drift() const { return false; }
+  /// Throws fbmm::StateError unless `state` (its run state, finite) can be this part's (ControllerKernel::check_state).
+  virtual void check_run_state(const fbmm::Model& model, const double* state) const {
+    (void)model;
+    (void)state;
+  }
 };
 
 /// The task-space options of controllers.task.TaskSpaceController.
@@ -125,6 +130,7 @@ class TaskSpace final : public Part {
   int dynamic_states() const override { return dynamic_; }
   std::vector<fbmm::Channel> info_layout() const override;
   bool needs_drift() const override { return true; }
+  void check_run_state(const fbmm::Model& model, const double* state) const override;
 
  private:
   struct TaskKin {
@@ -298,6 +304,7 @@ class Composite final : public fbmm::ControllerKernel {
   const std::vector<Slot>& slots() const { return slots_; }
   int state_size() const override { return state_size_; }
   bool calls_python() const override { return python_part_ != nullptr && python_part_->calls_python(); }
+  void check_state(const fbmm::Model& model, const fbmm::State& state) const override;
 
  private:
   Kinematics shared(const fbmm::StepContext& ctx, const fbmm::Measurement& m);

@@ -262,6 +262,12 @@ class ControllerKernel {
   virtual int state_size() const { return 0; }
   /// Whether the kernel calls back into Python (its exceptions can stop a step half-way; see Engine::advance).
   virtual bool calls_python() const { return false; }
+  /// Throws StateError unless state.ctrl (finite, of state_size()) can be this kernel's run state: a
+  /// configuration kept in it must be one the model accepts (unit quaternions). Called by Engine::check_fits.
+  virtual void check_state(const Model& model, const State& state) const {
+    (void)model;
+    (void)state;
+  }
 };
 
 /// The kinds of a State's fields: each one's C++ type and its value in a fresh State. Their names, lower-cased,
