@@ -54,11 +54,13 @@ def _fit(rec: ident.Recording, names: list[str], start: dict[str, float], kind: 
                          progress=(lambda m: print(m, file=sys.stderr, flush=True)) if verbose else None)
     truth = np.array([rec.truth[n] for n in names])
     return {"steps": fit.steps, "wall_s": fit.wall, "n_fun": fit.n_fun, "n_jac": fit.n_jac,
-            "converged": fit.converged, "message": fit.message, "estimate": dict(zip(names, fit.estimate.tolist())),
-            "stderr": dict(zip(names, fit.stderr.tolist())),
-            "rel_error": dict(zip(names, ((fit.estimate - truth) / truth).tolist())),
-            "within_2sigma": dict(zip(names, (np.abs(fit.estimate - truth) <= 2 * fit.stderr).tolist())),
-            "identifiable": dict(zip(names, fit.identifiable)), "sigma2": fit.sigma2}
+            "converged": fit.converged, "message": fit.message,
+            "estimate": dict(zip(names, fit.estimate.tolist(), strict=True)),
+            "stderr": dict(zip(names, fit.stderr.tolist(), strict=True)),
+            "rel_error": dict(zip(names, ((fit.estimate - truth) / truth).tolist(), strict=True)),
+            "within_2sigma": dict(zip(names, (np.abs(fit.estimate - truth) <= 2 * fit.stderr).tolist(),
+                                      strict=True)),
+            "identifiable": dict(zip(names, fit.identifiable, strict=True)), "sigma2": fit.sigma2}
 
 
 def per_step(rec: ident.Recording, names: list[str], segment: float) -> dict[str, Any]:

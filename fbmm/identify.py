@@ -426,8 +426,11 @@ class _Problem:
         return (self._onto_contact(q, v, k) if ONTO_CONTACT else q), v
 
     def _onto_contact(self, q: np.ndarray, v: np.ndarray, k: int) -> np.ndarray:
-        """Move the flexible coordinates (least norm) so that each surface's penetration is the one its measured
-        normal force and current stiffness give (the encoders' noise alone puts the tool mm off the surface)."""
+        """Move the flexible coordinates (least norm) onto each surface's penetration of its measured force.
+
+        The penetration is the measured normal force over the current stiffness; the encoders' noise alone puts the
+        tool millimetres off the surface. Off by default (:data:`ONTO_CONTACT`).
+        """
         rec, robot, model = self.rec, self.robot, self.robot.model
         if "ee_force" not in rec.channels or robot.flexible.size == 0:
             return q
@@ -535,8 +538,10 @@ class _Problem:
         return r
 
     def jacobian_fd(self, x: np.ndarray) -> sparse.csr_matrix:
-        """Forward differences of simulations (the anchors' method): one perturbed simulation of every segment per
-        parameter, one of its own segment per state column."""
+        """Forward differences of simulations (the anchors' method).
+
+        One perturbed simulation of every segment per parameter, one of its own segment per state column.
+        """
         self.n_jac += 1
         p, xis = self.split(x)
         self.set_params(p)
@@ -874,7 +879,7 @@ def identify(recording: Recording, fit: Sequence[str], *, start: Mapping[str, fl
             mu0 = friction_ratio(recording, srf)
             if mu0 is not None:
                 friction_starts[par.name] = (par.value(elements), mu0)
-                setattr(srf, "mu", mu0)
+                srf.mu = mu0
                 if progress is not None:
                     progress(f"{par.name}: starts from the recording's friction ratio {mu0:.4g} (given "
                              f"{friction_starts[par.name][0]:.4g})")
@@ -996,8 +1001,8 @@ def _statistics(prob: _Problem, x: np.ndarray, r: np.ndarray, jac: np.ndarray, c
     p = np.exp(x[:n_p]) * prob.start_values
     notes: dict[str, str] = {}
     blind = diag <= 1e-12 * max(float(np.max(diag, initial=0.0)), 1e-300)
-    for i in np.flatnonzero(blind):
-        notes[names[i]] = "the channels carry no information on it (zero sensitivity)"
+    for idx in np.flatnonzero(blind):
+        notes[names[int(idx)]] = "the channels carry no information on it (zero sensitivity)"
     seen = np.flatnonzero(~blind)
     cov = np.full((n_p, n_p), np.nan)
     sv = np.zeros(0)
@@ -1008,11 +1013,11 @@ def _statistics(prob: _Problem, x: np.ndarray, r: np.ndarray, jac: np.ndarray, c
         weak = sv < SINGULAR_REL * sv[0]
         cov_x = np.linalg.pinv(scaled, rcond=SINGULAR_REL, hermitian=True) / np.outer(scale, scale)
         cov[np.ix_(seen, seen)] = sigma2 * cov_x * np.outer(p[seen], p[seen])  # x = log(p / p_start): ∂p/∂x = p
-        for k, i in enumerate(seen):
+        for k, idx in enumerate(seen):
             if any(weak[m] and abs(u[k, m]) > 0.3 for m in range(len(sv))):
-                notes[names[i]] = ("lies along a direction the recording does not determine (singular value "
-                                   f"{sv[-1] / sv[0]:.2g} of the largest)")
-                cov[i, :] = cov[:, i] = np.nan
+                notes[names[int(idx)]] = ("lies along a direction the recording does not determine (singular value "
+                                          f"{sv[-1] / sv[0]:.2g} of the largest)")
+                cov[idx, :] = cov[:, idx] = np.nan
     stderr = np.sqrt(np.maximum(np.diag(cov), 0.0))
     stderr[~np.isfinite(np.diag(cov))] = np.inf
     with np.errstate(invalid="ignore", divide="ignore"):

@@ -63,8 +63,10 @@ def synthetic_recording(scenario: Scenario, noise: float = 0.01, seed: int = 0) 
 
 
 def write_motion(scenario: Scenario, result: Result, path: str | Path) -> Path:
-    """Write the experiment for hardware: ``t [s]``, the EE reference ``ee_ref.x/y/z [m]`` and the commanded
-    ``tau.<coordinate>`` [N or N·m] of the simulated run, one row per step (CSV)."""
+    """Write the experiment for hardware as a CSV, one row per step of the simulated run.
+
+    Columns: ``t [s]``, the EE reference ``ee_ref.x/y/z [m]`` and the commanded ``tau.<coordinate>`` [N or N·m].
+    """
     path = Path(path)
     robot = scenario.robot
     t = np.asarray(result.t)
@@ -116,8 +118,10 @@ def design(scenario: Scenario, fit: Sequence[str], noise: float = 0.01, segment:
 
 
 def scenario_overrides_of(robot: str, values: Mapping[str, float]) -> dict[str, float]:
-    """Fitted values as overrides of the robot's scenario (``K1`` → ``robot_K1``, ``<surface>.stiffness`` →
-    ``wall_stiffness``), for ``fbmm modes`` on the fitted model."""
+    """Fitted values as overrides of the robot's scenario, for ``fbmm modes`` on the fitted model.
+
+    ``K1`` → ``robot_K1``, ``<surface>.stiffness`` → ``wall_stiffness``.
+    """
     out: dict[str, float] = {}
     for name, value in values.items():
         attr = name.split(".", 1)[1] if "." in name else None

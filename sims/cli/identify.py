@@ -64,11 +64,11 @@ def cmd_identify(args: argparse.Namespace) -> int:
         rec, result = experiment.synthetic_recording(scenario, noise=args.noise, seed=args.seed)
         motion = experiment.write_motion(scenario, result, folder / "motion.csv")
         saved = ident.save_recording(rec, folder / "recording.csv", scenario.robot)
-        fit = parse_list(args.fit, "--fit") if args.fit else experiment.FIT_DEFAULTS[scenario.name]
-        _say(f"experiment design: statistics of a fit of {', '.join(fit)} at the truth")
-        report = experiment.design(scenario, fit, noise=args.noise or 0.01, segment=args.segment)
-        (folder / "design.txt").write_text(report.table() + "\n")
-        print(report.table())
+        names = parse_list(args.fit, "--fit") if args.fit else experiment.FIT_DEFAULTS[scenario.name]
+        _say(f"experiment design: statistics of a fit of {', '.join(names)} at the truth")
+        design = experiment.design(scenario, names, noise=args.noise or 0.01, segment=args.segment)
+        (folder / "design.txt").write_text(design.table() + "\n")
+        print(design.table())
         print(f"wrote {motion}, {saved} (+ .json), {folder / 'design.txt'}")
         return 0
     if args.recording is None:
