@@ -77,7 +77,7 @@ SINGULAR_REL = 1e-8
 #: Accelerometer samples left out at the start of each segment (the filter starts from zero there).
 ACCEL_SKIP = 40
 #: Whether a segment's start guess is moved onto the penetration its measured normal force gives.
-ONTO_CONTACT = False
+ONTO_CONTACT = True
 #: Half width [samples] of the cubic fit to the encoders that gives a segment's start guess (position, velocity).
 GUESS_HALF_WIDTH = 60
 RF = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
@@ -429,7 +429,7 @@ class _Problem:
         """Move the flexible coordinates (least norm) onto each surface's penetration of its measured force.
 
         The penetration is the measured normal force over the current stiffness; the encoders' noise alone puts the
-        tool millimetres off the surface. Off by default (:data:`ONTO_CONTACT`).
+        tool millimetres off the surface (:data:`ONTO_CONTACT`).
         """
         rec, robot, model = self.rec, self.robot, self.robot.model
         if "ee_force" not in rec.channels or robot.flexible.size == 0:
@@ -809,7 +809,7 @@ class Fit:
 
 def identify(recording: Recording, fit: Sequence[str], *, start: Mapping[str, float] | None = None,
              channels: Sequence[str] = CHANNELS, segment: float = 0.5, jacobian: str = "analytic",
-             max_nfev: int = 30, state_nfev: int = 8, staged: bool = True, robot: Robot | None = None,
+             max_nfev: int = 60, state_nfev: int = 20, staged: bool = True, robot: Robot | None = None,
              progress: Callable[[str], None] | None = None) -> Fit:
     """Fit the parameters ``fit`` to ``recording`` (see the module docstring).
 

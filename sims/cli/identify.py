@@ -106,7 +106,7 @@ def register(sub: Any) -> None:
     s.add_argument("--channels", help=f"measured channels to fit (default: {','.join(ident.CHANNELS)})")
     s.add_argument("--start", action="append", metavar="NAME=VALUE", help="start value of a parameter (repeatable)")
     s.add_argument("--segment", type=float, default=0.5, help="segment length [s] (default 0.5)")
-    s.add_argument("--max-nfev", type=int, default=30, help="most evaluations per stage (default 30)")
+    s.add_argument("--max-nfev", type=int, default=60, help="most evaluations per stage (default 60)")
     s.add_argument("--out", help="output folder")
     s.add_argument("--template", metavar="DIR", help="write an empty recording (columns, units) for --robot")
     s.add_argument("--experiment", metavar="DIR", help="write the excitation experiment of --robot: motion.csv, "
