@@ -116,6 +116,10 @@ def validate_params(robot: str, params: Mapping[str, Any]) -> dict[str, float | 
     return check_params(specs, params, f"robot {robot!r}", listed=sorted(specs))
 
 
+#: How far from 1 a quaternion's norm may be in a configuration given to a robot's queries (as in a State's ``q``).
+QUATERNION_TOLERANCE = 1e-6
+
+
 class Robot:
     """A flexible-base mobile manipulator: Pinocchio model, force elements and coordinate index sets.
 
@@ -403,6 +407,18 @@ class Robot:
         """A fresh ``pinocchio.Data`` for this model."""
         return self.model.createData()
 
+    def _configuration(self, value: Any) -> np.ndarray:
+        """``value`` as a configuration of this robot, or a :class:`ParameterError`.
+
+        nq finite floats whose quaternions have unit norm (within :data:`QUATERNION_TOLERANCE`, as a State's ``q``):
+        a quaternion of another norm gave Pinocchio's kinematics NaN (1e300 everywhere) or a rotation that is not one.
+        """
+        q = self._vector("q", value, self.nq)
+        if not pin.isNormalized(self.model, q, QUATERNION_TOLERANCE):
+            raise ParameterError("q", value, f"a configuration of {self.nq} finite numbers whose quaternions have unit "
+                                 f"norm (within {QUATERNION_TOLERANCE:g}; pinocchio.normalize gives one)")
+        return q
+
     def _vector(self, name: str, value: Any, size: int) -> np.ndarray:
         """``value`` as ``size`` finite floats, or a :class:`ParameterError`.
 
@@ -420,7 +436,7 @@ class Robot:
         Raises:
             ParameterError: ``q`` is not nq finite numbers.
         """
-        q = self._vector("q", q, self.nq)
+        q = self._configuration(q)
         pin.framesForwardKinematics(self.model, self.data, q)
         return self.data.oMf[self.ee_frame_id].translation.copy()
 
@@ -484,7 +500,7 @@ class Robot:
         Raises:
             ParameterError: ``q`` or ``v`` is not nq / nv finite numbers.
         """
-        return self._passive(self._private_elements(), self._vector("q", q, self.nq), self._vector("v", v, self.nv),
+        return self._passive(self._private_elements(), self._configuration(q), self._vector("v", v, self.nv),
                              t)
 
     def element_values(self, q: np.ndarray, v: np.ndarray | None = None, t: float = 0.0
@@ -499,7 +515,7 @@ class Robot:
         Returns:
             ``{element name: {channel: array}}``, computed on private copies of the elements.
         """
-        q = self._vector("q", q, self.nq)
+        q = self._configuration(q)
         v = np.zeros(self.nv) if v is None else self._vector("v", v, self.nv)
         elements = self._private_elements()
         self._passive(elements, q, v, t)
@@ -507,7 +523,7 @@ class Robot:
 
     def potential_energy(self, q: np.ndarray) -> float:
         """Gravity plus elastic energy [J] at ``q`` (gravity from Pinocchio); ``q`` checked as :meth:`ee_position`."""
-        q = self._vector("q", q, self.nq)
+        q = self._configuration(q)
         e = pin.computePotentialEnergy(self.model, self.data, q)
         pin.framesForwardKinematics(self.model, self.data, q)
         return float(e + sum(el.potential_energy(self.model, self.data, q) for el in self.force_elements))
@@ -532,7 +548,7 @@ class Robot:
             ModelError: no equilibrium found (e.g. a unilateral base that tips over).
             ParameterError: ``ee_force`` is not 3 finite numbers.
         """
-        q_ref = self.q0.copy() if q is None else np.array(self._vector("q", q, self.nq))
+        q_ref = self.q0.copy() if q is None else np.array(self._configuration(q))
         flex = self.flexible
         if flex.size == 0:
             return q_ref

@@ -37,7 +37,7 @@ import pinocchio as pin
 
 from fbmm.errors import ParameterError, SimulationError, StateError
 from fbmm.noise import NoiseGenerator
-from fbmm.robot import Robot
+from fbmm.robot import QUATERNION_TOLERANCE, Robot  # one tolerance for every configuration fbmm is given
 from fbmm.validation import check_array
 
 __all__ = ["State", "StateLayout", "ReferenceCore", "check_core", "Field", "STATE_FIELDS"]
@@ -45,8 +45,6 @@ __all__ = ["State", "StateLayout", "ReferenceCore", "check_core", "Field", "STAT
 #: The largest step index a state may hold: t = k·dt stays exact, and k never overflows (the C++ kMaxStepIndex).
 MAX_STEP_INDEX = 2**53
 
-#: How far from 1 a quaternion's norm may be in a state's ``q`` (as :meth:`fbmm.Simulator.reset` requires).
-QUATERNION_TOLERANCE = 1e-6
 
 
 @dataclass(frozen=True)

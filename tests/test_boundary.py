@@ -500,3 +500,12 @@ def test_a_kernel_run_state_that_cannot_be_its_own_is_a_state_error(edit: str) -
     bad.__setstate__(d)
     with pytest.raises(StateError, match="q_eq|not finite"):
         sim.step(bad, 1)
+
+
+@pytest.mark.parametrize("query", ["ee_position", "potential_energy", "static_equilibrium"])
+def test_a_robot_query_refuses_a_configuration_whose_quaternion_is_not_unit(query: str) -> None:
+    """CI's draw of the fuzz test: 1e300 in every entry of the spatial q gave ee_position NaN, status ok."""
+    robot = fbmm.load_robot("spatial")
+    with pytest.raises(fbmm.ParameterError, match="quaternions have unit norm") as info:
+        getattr(robot, query)(np.full(robot.nq, 1e300))
+    assert info.value.name == "q"
