@@ -101,8 +101,10 @@ CASE_TIMES: list[tuple[float, float]] = []
 
 
 def timed_case(params: dict[str, Any]) -> dict[str, Any]:
-    """``run_case``, its wall and thread CPU time kept in :data:`CASE_TIMES` (wall − CPU: waiting, for the GIL or a
-    CPU)."""
+    """``run_case``, its wall and thread CPU time kept in :data:`CASE_TIMES`.
+
+    Wall − CPU is waiting, for the GIL or a CPU.
+    """
     w0, c0 = time.perf_counter(), time.thread_time()
     try:
         return run_case(params)
@@ -388,7 +390,8 @@ def main(argv: Sequence[str] | None = None) -> int:
           f"{one['case_wall_s'] * 1e3:.1f}, {one['case_cpu_s'] * 1e3:.1f}, {one['case_wait_s'] * 1e3:.1f} ms); "
           f"process CPU a sweep {statistics.median(threads['cpu_s_each']):.2f} s (alone "
           f"{statistics.median(one['cpu_s_each']):.2f} s)")
-    print(f"  rollout chunks of {chunks['chunk']}   : {chunks['runs_per_s']:7.3f} runs/s  ({chunks['elapsed_s']:.2f} s; "
+    print(f"  rollout chunks of {chunks['chunk']}   : {chunks['runs_per_s']:7.3f} runs/s  "
+          f"({chunks['elapsed_s']:.2f} s; "
           f"{each(chunks)}): efficiency {chunks['efficiency']:.0%}, rows identical: {chunks['rows_identical']}")
     print(f"  2 workers (Dask)      : {two['runs_per_s']:7.3f} runs/s  ({two['elapsed_s']:.2f} s; {each(two)}; "
           f"cluster start {two['cluster_start_s']:.2f} s, warm-up {two['warmup_s']:.2f} s, cold "

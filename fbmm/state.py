@@ -30,7 +30,7 @@ import operator
 import pickle
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pinocchio as pin
@@ -181,6 +181,23 @@ def load_numbers(core: Any, d: dict[str, Any]) -> None:
 class ReferenceCore:
     """The numbers of a :class:`State` for the reference (Python) engine: one attribute per :data:`STATE_FIELDS`."""
 
+    # STATE_FIELDS's names, annotated for type checkers (tests/test_state_schema.py holds them equal to it)
+    k: int
+    q: np.ndarray
+    v: np.ndarray
+    tau_cmd: np.ndarray
+    active_cmd: np.ndarray
+    ctrl_ready: bool
+    sensed: bool
+    sensor_prev: np.ndarray
+    sensor_acc: np.ndarray
+    sensor_has_prev: bool
+    rng: NoiseGenerator
+    friction_prev: np.ndarray
+    actuator_force_prev: np.ndarray
+    ctrl: np.ndarray
+    ctrl_info: np.ndarray
+
     def __init__(self, layout: StateLayout, q: np.ndarray, v: np.ndarray, seed: int) -> None:
         for f in STATE_FIELDS:
             if f.kind == "index":
@@ -292,6 +309,10 @@ class State:
     Threads: a State is stepped by one thread at a time; a second thread stepping it meanwhile gets a
     :class:`fbmm.errors.ConcurrentUseError` (use :meth:`copy` for another thread).
     """
+
+    if TYPE_CHECKING:  # the public fields of STATE_FIELDS, properties made from it below (_public_field)
+        sensor_prev = sensor_acc = friction_prev = actuator_force_prev = property(
+            lambda self: np.zeros(0), lambda self, value: None)
 
     __slots__ = ("_core", "_robot", "layout", "_controller", "_controller_blob", "info", "engine", "_attached",
                  "__weakref__")

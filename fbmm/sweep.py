@@ -510,7 +510,7 @@ def run_sweep(run_case: Callable[[dict[str, Any]], Mapping[str, Any]], cases: It
             finish(execute(run_case, c))
     elif todo and not scheduler:
         _run_on_threads(run_case, [c for _, c in todo], workers, finish)
-    elif todo:
+    elif todo and scheduler:
         from distributed import as_completed  # the extra "dist", only with a scheduler
 
         client = _client(scheduler)

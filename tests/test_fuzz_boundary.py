@@ -212,8 +212,8 @@ def scalar_field(name: str, good: Any) -> st.SearchStrategy[Any]:
 
 
 SCALARS = ("k", "ctrl_ready", "sensed", "sensor_has_prev", "rng")
-ARRAYS = ("q", "v", "tau_cmd", "active_cmd", "sensor_prev", "sensor_acc", "friction_prev", "actuator_force_prev", "ctrl",
-          "ctrl_info")
+ARRAYS = ("q", "v", "tau_cmd", "active_cmd", "sensor_prev", "sensor_acc", "friction_prev", "actuator_force_prev",
+          "ctrl", "ctrl_info")
 
 
 def field_value(field: str, core: dict[str, Any]) -> st.SearchStrategy[Any]:

@@ -60,3 +60,11 @@ def test_a_public_field_is_assigned_by_copy_with_its_shape_checked() -> None:
     np.testing.assert_array_equal(state.to_dict()["friction_prev"], 1.0)
     with pytest.raises(fbmm.ParameterError, match="state.actuator_force_prev"):
         state.actuator_force_prev = np.zeros(2)
+
+
+def test_the_annotations_for_type_checkers_name_the_schema() -> None:
+    from fbmm.state import ReferenceCore
+
+    assert list(ReferenceCore.__annotations__) == [f.name for f in STATE_FIELDS]
+    public = {name for name, value in vars(fbmm.State).items() if isinstance(value, property)} - {"q", "v"}
+    assert {f.name for f in STATE_FIELDS if f.public} <= public

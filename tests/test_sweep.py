@@ -24,6 +24,7 @@ import psutil
 import pytest
 
 import fbmm
+from fbmm import description
 from fbmm.sweep import (
     MAX_BATCH,
     ResultsTable,
@@ -36,7 +37,6 @@ from fbmm.sweep import (
     run_id,
     run_sweep,
 )
-from fbmm import description
 from sims.cli import main
 from sims.scenario_sweep import build_cases, run_case, sweep
 

@@ -184,7 +184,7 @@ class ForceElement(ABC):
         if cls.native_class is None:
             return None
         owner = next(c for c in cls.__mro__ if "native_class" in vars(c))
-        if cls.compute is not owner.compute:
+        if cls.compute is not getattr(owner, "compute", None):
             return None
         return getattr(engine(), cls.native_class)(*self.native_args(nv))
 

@@ -2,8 +2,8 @@
 
 Every run's metrics go to ``DIR/results.csv`` as it finishes; rerunning the same command skips the runs
 already in the table. ``--workers N`` runs N cases at once on threads of this process, ``--scheduler ADDRESS`` on a
-Dask cluster (:func:`fbmm.sweep.run_sweep`). Every name and value is checked before any run, so a typo stops the sweep with one line
-and exit code 2 and no results file.
+Dask cluster (:func:`fbmm.sweep.run_sweep`). Every name and value is checked before any run, so a typo stops the
+sweep with one line and exit code 2 and no results file.
 """
 
 from __future__ import annotations
