@@ -29,13 +29,19 @@ $(BIN)/python:
 	$(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install --upgrade pip
 
-$(BUILD_REQS): $(BIN)/python pyproject.toml
-	$(BIN)/python -m pip install build
-	$(BIN)/python -c '$(PRINT_REQUIRES)' static > $@.txt
-	$(BIN)/python -m pip install -r $@.txt
-	$(BIN)/python -c '$(PRINT_REQUIRES)' editable > $@.txt
-	$(BIN)/python -m pip install -r $@.txt
+# The build requirements into the venv whose bin/ is $(1): pyproject's, then what the backend adds for an
+# editable build here (both venvs, .venv and the checked build's, install them the same way).
+define install_build_requires
+	$(1)/python -m pip install build
+	$(1)/python -c '$(PRINT_REQUIRES)' static > $@.txt
+	$(1)/python -m pip install -r $@.txt
+	$(1)/python -c '$(PRINT_REQUIRES)' editable > $@.txt
+	$(1)/python -m pip install -r $@.txt
 	touch $@
+endef
+
+$(BUILD_REQS): $(BIN)/python pyproject.toml
+	$(call install_build_requires,$(BIN))
 
 $(STAMP): $(BUILD_REQS) pyproject.toml CMakeLists.txt $(NATIVE) $(PYFILES)
 	$(BIN)/python -m pip install --no-build-isolation -e '.[all]'
@@ -83,12 +89,7 @@ $(SAN_BIN)/python:
 	$(SAN_BIN)/python -m pip install --upgrade pip
 
 $(SAN_VENV)/.build-requires: $(SAN_BIN)/python pyproject.toml
-	$(SAN_BIN)/python -m pip install build
-	$(SAN_BIN)/python -c '$(PRINT_REQUIRES)' static > $@.txt
-	$(SAN_BIN)/python -m pip install -r $@.txt
-	$(SAN_BIN)/python -c '$(PRINT_REQUIRES)' editable > $@.txt
-	$(SAN_BIN)/python -m pip install -r $@.txt
-	touch $@
+	$(call install_build_requires,$(SAN_BIN))
 
 $(SAN_STAMP): $(SAN_VENV)/.build-requires pyproject.toml CMakeLists.txt $(NATIVE) $(PYFILES)
 	rm -f $(SAN_VENV)/.installed-*

@@ -61,20 +61,18 @@ class SpringDamper(ForceElement):
         self.frame_a = robot.ensure_point_frame(f"{self.name}_a", self.link_a, self.point_a)
         self.frame_b = robot.ensure_point_frame(f"{self.name}_b", self.link_b, self.point_b)
 
-    def _geometry(self, model: pin.Model, data: pin.Data, v: np.ndarray
-                  ) -> tuple[np.ndarray, np.ndarray, float, float]:
-        """``D = J_b − J_a`` (3, nv), ``u``, ``L`` and ``f`` at the kinematics in ``data``."""
+    def _geometry(self, model: pin.Model, data: pin.Data) -> tuple[np.ndarray, np.ndarray, float]:
+        """``D = J_b − J_a`` (3, nv), ``u`` and ``L`` at the kinematics in ``data`` (``u = 0`` at ``L = 0``)."""
         jac = point_jacobian(model, data, self.frame_b) - point_jacobian(model, data, self.frame_a)
         d = data.oMf[self.frame_b].translation - data.oMf[self.frame_a].translation
         length = float(np.linalg.norm(d))
-        u = d / length if length > 0.0 else np.zeros(3)
-        f = -self.k * (length - self.rest) - self.c * float(u @ (jac @ v))
-        return jac, u, length, f
+        return jac, (d / length if length > 0.0 else np.zeros(3)), length
 
     def compute(self, model: pin.Model, data: pin.Data, q: np.ndarray, v: np.ndarray, t: float,
                 tau: np.ndarray) -> None:
         """Add ``(J_b − J_a)ᵀ f u``."""
-        jac, u, length, f = self._geometry(model, data, v)
+        jac, u, length = self._geometry(model, data)
+        f = -self.k * (length - self.rest) - self.c * float(u @ (jac @ v))
         tau += jac.T @ (f * u)
         self.values["force"][0] = f
         self.values["length"][0] = length
@@ -119,10 +117,8 @@ class SpringDamper(ForceElement):
 
     def stiff_directions(self, model: pin.Model, data: pin.Data, q: np.ndarray) -> list[tuple[np.ndarray, float]]:
         """Along the spring (``Dᵀ u``), stiffness ``k``; none while the points coincide."""
-        jac = point_jacobian(model, data, self.frame_b) - point_jacobian(model, data, self.frame_a)
-        d = data.oMf[self.frame_b].translation - data.oMf[self.frame_a].translation
-        length = float(np.linalg.norm(d))
-        return [(jac.T @ (d / length), self.k)] if length > 0.0 else []
+        jac, u, length = self._geometry(model, data)
+        return [(jac.T @ u, self.k)] if length > 0.0 else []
 
     def describe(self) -> str:
         """One line for ``fbmm info``."""
