@@ -1,0 +1,192 @@
+"""fbmm.ocp (issue 30): the plant is the engine's step, its derivatives are central differences', the solver's LQ
+answer is the discrete Riccati equation's, and MPC's options and non-convergence are named."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.linalg
+
+import fbmm
+import sims
+from fbmm.ocp import BaseVibration, ContactForce, Costs, EEPosition, Effort, Plant
+from fbmm.ocp.plant import NodeDerivatives
+
+crocoddyl = pytest.importorskip("crocoddyl")
+from fbmm.ocp.solver import StateManifold, solve  # noqa: E402
+
+
+def _planar_in_contact() -> tuple[sims.Scenario, np.ndarray, np.ndarray]:
+    """The planar scenario and a state of its SMIC run pressing on the roof (and moving)."""
+    sc = sims.load_scenario("planar", duration=2.0)
+    sim = sims.simulator(sc)
+    state = sim.reset(sc.q0, sc.v0)
+    sim.step(state, 1700)
+    return sc, state.q.copy(), state.v.copy()
+
+
+def _spatial_in_contact() -> tuple[sims.Scenario, np.ndarray, np.ndarray]:
+    """The spatial scenario at a state of its SMIC run on the wall (friction active)."""
+    sc = sims.load_scenario("spatial")
+    sim = sims.simulator(sc)
+    state = sim.reset(sc.q0, sc.v0)
+    sim.step(state, 3000)
+    return sc, state.q.copy(), state.v.copy()
+
+
+@pytest.mark.parametrize("case", ["planar", "spatial"])
+def test_node_step_is_the_engines(case: str) -> None:
+    """Plant.step is Simulator.step of the same robot (a controller holding u), and the linearisation's own
+    step repeats it to rounding."""
+    sc, q, v = _planar_in_contact() if case == "planar" else _spatial_in_contact()
+    plant = Plant(sc.robot, sc.surface, sc.dt, 5, actuators=["avcb"])
+    rng = np.random.default_rng(1)
+    u = rng.normal(0.0, 2.0, plant.nu)
+    x1 = plant.step(plant.state(q, v), u)
+
+    class Hold:
+        def reset(self, robot: fbmm.Robot, measurement: fbmm.Measurement) -> None:
+            pass
+
+        def __call__(self, t: float, measurement: fbmm.Measurement) -> fbmm.Command:
+            tau, active = plant.command(u)
+            return fbmm.Command(tau, {"avcb": active[:sc.robot.actuators["avcb"].size]})
+
+    sim = fbmm.Simulator(sc.robot, sc.surface, Hold(), dt=sc.dt)
+    state = sim.reset(q, v)
+    sim.step(state, 5)
+    assert np.array_equal(x1, plant.state(state.q, state.v))
+    d = plant.derivatives(plant.state(q, v), u)
+    assert np.allclose(d.x_next, x1, rtol=0.0, atol=1e-12)
+
+
+@pytest.mark.parametrize("case", ["planar", "spatial"])
+def test_node_derivatives_against_central_differences(case: str) -> None:
+    """F_x, F_u of a node of 5 steps against central differences of the engine's step on the manifold."""
+    sc, q, v = _planar_in_contact() if case == "planar" else _spatial_in_contact()
+    plant = Plant(sc.robot, sc.surface, sc.dt, 5, actuators=["avcb"])
+    u = np.linspace(-1.0, 1.0, plant.nu)
+    x = plant.state(q, v)
+    d = plant.derivatives(x, u)
+    assert case == "planar" or d.friction_fd  # the spatial wall's friction is part of what is differentiated
+    h = 1e-6
+    fx = np.zeros_like(d.Fx)
+    for k in range(plant.ndx):
+        e = np.zeros(plant.ndx)
+        e[k] = h
+        fx[:, k] = (plant.difference(d.x_next, plant.step(plant.integrate(x, e), u))
+                    - plant.difference(d.x_next, plant.step(plant.integrate(x, -e), u))) / (2 * h)
+    fu = np.zeros_like(d.Fu)
+    for k in range(plant.nu):
+        e = np.zeros(plant.nu)
+        e[k] = h
+        fu[:, k] = (plant.difference(d.x_next, plant.step(x, u + e))
+                    - plant.difference(d.x_next, plant.step(x, u - e))) / (2 * h)
+    scale_x, scale_u = np.abs(fx).max(), np.abs(fu).max()
+    assert np.abs(d.Fx - fx).max() <= 1e-5 * scale_x
+    assert np.abs(d.Fu - fu).max() <= 1e-5 * scale_u
+
+
+def test_cost_derivatives_against_central_differences() -> None:
+    """The terms' Gauss-Newton Jacobians (EE position, contact force, base vibration, effort) against differences."""
+    sc, q, v = _planar_in_contact()
+    plant = Plant(sc.robot, sc.surface, sc.dt, 1)
+    costs = Costs(plant, [EEPosition(sc.trajectory, [0, 2], 1e3), ContactForce(2.25, weight=2.0),
+                          BaseVibration(10.0), Effort([0.1, 0.2, 0.3], plant.nu, np.ones(plant.nu))])
+    x, u, t = plant.state(q, v), np.array([1.0, 2.0, -1.0]), 1.7
+    _, r, rx, ru = costs.evaluate(x, u, t, derivatives=True)
+    assert r.size == 2 + 1 + 1 + 3
+    h = 1e-7
+    num = np.column_stack([(costs.evaluate(plant.integrate(x, h * e), u, t)[1]
+                            - costs.evaluate(plant.integrate(x, -h * e), u, t)[1]) / (2 * h)
+                           for e in np.eye(plant.ndx)])
+    assert np.allclose(rx, num, rtol=1e-6, atol=1e-6 * np.abs(num).max())
+    num_u = np.column_stack([(costs.evaluate(x, u + h * e, t)[1] - costs.evaluate(x, u - h * e, t)[1]) / (2 * h)
+                             for e in np.eye(plant.nu)])
+    assert np.allclose(ru, num_u, atol=1e-8)
+
+
+def test_solver_lq_equals_discrete_riccati() -> None:
+    """crocoddyl's FDDP through fbmm's action model on a linear plant with quadratic costs: the first node's
+    feedback gain and control are the infinite-horizon discrete Riccati solution's (scipy), the cost ½x₀ᵀPx₀."""
+    rng = np.random.default_rng(0)
+    n, m = 4, 2
+    a = np.eye(n) + 0.1 * rng.standard_normal((n, n))
+    b = rng.standard_normal((n, m))
+    q_w, r_w = np.diag([1.0, 2.0, 3.0, 4.0]), np.diag([0.5, 0.2])
+
+    class Linear:
+        nu, interval = m, 0.1
+
+        def step(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+            return a @ x + b @ u
+
+        def derivatives(self, x: np.ndarray, u: np.ndarray) -> NodeDerivatives:
+            return NodeDerivatives(a @ x + b @ u, a, b, False)
+
+        def control_limits(self) -> tuple[np.ndarray, np.ndarray]:
+            return np.full(m, -np.inf), np.full(m, np.inf)
+
+    class Quadratic:
+        def __init__(self, terminal: bool) -> None:
+            self.terminal = terminal
+
+        def evaluate(self, x: np.ndarray, u: np.ndarray, t: float, derivatives: bool = False
+                     ) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
+            wu = np.zeros((m, m)) if self.terminal else np.sqrt(r_w)
+            r = np.concatenate([np.sqrt(q_w) @ x, wu @ u])
+            return 0.5 * float(r @ r), r, np.vstack([np.sqrt(q_w), np.zeros((m, n))]), np.vstack([np.zeros((n, m)),
+                                                                                                  wu])
+
+    p = scipy.linalg.solve_discrete_are(a, b, q_w, r_w)
+    k = np.linalg.solve(r_w + b.T @ p @ b, b.T @ p @ a)
+    x0 = rng.standard_normal(n)
+    for solver in ("fddp", "boxfddp"):
+        plan = solve(Linear(), x0, Quadratic(False), Quadratic(True), 200, state=crocoddyl.StateVector(n),
+                     solver=solver)
+        assert plan.status == "converged"
+        assert np.allclose(plan.K[0], k, rtol=0.0, atol=1e-8)
+        assert np.allclose(plan.us[0], -k @ x0, atol=1e-8)
+        assert plan.cost == pytest.approx(0.5 * x0 @ p @ x0, rel=1e-9)
+
+
+def test_state_manifold_jacobians() -> None:
+    """The free-flyer state manifold's integrate/difference Jacobians against central differences."""
+    robot = fbmm.load_robot("spatial")
+    st = StateManifold(robot.model)
+    rng = np.random.default_rng(2)
+    x0 = np.concatenate([robot.q0, rng.normal(size=robot.nv)])
+    dx = 0.1 * rng.normal(size=2 * robot.nv)
+    x1 = st.integrate(x0, dx)
+    assert np.allclose(st.diff(x0, x1), dx, atol=1e-12)
+    j0, j1 = st.Jdiff(x0, x1)
+    ji0, ji1 = st.Jintegrate(x0, dx)
+    h = 1e-6
+    cols: dict[str, list[np.ndarray]] = {name: [] for name in ("d0", "d1", "i0", "i1")}
+    for e in np.eye(2 * robot.nv):
+        cols["d0"].append((st.diff(st.integrate(x0, h * e), x1) - st.diff(st.integrate(x0, -h * e), x1)) / (2 * h))
+        cols["d1"].append((st.diff(x0, st.integrate(x1, h * e)) - st.diff(x0, st.integrate(x1, -h * e))) / (2 * h))
+        cols["i0"].append((st.diff(x1, st.integrate(st.integrate(x0, h * e), dx))
+                           - st.diff(x1, st.integrate(st.integrate(x0, -h * e), dx))) / (2 * h))
+        cols["i1"].append((st.diff(x1, st.integrate(x0, dx + h * e))
+                           - st.diff(x1, st.integrate(x0, dx - h * e))) / (2 * h))
+    for mat, name in ((j0, "d0"), (j1, "d1"), (ji0, "i0"), (ji1, "i1")):
+        assert np.allclose(mat, np.column_stack(cols[name]), atol=1e-7), name
+
+
+@pytest.mark.parametrize("bad, match", [
+    ({"weight": -1.0}, "EEPosition.weight"),
+    ({"weight": float("nan")}, "EEPosition.weight"),
+])
+def test_negative_weight_is_a_named_error(bad: dict[str, float], match: str) -> None:
+    """A weight < 0 or not finite is a ParameterError naming the term's weight."""
+    with pytest.raises(fbmm.ParameterError, match=match):
+        EEPosition(lambda t: (np.zeros(3),), weight=bad["weight"])
+
+
+def test_horizon_below_one_is_a_named_error() -> None:
+    """A horizon < 1 is a ParameterError naming 'horizon'."""
+    sc = sims.load_scenario("planar")
+    plant = Plant(sc.robot, sc.surface, sc.dt, 10)
+    with pytest.raises(fbmm.ParameterError, match="'horizon'"):
+        solve(plant, plant.state(sc.q0, sc.v0), None, None, 0)
