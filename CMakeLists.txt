@@ -111,7 +111,7 @@ endfunction()
 
 # The extension is installed in site-packages/<package>/ next to site-packages/cmeel.prefix/lib, where the pin
 # wheel keeps libpinocchio_*.so and the Boost libraries: one $ORIGIN-relative entry, nothing from the build
-# environment (which pip deletes after an isolated build). fbmm.native imports pinocchio first in any case.
+# environment (which pip deletes after an isolated build). fbmm.core.extension imports pinocchio first in any case.
 set(FBMM_INSTALL_RPATH "$ORIGIN/../cmeel.prefix/lib")
 
 # fbmm_native_package(<package> <module> <library> <dir> [LINK <targets>...])

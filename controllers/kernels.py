@@ -1,7 +1,7 @@
 """Native forms of the built-in controllers (the C++ kernels in ``controllers/native/``).
 
 Each built-in controller class offers ``native_kernel(spec)``, which the native engine calls when a simulator is
-built (:class:`fbmm.native_engine.KernelSpec`): it returns a :class:`fbmm.controller.NativeController` whose
+built (:class:`fbmm.core.compiled.KernelSpec`): it returns a :class:`fbmm.controller.NativeController` whose
 kernel runs inside the engine's step, or None when some part cannot (a trajectory or a force element written in
 Python), in which case the controller runs in Python, called back from the engine. A
 :class:`~controllers.composite.Composite` of native parts is one native kernel; a Composite with parts written
@@ -20,11 +20,11 @@ import numpy as np
 
 from controllers.arm_damping import ArmDamping
 from fbmm.controller import NativeController
+from fbmm.core.extension import engine
 from fbmm.errors import ParameterError
-from fbmm.native import engine
 
 if TYPE_CHECKING:
-    from fbmm.native_engine import KernelSpec
+    from fbmm.core.compiled import KernelSpec
 
 __all__ = ["native_part", "native_kind", "composite_kernel"]
 

@@ -5,7 +5,11 @@ The core layer: robots (:func:`load_robot`), force elements, sensors, the semi-i
 (package ``sims``) build on it; this package never imports them.
 """
 
+import sys
+
 from fbmm.controller import Command, Controller, Measurement  # noqa: E402
+from fbmm.core import state as _core_state  # noqa: E402
+from fbmm.core.state import State  # noqa: E402
 from fbmm.errors import (  # noqa: E402
     ConcurrentUseError,
     ControllerError,
@@ -34,8 +38,11 @@ from fbmm.robot import Robot, load_robot  # noqa: E402
 from fbmm.rollout import BatchWarning, rollout  # noqa: E402
 from fbmm.sensors import SensorNoise, Sensors  # noqa: E402
 from fbmm.simulator import Simulator, StabilityWarning, simulate, stability_estimate  # noqa: E402
-from fbmm.state import State  # noqa: E402
 from fbmm.version import __version__  # noqa: E402
+
+# The engine's Python side moved into fbmm.core (docs/design.md §2). A State pickled by fbmm 0.2 names its class
+# fbmm.state.State, and pickle imports that module by name: the old name stays an alias of fbmm.core.state.
+sys.modules.setdefault("fbmm.state", _core_state)
 
 __all__ = [
     "__version__",

@@ -97,9 +97,9 @@ class StatefulController(Controller, Protocol):
 
 @dataclass
 class NativeController:
-    """A controller's native form: a kernel the engine runs with no Python call (see :mod:`fbmm.native_engine`).
+    """A controller's native form: a kernel the engine runs with no Python call (see :mod:`fbmm.core.compiled`).
 
-    A controller class offers one through ``native_kernel(spec: fbmm.native_engine.KernelSpec) ->
+    A controller class offers one through ``native_kernel(spec: fbmm.core.compiled.KernelSpec) ->
     NativeController | None`` (None: run it in Python).
 
     Attributes:

@@ -38,7 +38,7 @@ class Result:
             ``contact.<name>.<channel>`` (``normal_force``, ``penetration``, ``friction``, ``force``, ``sticking``,
             ``in_contact``); passive-element channels are
             ``force.<element>.<channel>``, actuator forces ``active.<name>``, controller signals ``info.<key>``
-            (see :mod:`fbmm.recorder`). ``meta["aliases"]`` maps the 0.1 names to channels (same arrays, saved
+            (see :mod:`fbmm.core.recorder`). ``meta["aliases"]`` maps the 0.1 names to channels (same arrays, saved
             once).
         meta: JSON-serialisable inputs: robot name, parameters and URDF text, dt, duration, controller
             description, scenario (when run through ``sims``), status.

@@ -16,6 +16,7 @@ import numpy.typing as npt
 import pinocchio as pin
 from scipy import optimize
 
+from fbmm.core.extension import available, engine
 from fbmm.description import (
     builtin_xacro,
     check_urdf,
@@ -29,7 +30,6 @@ from fbmm.description import (
 )
 from fbmm.errors import ModelError, ParameterError
 from fbmm.forces import TAGS, Actuator, ForceElement, JointActuator, PlaneContact, PointActuator
-from fbmm.native import available, engine
 from fbmm.validation import PARAM_MAX, check_array, check_finite_vector, check_params
 
 __all__ = ["Robot", "load_robot", "register_robot", "robot_names", "RobotLoader", "ParamSpec", "BUILTIN_PARAMS",

@@ -28,13 +28,13 @@ from typing import Any
 
 import numpy as np
 
+from fbmm.core.compiled import NativeEngine, divergence_error
+from fbmm.core.extension import engine as native_module
+from fbmm.core.recorder import Recorder, record_rows
+from fbmm.core.state import State
 from fbmm.errors import ParameterError, RolloutError, SimulationDiverged
-from fbmm.native import engine as native_module
-from fbmm.native_engine import NativeEngine, divergence_error
-from fbmm.recorder import Recorder, record_rows
 from fbmm.result import Result
 from fbmm.simulator import MAX_RECORDS, MAX_STEPS, Simulator
-from fbmm.state import State
 
 __all__ = ["rollout", "BatchWarning"]
 

@@ -5,9 +5,9 @@ nothing that changes during one; ``state = sim.reset(q0, v0)`` makes a :class:`f
 ``sim.step(state, n)`` advances it ``n`` steps in place; ``sim.run(state, duration)`` advances it and records
 a :class:`fbmm.Result`. :func:`simulate` is ``reset`` + ``run`` (the 0.1 call, unchanged).
 
-Two engines step states with the same physics: ``"reference"`` (:mod:`fbmm.reference`, plain Python, the
+Two engines step states with the same physics: ``"reference"`` (:mod:`fbmm.core.reference`, plain Python, the
 readable specification and the oracle) and ``"native"`` (the C++ core on Pinocchio). The step itself is
-described in :mod:`fbmm.reference`.
+described in :mod:`fbmm.core.reference`.
 """
 
 from __future__ import annotations
@@ -17,13 +17,17 @@ import inspect
 import math
 import warnings
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 import pinocchio as pin
 
-from fbmm.controller import Command, Controller
+from fbmm.controller import Controller
+from fbmm.core.compiled import NativeEngine, divergence_error
+from fbmm.core.recorder import Recorder, record_rows
+from fbmm.core.reference import ReferenceEngine
+from fbmm.core.setup import Setup, describe_controller, short_repr
+from fbmm.core.state import State, StateLayout, _copy_controller, _load_controller, _PendingCore, check_core
 from fbmm.errors import (
     ConcurrentUseError,
     ControllerError,
@@ -32,14 +36,10 @@ from fbmm.errors import (
     SimulationError,
     StateError,
 )
-from fbmm.forces import Actuator, ForceElement, PlaneContact, PointActuator
-from fbmm.native_engine import NativeEngine, divergence_error
-from fbmm.recorder import Recorder, record_rows
-from fbmm.reference import ReferenceEngine
+from fbmm.forces import Actuator, PlaneContact, PointActuator
 from fbmm.result import Result
 from fbmm.robot import Robot, symmetric
 from fbmm.sensors import Sensors
-from fbmm.state import State, StateLayout, _copy_controller, _load_controller, _PendingCore, check_core
 from fbmm.validation import DT_MAX, check_control_period, check_dt, check_positive
 from fbmm.version import __version__
 
@@ -66,164 +66,9 @@ def make_avee(surface: PlaneContact, frame: str) -> PointActuator:
     return PointActuator([frame], gate=surface, name="avee")
 
 
-@dataclass
-class Setup:
-    """Everything a simulator's engine needs, fixed at construction (the simulator's own element copies).
-
-    Attributes:
-        robot, model: The robot and its Pinocchio model.
-        passive: The passive elements (copies of the robot's: suspension, tyres).
-        surfaces: The contact surfaces (copies, bound to the robot). ``elements`` = passive + surfaces.
-        actuators: The active actuators by name (copies of the robot's, plus ``"avee"`` on the first surface).
-        sensed: The actuators that act at the EE force sensor's frame, between the sensor and the tool: the sensor
-            reads their force (:meth:`~fbmm.forces.PointActuator.world_force`), as it reads the contact's. The
-            engines know only this list; the AVEE is the one fbmm adds (:attr:`avee`).
-        sensors: The sensor configuration.
-        alpha: Accelerometer filter gain.
-        accel_ids: Accelerometer frames (EE first, then the suspension points).
-        ee_id: The EE frame.
-        ee_surfaces: Indices of the surfaces touched by the EE frame (they make the EE force sensor).
-        surface_index: Surface name → index.
-        mask: 1 on the actuated coordinates.
-        dt: Step [s].
-        layout: The shape of a state.
-        max_penetration: Divergence bound on the penetration [m].
-        max_kinetic_energy: Divergence bound on the kinetic energy [J].
-        max_speed: Divergence bound on the speed of every joint frame's origin and of the EE [m/s].
-        controller: The template controller (each state steps its own copy) or None.
-        controller_name: How errors and results name the controller.
-    """
-
-    robot: Robot
-    model: pin.Model
-    passive: list[ForceElement]
-    surfaces: list[PlaneContact]
-    actuators: dict[str, Actuator]
-    sensed: list[PointActuator]
-    sensors: Sensors
-    alpha: float
-    accel_ids: list[int]
-    ee_id: int
-    ee_surfaces: list[int]
-    surface_index: dict[str, int]
-    mask: np.ndarray
-    dt: float
-    layout: StateLayout
-    max_penetration: float
-    max_kinetic_energy: float
-    max_speed: float
-    controller: Any
-    controller_name: str
-    elements: list[ForceElement] = field(default_factory=list)
-    native_controller: bool = True
-
-    @property
-    def avee(self) -> PointActuator | None:
-        """The AVEE actuator (``"avee"``, the paper's end-effector actuator) or None."""
-        act = self.actuators.get("avee")
-        return act if isinstance(act, PointActuator) and act in self.sensed else None
-
-    def coordinate_name(self, iv: int) -> str:
-        """Name of velocity coordinate ``iv``."""
-        names = self.robot.q_names
-        return names[iv] if 0 <= iv < len(names) else f"v index {iv}"
-
-    def configuration_name(self, iq: int) -> str:
-        """Name of configuration coordinate ``iq`` (a free flyer's quaternion entries are named as such)."""
-        model = self.model
-        for jid in range(1, model.njoints):
-            j = model.joints[jid]
-            if j.idx_q <= iq < j.idx_q + j.nq:
-                if j.nq == j.nv:
-                    return self.coordinate_name(j.idx_v + iq - j.idx_q)
-                part = iq - j.idx_q
-                if self.robot.root == "free_flyer" and jid == 1:
-                    return ["x_b", "y_b", "z_b", "quat_x", "quat_y", "quat_z", "quat_w"][part]
-                return f"{model.names[jid]}[q{part}]"
-        return f"q index {iq}"
-
-    def check_command(self, controller: Any, command: Any) -> tuple[np.ndarray, np.ndarray]:
-        """The command's ``tau`` (nv floats) and flat active-actuator commands, or a :class:`ControllerError`."""
-        def who() -> str:  # named only on an error (this check runs at every controller call)
-            same = controller is self.controller or type(controller) is type(self.controller)
-            return self.controller_name if same else _describe_controller(controller)
-
-        if not isinstance(command, Command):
-            raise ControllerError(who(), f"returned {_short(command)}", "a fbmm.Command(tau=..., active=..., info=...)")
-        nv = self.model.nv
-        try:
-            tau = np.asarray(command.tau)
-            if tau.dtype.kind not in "biuf":  # complex, strings, objects: refused, not truncated or parsed
-                raise TypeError
-            tau = tau.astype(float, copy=False)
-        except (TypeError, ValueError):
-            raise ControllerError(who(), f"returned Command.tau = {_short(command.tau)}",
-                                  f"{nv} numbers (one per velocity coordinate)") from None
-        if tau.shape != (nv,):
-            raise ControllerError(who(), f"returned Command.tau of shape {tau.shape}",
-                                  f"({nv},), one number per velocity coordinate {self.robot.q_names}")
-        if not isinstance(command.active, dict):
-            raise ControllerError(who(), f"returned Command.active = {_short(command.active)}",
-                                  "a dict of actuator name -> forces [N]")
-        for name in command.active:
-            if name not in self.actuators:
-                raise ControllerError(who(), f"commands actuator {name!r}, which this run does not have",
-                                      f"actuators among {sorted(self.actuators)}")
-        flat = np.zeros(self.layout.n_active)
-        offset = 0
-        for name, act in self.actuators.items():
-            value = command.active.get(name)
-            try:
-                flat[offset:offset + act.size] = act.check_command(value)
-            except (ParameterError, TypeError, ValueError):
-                raise ControllerError(who(), f"returned Command.active[{name!r}] = {_short(value)}",
-                                      f"{act.size} finite force value(s) [N]") from None
-            offset += act.size
-        if not isinstance(command.info, dict):
-            raise ControllerError(who(), f"returned Command.info = {_short(command.info)}",
-                                  "a dict of signal name -> float or array")
-        return tau, flat
-
-
-def _short(obj: Any) -> str:
-    """``obj`` for a message: its type and a shortened ``repr`` (a function by its name, with no address)."""
-    if inspect.isfunction(obj) or inspect.ismethod(obj) or inspect.isbuiltin(obj):
-        return _describe_controller(obj)
-    text = repr(obj)
-    return f"{type(obj).__name__} {text if len(text) <= 60 else text[:57] + '...'}"
-
-
 def _bad(name: str, value: Any, valid: str) -> ParameterError:
-    """A :class:`ParameterError` for an argument of the wrong type, quoting it by :func:`_short`."""
-    return ParameterError(name, value, valid, f"parameter {name!r} = {_short(value)} is invalid; valid: {valid}")
-
-
-def _describe_controller(controller: Any) -> str:
-    """A readable name: the controller's own ``repr``, or its class and public fields (never ``<... at 0x...>``).
-
-    A function is named ``function NAME``; an object whose class keeps ``object.__repr__`` is named
-    ``Class(field=value, ...)`` from its public attributes (each value by its own ``repr``, shortened).
-    """
-    if controller is None:
-        return "None"
-    if inspect.isfunction(controller) or inspect.ismethod(controller) or inspect.isbuiltin(controller):
-        return f"function {getattr(controller, '__qualname__', type(controller).__name__)}"
-    if type(controller).__repr__ is not object.__repr__:
-        return repr(controller)
-    fields = {k: v for k, v in vars(controller).items() if not k.startswith("_")} if hasattr(controller, "__dict__") \
-        else {}
-    inner = ", ".join(f"{k}={_field(v)}" for k, v in fields.items())
-    return f"{type(controller).__name__}({inner})"
-
-
-def _field(value: Any) -> str:
-    """A field's value in a controller's name: its ``repr``, an array by its shape, at most 60 characters."""
-    if isinstance(value, np.ndarray) and value.size > 8:
-        return f"array{value.shape}"
-    if type(value).__repr__ is object.__repr__:
-        return f"<{type(value).__name__}>"
-    text = repr(value)
-    return text if len(text) <= 60 else text[:57] + "..."
+    """A :class:`ParameterError` for an argument of the wrong type, quoting it by :func:`short_repr`."""
+    return ParameterError(name, value, valid, f"parameter {name!r} = {short_repr(value)} is invalid; valid: {valid}")
 
 
 def _check_controller(controller: Any) -> None:
@@ -232,7 +77,7 @@ def _check_controller(controller: Any) -> None:
                                      ("__call__(t, measurement)", callable(controller))) if not ok]
     if missing:
         hint = " (a plain function: wrap it in a class with a reset method)" if inspect.isfunction(controller) else ""
-        raise ControllerError(_describe_controller(controller), f"lacks {' and '.join(missing)}{hint}",
+        raise ControllerError(describe_controller(controller), f"lacks {' and '.join(missing)}{hint}",
                               "an object with reset(robot, measurement) and __call__(t, measurement) -> fbmm.Command "
                               "(fbmm.Controller)")
 
@@ -249,8 +94,8 @@ class Simulator:
         sensors: The sensor configuration (default: noise-free, 50 Hz accelerometer filter).
         dt: Integration step [s], in [1e-06, 0.1] (:data:`fbmm.validation.DT_MIN`, ``DT_MAX``).
         control_period: Controller period [s], a whole multiple of ``dt`` (default ``dt``).
-        engine: ``"native"`` (the C++ core, :mod:`fbmm.native_engine`; Python force elements and controllers are
-            called back from it) or ``"reference"`` (plain Python, :mod:`fbmm.reference`: the readable
+        engine: ``"native"`` (the C++ core, :mod:`fbmm.core.compiled`; Python force elements and controllers are
+            called back from it) or ``"reference"`` (plain Python, :mod:`fbmm.core.reference`: the readable
             specification and the oracle). Both give the same results to rounding.
         avee: Add the AVEE actuator on the first surface.
         max_penetration: A penetration deeper than this [m] is a divergence.
@@ -312,7 +157,7 @@ class Simulator:
                            ee_surfaces=[i for i, srf in enumerate(own) if srf.frame_id == robot.ee_frame_id],
                            surface_index={srf.name: i for i, srf in enumerate(own)}, mask=mask, dt=dt, layout=layout,
                            max_penetration=max_penetration, max_kinetic_energy=max_kinetic_energy,
-                           max_speed=max_speed, controller=controller, controller_name=_describe_controller(controller),
+                           max_speed=max_speed, controller=controller, controller_name=describe_controller(controller),
                            elements=[*passive, *own], native_controller=bool(native_controller))
         self.engine_name = engine
         self._engine = self._make_engine(engine)
@@ -540,7 +385,7 @@ class Simulator:
 
     # -- what a result holds ------------------------------------------------------------------------------
     def channels(self) -> dict[str, tuple[tuple[int, ...], Any]]:
-        """The recorded channels and their per-sample shapes and dtypes (see :mod:`fbmm.recorder`)."""
+        """The recorded channels and their per-sample shapes and dtypes (see :mod:`fbmm.core.recorder`)."""
         s = self.setup
         nq, nv = s.model.nq, s.model.nv
         ch: dict[str, tuple[tuple[int, ...], Any]] = {
@@ -613,7 +458,7 @@ def _surfaces(surfaces: Any) -> list[PlaneContact]:
         raise _bad("surface", surfaces, valid)
     for srf in surfaces:
         if not isinstance(srf, PlaneContact):
-            raise _bad("surface", surfaces, f"{valid} (item {_short(srf)} is not a PlaneContact)")
+            raise _bad("surface", surfaces, f"{valid} (item {short_repr(srf)} is not a PlaneContact)")
     return list(surfaces)
 
 

@@ -1,6 +1,6 @@
 r"""The Jacobian of one step of the physics, from Pinocchio's analytical derivatives (docs/design.md §4, §8, §10).
 
-One step of :mod:`fbmm.reference` with the command held is a map of the *plant state*
+One step of :mod:`fbmm.core.reference` with the command held is a map of the *plant state*
 
 .. math:: z = (\delta q,\ v,\ p,\ \alpha) \mapsto z^+, \qquad \text{input } u = (\tau_{cmd},\ u_{active}),
 
@@ -49,7 +49,7 @@ from fbmm.forces.base import point_jacobian, point_jacobians
 from fbmm.forces.friction import solve_friction
 
 if TYPE_CHECKING:
-    from fbmm.simulator import Setup
+    from fbmm.core.setup import Setup
 
 __all__ = ["StepJacobian", "StepLinearisation", "StepParameter", "element_derivatives", "element_param_derivatives",
            "own_derivative"]

@@ -23,8 +23,8 @@ from typing import Any, NamedTuple
 import numpy as np
 import numpy.typing as npt
 
+from fbmm.core.extension import engine as _native
 from fbmm.errors import ParameterError
-from fbmm.native import engine as _native
 from fbmm.validation import check_array, check_finite, check_integer, check_nonnegative, check_positive
 
 __all__ = [

@@ -21,7 +21,7 @@ reads the observation beside it (:attr:`fbmm.controller.NativeController.slots`)
 * Environment ``i``'s numbers depend only on the simulator's setup, its own state and its actions, never on the
   thread count (thread ``t`` steps the contiguous chunk ``t·n/T … (t+1)·n/T`` with its own engine, as
   :func:`fbmm.rollout` does), so a one-environment stepper and environment ``i`` of ``n`` agree bit for bit.
-* An environment may record every integration step of its episode into a :class:`fbmm.recorder.Recorder`
+* An environment may record every integration step of its episode into a :class:`fbmm.core.recorder.Recorder`
   (:meth:`VectorStepper.record`), continued from period to period: the single Gymnasium environment's
   ``episode_result``.
 """
@@ -35,12 +35,12 @@ from typing import Any
 
 import numpy as np
 
+from fbmm.core.extension import engine as native_module
+from fbmm.core.recorder import Recorder
+from fbmm.core.state import State
 from fbmm.errors import ParameterError
-from fbmm.native import engine as native_module
-from fbmm.recorder import Recorder
 from fbmm.rollout import engine_pool
 from fbmm.simulator import Simulator
-from fbmm.state import State
 from fbmm.trajectory import Trajectory
 
 __all__ = ["EnvTask", "VectorStepper"]

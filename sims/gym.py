@@ -73,14 +73,14 @@ from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
 from controllers import Composite
+from fbmm.core.compiled import divergence_error
+from fbmm.core.recorder import Recorder
+from fbmm.core.state import State
 from fbmm.errors import ParameterError, SimulationDiverged
-from fbmm.native_engine import divergence_error
-from fbmm.recorder import Recorder
 from fbmm.result import Result
 from fbmm.run_metrics import run_metrics
 from fbmm.sensors import Sensors
 from fbmm.simulator import ENGINES, Simulator
-from fbmm.state import State
 from fbmm.validation import check_positive
 from fbmm.vector import EnvTask, VectorStepper
 from fbmm.viz.live import LiveView

@@ -32,7 +32,7 @@ from hypothesis_profiles import examples
 
 import fbmm
 import sims
-from fbmm.state import State
+from fbmm.core.state import State
 
 pytestmark = pytest.mark.skipif(not hasattr(os, "fork"), reason="each example runs in a forked child (POSIX)")
 

@@ -74,7 +74,8 @@ def _target(base: str, name: str | None = None) -> str | None:
     """The first-party Python module an import loads: ``base.name`` when that is one, else ``base``, else None.
 
     None for other distributions and for first-party code that is not Python source (the compiled
-    ``fbmm._engine`` and ``controllers._kernels``, which only :mod:`fbmm.native` and :mod:`controllers.kernels` load).
+    ``fbmm._engine`` and ``controllers._kernels``, which only :mod:`fbmm.core.extension` and
+    :mod:`controllers.kernels` load).
     """
     for candidate in ([f"{base}.{name}"] if name else []) + [base]:
         if candidate in MODULES:

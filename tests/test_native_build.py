@@ -15,7 +15,7 @@ import pinocchio as pin
 import pytest
 
 import fbmm
-from fbmm import native
+from fbmm.core import extension
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -36,7 +36,7 @@ def _python_summary(model: pin.Model) -> dict:
 
 
 def _assert_same_model(model: pin.Model) -> None:
-    native_summary = native.engine().model_summary(model.saveToString())
+    native_summary = extension.engine().model_summary(model.saveToString())
     python_summary = _python_summary(model)
     assert native_summary.keys() == python_summary.keys()
     for key in ("name", "nq", "nv", "njoints", "nframes", "joint_names", "frame_names"):
@@ -80,11 +80,11 @@ def test_archive_round_trips_awkward_doubles_bit_exactly():
 
 def test_not_an_archive_is_a_clear_value_error():
     with pytest.raises(ValueError, match=r"not a pinocchio\.Model text archive"):
-        native.engine().model_summary("this is not a Boost text archive")
+        extension.engine().model_summary("this is not a Boost text archive")
 
 
 def test_compiled_against_the_installed_pin():
-    info = native.build_info()
+    info = extension.build_info()
     assert info["pinocchio_version"] == pin.__version__
     assert info["cxx_standard"] >= 201703
     flags = info["cxx_flags"].split()
@@ -115,27 +115,27 @@ def test_build_and_runtime_requirements_name_the_same_pin():
 
 
 def test_another_pin_is_refused_naming_both_versions(monkeypatch):
-    compiled = native.build_info()["pinocchio_version"]
-    monkeypatch.setattr(native, "_engine", None)
+    compiled = extension.build_info()["pinocchio_version"]
+    monkeypatch.setattr(extension, "_engine", None)
     monkeypatch.setattr(pin, "__version__", "3.9.0")
     with pytest.raises(ImportError) as excinfo:
-        native.engine()
+        extension.engine()
     message = str(excinfo.value)
     assert f"compiled against Pinocchio {compiled}" in message and "pinocchio 3.9.0 is installed" in message
     assert f"pin=={compiled}" in message
-    assert not native.available()
+    assert not extension.available()
 
 
 def test_missing_extension_says_how_to_build_it(monkeypatch):
-    monkeypatch.setattr(native, "_engine", None)
+    monkeypatch.setattr(extension, "_engine", None)
 
     def missing(name: str):
         raise ModuleNotFoundError(f"No module named {name!r}", name=name)
 
-    monkeypatch.setattr(native.importlib, "import_module", missing)
+    monkeypatch.setattr(extension.importlib, "import_module", missing)
     with pytest.raises(ImportError, match=r"fbmm\._engine is not built.*C\+\+17 compiler"):
-        native.engine()
-    assert not native.available()
+        extension.engine()
+    assert not extension.available()
 
 
 def _dynamic_entries(library: Path, tag: str) -> list[str]:
@@ -145,7 +145,7 @@ def _dynamic_entries(library: Path, tag: str) -> list[str]:
 
 @pytest.mark.skipif(shutil.which("readelf") is None, reason="readelf (binutils) is not installed")
 def test_extension_finds_pinocchio_through_its_origin_not_the_build_environment():
-    library = Path(native.engine().__file__).resolve()
+    library = Path(extension.engine().__file__).resolve()
     assert library.parent.name == "fbmm"
     paths = [p for tag in ("RPATH", "RUNPATH") for entry in _dynamic_entries(library, tag) for p in entry.split(":")]
     assert paths == ["$ORIGIN/../cmeel.prefix/lib"]
@@ -160,7 +160,7 @@ def test_extension_finds_pinocchio_through_its_origin_not_the_build_environment(
 
 def test_extension_loads_without_pinocchio_imported_first():
     """The RPATH alone resolves libpinocchio: a fresh interpreter loads the .so before any pinocchio import."""
-    library = Path(native.engine().__file__).resolve()
+    library = Path(extension.engine().__file__).resolve()
     code = ("import importlib.util, sys\n"
             "spec = importlib.util.spec_from_file_location('fbmm._engine', sys.argv[1])\n"
             "engine = importlib.util.module_from_spec(spec)\n"

@@ -1,6 +1,6 @@
 """The native engine against the reference engine (the oracle) and the Python extension points.
 
-References: ``fbmm/reference.py`` — the same physics in plain Python — per element on random states (1e-12) and
+References: ``fbmm/core/reference.py`` — the same physics in plain Python — per element on random states (1e-12) and
 per step on random states, then whole runs of the scenarios; the Python noise generator (bit for bit); and a
 Python force element written here from the tyre law, which must give what the native tyre gives.
 """
@@ -15,7 +15,7 @@ import pytest
 
 import fbmm
 import sims
-from fbmm.native import engine as native_module
+from fbmm.core.extension import engine as native_module
 from fbmm.noise import NoiseGenerator, det_log
 
 RNG = np.random.default_rng(20261215)

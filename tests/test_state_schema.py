@@ -1,4 +1,4 @@
-"""The State is declared once: fbmm.state.STATE_FIELDS, which the C++ FBMM_STATE_FIELDS must equal."""
+"""The State is declared once: fbmm.core.state.STATE_FIELDS, which the C++ FBMM_STATE_FIELDS must equal."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 import fbmm
-from fbmm.native import engine
-from fbmm.state import RENAMED, STATE_FIELDS
+from fbmm.core.extension import engine
+from fbmm.core.state import RENAMED, STATE_FIELDS
 from sims.scenario import load_scenario, simulator
 
 
@@ -63,8 +63,25 @@ def test_a_public_field_is_assigned_by_copy_with_its_shape_checked() -> None:
 
 
 def test_the_annotations_for_type_checkers_name_the_schema() -> None:
-    from fbmm.state import ReferenceCore
+    from fbmm.core.state import ReferenceCore
 
     assert list(ReferenceCore.__annotations__) == [f.name for f in STATE_FIELDS]
     public = {name for name, value in vars(fbmm.State).items() if isinstance(value, property)} - {"q", "v"}
     assert {f.name for f in STATE_FIELDS if f.public} <= public
+
+
+def test_a_state_pickled_under_the_module_name_of_0_2_loads(monkeypatch: pytest.MonkeyPatch) -> None:
+    """0.2 kept State in fbmm.state (now fbmm.core.state): its pickles name that module, and still load."""
+    sc = load_scenario("planar", vibration="avee", duration=0.05)
+    sim = simulator(sc)
+    state = sim.reset(sc.q0, sc.v0)
+    sim.step(state, 10)
+    with monkeypatch.context() as m:
+        m.setattr(fbmm.State, "__module__", "fbmm.state")
+        blob = pickle.dumps(state)
+    assert b"fbmm.state\x94\x8c\x05State" in blob  # the class, by its old module
+    old = pickle.loads(blob)
+    assert type(old) is fbmm.State
+    sim.step(state, 10)
+    sim.step(old, 10)
+    np.testing.assert_array_equal(old.q, state.q)

@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING, Any, ClassVar
 import numpy as np
 import pinocchio as pin
 
-from fbmm.native import engine  # the loader: the compiled module is loaded only when a twin is asked for
+from fbmm.core.extension import engine  # the loader: the compiled module is loaded only when a twin is asked for
 
 if TYPE_CHECKING:
     from fbmm.robot import Robot

@@ -16,8 +16,8 @@ from scipy import optimize
 import fbmm
 from controllers import AVCB, AVEE, PAPER_GAINS
 from fbmm.analysis import LINEARISE_METHODS, Mode
+from fbmm.core.state import State
 from fbmm.errors import ParameterError
-from fbmm.state import State
 from fbmm.validation import check_choice, check_real
 from sims.modal.modes import SETTLED_RESIDUAL, ModalAnalysis, modes_at, scenario_modes
 from sims.modal.step_map import ClosedLoop

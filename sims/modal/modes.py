@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from fbmm.analysis import Mode, find_mode, format_modes, linearise, modes
-from fbmm.state import State
+from fbmm.core.state import State
 from sims.modal.step_map import ClosedLoop, ClosedLoopStepMap
 from sims.scenario import load_scenario
 

@@ -28,12 +28,12 @@ import pinocchio as pin
 
 import fbmm
 from fbmm.analysis import difference_steps
+from fbmm.core.state import State
 from fbmm.errors import ParameterError
 from fbmm.forces import PlaneContact
 from fbmm.result import Result
 from fbmm.robot import Robot
 from fbmm.sensors import Sensors
-from fbmm.state import State
 from fbmm.step_jacobian import StepLinearisation
 
 __all__ = ["ClosedLoop", "ClosedLoopStepMap", "coordinate_groups"]

@@ -35,16 +35,16 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import pinocchio as pin
 
+from fbmm.core.state import ReferenceCore, State, check_core
 from fbmm.errors import ConcurrentUseError, SimulationDiverged
 from fbmm.forces.friction import solve_friction
 from fbmm.robot import symmetric
 from fbmm.sensors import SensorState
-from fbmm.state import ReferenceCore, State, check_core
 
 if TYPE_CHECKING:
+    from fbmm.core.recorder import Recorder
+    from fbmm.core.setup import Setup
     from fbmm.forces import PointActuator
-    from fbmm.recorder import Recorder
-    from fbmm.simulator import Setup
 
 __all__ = ["ReferenceEngine"]
 

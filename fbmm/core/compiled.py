@@ -25,21 +25,21 @@ import numpy as np
 import pinocchio as pin
 
 from fbmm.controller import Measurement, NativeController
+from fbmm.core.extension import engine as native_module
+from fbmm.core.state import STATE_FIELDS, State, load_numbers, numbers_of
 from fbmm.errors import ModelError, ParameterError, SimulationDiverged, SimulationError
 from fbmm.forces import JointActuator, PlaneContact, PointActuator
-from fbmm.native import engine as native_module
-from fbmm.state import STATE_FIELDS, State, load_numbers, numbers_of
 
 if TYPE_CHECKING:
-    from fbmm.recorder import Recorder
-    from fbmm.simulator import Setup
+    from fbmm.core.recorder import Recorder
+    from fbmm.core.setup import Setup
 
 __all__ = ["NativeEngine", "NativeCore"]
 
 
 
 class NativeCore:
-    """A :class:`fbmm.State`'s numbers held by the native engine (the fields of :class:`fbmm.state.ReferenceCore`).
+    """A :class:`fbmm.State`'s numbers held by the native engine (the fields of :class:`fbmm.core.state.ReferenceCore`).
 
     Its arrays are the native state's memory: reading ``q``, ``v``, ``tau_cmd``, ``active_cmd``, the sensor
     histories, ``friction_prev`` or ``actuator_force_prev`` gives a read-only view that follows the state as it is
@@ -182,7 +182,7 @@ class NativeEngine:
     def advance(self, state: State, n: int, *, recorder: Recorder | None = None, record_every: int = 1,
                 final_record: bool = False, progress: Callable[[float], None] | None = None,
                 observer: Callable[[float, np.ndarray], None] | None = None) -> None:
-        """Process ``n`` steps of ``state`` in place (as :meth:`fbmm.reference.ReferenceEngine.advance`)."""
+        """Process ``n`` steps of ``state`` in place (as :meth:`fbmm.core.reference.ReferenceEngine.advance`)."""
         native_rec = self._bind(recorder, n if final_record else n - 1, record_every) if recorder is not None \
             else None
         hook = None
