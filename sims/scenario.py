@@ -54,7 +54,9 @@ __all__ = ["Scenario", "ScenarioParam", "SCENARIO_PARAMS", "VIBRATIONS", "CONTRO
            "unknown_scenario"]
 
 VIBRATIONS = ("none", "avcb", "avee", "arm")
-CONTROLLERS = ("smic", "impedance")
+#: Controllers that plan (sims.planning, extra "ocp"): the scenario is built with SMIC, which stays MPC's fallback.
+PLANNERS = ("planned", "mpc")
+CONTROLLERS = ("smic", "impedance", *PLANNERS)
 
 
 @dataclass(frozen=True)
@@ -78,9 +80,13 @@ class Acts:
     value: Any = None
 
     def holds(self, vibration: str, controller: str, params: dict[str, Any]) -> bool:
-        """Whether the parameter acts in the case ``(vibration, controller)`` with the parameters ``params``."""
+        """Whether the parameter acts in the case ``(vibration, controller)`` with the parameters ``params``.
+
+        An SMIC setting acts with the planning controllers too: their guess (``planned``) and fallback (``mpc``).
+        """
         return ((self.vibration is None or vibration == self.vibration)
-                and (self.controller is None or controller == self.controller)
+                and (self.controller is None or controller == self.controller
+                     or (self.controller == "smic" and controller in PLANNERS))
                 and (self.param is None or params.get(self.param) == self.value))
 
     def needs(self) -> str:
@@ -587,7 +593,8 @@ def load_scenario(name: str, vibration: str = "none", controller: str = "smic", 
         name: One of :func:`scenario_names` (``"planar"``, ``"spatial"``, ...).
         vibration: ``"none"``, ``"avcb"`` (paper Case 1), ``"avee"`` (paper Case 2) or ``"arm"`` (the base
             damped through the arm's reaction, :class:`controllers.ArmDamping`).
-        controller: ``"smic"`` (the paper's) or ``"impedance"`` (baseline).
+        controller: ``"smic"`` (the paper's), ``"impedance"`` (baseline), ``"planned"`` or ``"mpc"`` (plans of
+            :mod:`fbmm.ocp` on the scenario's task, :mod:`sims.planning`).
         **overrides: Parameters of the scenario's table (:data:`SCENARIO_PARAMS`), validated by name; a robot
             parameter also under the robot's own name (``k`` for ``robot_k``, :func:`robot_aliases`).
 
@@ -607,6 +614,10 @@ def load_scenario(name: str, vibration: str = "none", controller: str = "smic", 
     for error in _inert(name, vibration, controller, params, overrides).values():
         raise error
     check_control_period(params["control_period"], params["dt"], MAX_STEPS)
+    if controller in PLANNERS:
+        from sims.planning import with_planner  # crocoddyl: imported only for a planning controller
+
+        return with_planner(_BUILDERS[name](params, vibration, "smic"), controller)
     return _BUILDERS[name](params, vibration, controller)
 
 

@@ -190,3 +190,94 @@ def test_horizon_below_one_is_a_named_error() -> None:
     plant = Plant(sc.robot, sc.surface, sc.dt, 10)
     with pytest.raises(fbmm.ParameterError, match="'horizon'"):
         solve(plant, plant.state(sc.q0, sc.v0), None, None, 0)
+
+
+def _short_plan(n_steps: int = 5, horizon: int = 10) -> tuple[Plant, Costs, Costs, np.ndarray, sims.Scenario]:
+    sc, q, v = _planar_in_contact()
+    plant = Plant(sc.robot, sc.surface, sc.dt, n_steps)
+    from sims.planning import task_costs
+
+    running, terminal = task_costs(sc, plant)
+    return plant, running, terminal, plant.state(q, v), sc
+
+
+def test_planned_follows_its_plan_in_the_simulator() -> None:
+    """controllers.Planned at the plan's interval in fbmm.Simulator retraces the plan's nodes: the engine steps
+    what the planner stepped, and the feedback term is zero on the plan."""
+    from controllers import Planned
+    from sims.planning import hold_torques
+
+    plant, running, terminal, x0, sc = _short_plan()
+    guess = hold_torques(sc, plant)
+    xs = [x0]
+    for _ in range(10):
+        xs.append(plant.step(xs[-1], guess))
+    plan = solve(plant, x0, running, terminal, 10, 0.0, xs=xs, us=[guess] * 10, max_iterations=3)
+    assert plan.status in ("converged", "max_iterations") and plan.feasible
+    assert plan.cost < sum(running.evaluate(x, guess, 0.0)[0] for x in xs[:-1]) + terminal.evaluate(xs[-1], guess,
+                                                                                                     0.0)[0]
+    sim = fbmm.Simulator(sc.robot, sc.surface, Planned(plant, plan), dt=sc.dt, control_period=plant.interval)
+    q0, v0 = plant.split(x0)
+    state = sim.reset(q0, v0)
+    for k in range(10):
+        assert np.allclose(plant.state(state.q, state.v), plan.xs[k], rtol=0.0, atol=1e-12)
+        sim.step(state, plant.n_steps)
+
+
+@pytest.mark.parametrize("options, name", [
+    ({"horizon": 0}, "'horizon'"),
+    ({"replan_period": 0.0015}, "'replan_period'"),
+    ({"replan_period": -0.01}, "'replan_period'"),
+    ({"control_period": 0.003, "replan_period": 0.03}, "'plant.interval'"),
+    ({"max_iterations": 0}, "'max_iterations'"),
+    ({"solver": "ipopt"}, "'solver'"),
+])
+def test_mpc_bad_options_are_named_errors(options: dict[str, object], name: str) -> None:
+    """A horizon < 1, a re-plan period that is not a multiple of the control period, a plan interval that is not
+    one: ParameterErrors naming the option."""
+    from controllers import MPC
+
+    plant, running, terminal, _, _ = _short_plan()
+    args: dict[str, object] = {"horizon": 5, "control_period": 1e-3, "replan_period": 0.01, **options}
+    kwargs = {k: v for k, v in args.items() if k in ("max_iterations", "solver")}
+    with pytest.raises(fbmm.ParameterError, match=name):
+        MPC(plant, running, terminal, args["horizon"], args["control_period"], args["replan_period"],  # type: ignore[arg-type]
+            **kwargs)  # type: ignore[arg-type]
+
+
+def test_mpc_without_a_usable_plan_reports_it() -> None:
+    """A solve that fails is a status, not a command: with a fallback the fallback commands (mpc_status 3);
+    without one the run stops with a SimulationError naming the cause."""
+    from controllers import MPC
+
+    plant, _, terminal, x0, sc = _short_plan()
+
+    class Broken:
+        def evaluate(self, *args: object, **kwargs: object) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
+            raise FloatingPointError("a cost that cannot be evaluated")
+
+    q0, v0 = plant.split(x0)
+    for fallback in (sc.controller, None):
+        mpc = MPC(plant, Broken(), terminal, 5, sc.dt, plant.interval, fallback=fallback)
+        if fallback is None:
+            with pytest.raises(fbmm.SimulationError, match="MPC has no usable plan"):
+                fbmm.simulate(sc.robot, q0, v0, 0.02, sc.dt, mpc, sc.surface)
+            continue
+        res = fbmm.simulate(sc.robot, q0, v0, 0.02, sc.dt, mpc, sc.surface)
+        ref = fbmm.simulate(sc.robot, q0, v0, 0.02, sc.dt, sc.controller, sc.surface)
+        assert np.all(getattr(res, "info.mpc_status") == 3.0)
+        assert np.allclose(res.tau, ref.tau, rtol=0.0, atol=1e-9)
+
+
+@pytest.mark.slow
+def test_planar_mpc_closes_the_loop_and_beats_smic_alone_on_base_vibration() -> None:
+    """``--controller mpc`` on the planar roof strike (the scenario's settings, 2.4 s: the contact at ~1.6-1.7 s
+    and its transient) in fbmm.Simulator: every re-plan usable, the contact force held, and the base vibration
+    after contact (docs/design.md §7, from the recorded state) below SMIC alone's on the same scenario."""
+    smic = sims.run(sims.load_scenario("planar", duration=2.4))
+    res = sims.run(sims.load_scenario("planar", controller="mpc", duration=2.4))
+    status = getattr(res, "info.mpc_status")
+    assert np.all(status <= 1.0)  # converged or a usable stop at the iteration limit; never held, never fallback
+    m, m0 = res.metrics(force_desired=2.25), smic.metrics(force_desired=2.25)
+    assert m["contact_onset_s"] is not None and abs(m["contact_force_steady_error_N"]) < 0.1
+    assert m["base_vibration_rms_after_contact_m"] < m0["base_vibration_rms_after_contact_m"]

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
@@ -36,6 +37,11 @@ from fbmm.step_jacobian import StepLinearisation
 from fbmm.validation import check_integer
 
 __all__ = ["Plant", "NodeDerivatives"]
+
+
+def _new_plant(robot: Robot, surfaces: list[PlaneContact], dt: float, n_steps: int, joints: list[int],
+               actuators: list[str], avee: bool, engine: str) -> Plant:
+    return Plant(robot, surfaces, dt, n_steps, joints=joints, actuators=actuators, avee=avee, engine=engine)
 
 
 @dataclass
@@ -116,6 +122,14 @@ class Plant:
              for i in range(offsets[name][1])]
         self._state = self.sim.reset()
         self._lin: StepLinearisation | None = None
+        self._args = (robot, list(self.sim.setup.surfaces), dt, self.n_steps, list(self.joints), list(self.actuators),
+                      avee, engine)
+
+    def __reduce__(self) -> tuple[Any, tuple[Any, ...]]:
+        # a copy (a simulator's per-state controller copy, a pickled State) is a new plant of the same arguments:
+        # the engine it steps is not copied
+        robot, surfaces, dt, n_steps, joints, actuators, avee, engine = self._args
+        return _new_plant, (robot, surfaces, dt, n_steps, joints, actuators, avee, engine)
 
     # -- the manifold ---------------------------------------------------------------------------------
     @property

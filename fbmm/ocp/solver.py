@@ -18,6 +18,7 @@ non-finite numbers). What a controller does with each status is its policy (:cla
 from __future__ import annotations
 
 import time
+import weakref
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -133,14 +134,41 @@ class ActionModel(_action_base()):  # type: ignore[misc]
     def __init__(self, plant: Any, state: Any, costs: Any, t: float, terminal: bool = False,
                  bounds: tuple[np.ndarray, np.ndarray] | None = None) -> None:
         super().__init__(state, plant.nu, 0)
-        self.plant, self.costs, self.t, self.terminal = plant, costs, float(t), terminal
+        # crocoddyl's C++ side keeps each Python model alive (a cycle Python's collector cannot see): the model
+        # holds its plant and costs weakly, so that what it leaks is its own few fields, not the plant's engine
+        self._plant, self._costs = weakref.ref(plant), (weakref.ref(costs) if costs is not None else None)
+        self.t, self.terminal = float(t), terminal
         self.diverged = False
+        self.error: str | None = None
         if bounds is not None:
             lb, ub = (np.where(np.isfinite(b), b, np.sign(b) * 1e12) for b in bounds)
             self.u_lb, self.u_ub = lb, ub
 
+    @property
+    def plant(self) -> Any:
+        """The plant (held weakly)."""
+        return self._plant()
+
+    @property
+    def costs(self) -> Any:
+        """The costs (held weakly), or None."""
+        return self._costs() if self._costs is not None else None
+
     def calc(self, data: Any, x: np.ndarray, u: np.ndarray | None = None) -> None:
-        """The node's next state (the plant's step) and cost; the cost alone at a terminal node."""
+        """The node's next state (the plant's step) and cost; the cost alone at a terminal node.
+
+        Nothing raises out of it (an exception crossing crocoddyl's C++ aborts the process): a step the engine
+        refuses costs :data:`DIVERGED_COST` (the line search rejects it); any other exception is kept in
+        :attr:`error` (as text) and makes the solve ``"failed"``.
+        """
+        try:
+            self._calc(data, x, u)
+        except Exception as exc:  # noqa: BLE001 - see the docstring
+            self.error = self.error or f"{type(exc).__name__}: {exc}"  # not the exception: its frames hold the plant
+            data.xnext[:] = x
+            data.cost = DIVERGED_COST
+
+    def _calc(self, data: Any, x: np.ndarray, u: np.ndarray | None) -> None:
         if u is None or self.terminal:
             data.cost = self.costs.evaluate(x, np.zeros(self.plant.nu), self.t)[0] if self.costs else 0.0
             data.xnext[:] = x
@@ -155,7 +183,13 @@ class ActionModel(_action_base()):  # type: ignore[misc]
         data.cost = self.costs.evaluate(x, u, self.t)[0] if self.costs else 0.0
 
     def calcDiff(self, data: Any, x: np.ndarray, u: np.ndarray | None = None) -> None:  # noqa: N802
-        """The plant's ``F_x``, ``F_u`` and the cost's Gauss-Newton derivatives."""
+        """The plant's ``F_x``, ``F_u`` and the cost's Gauss-Newton derivatives (an exception: as :meth:`calc`)."""
+        try:
+            self._calc_diff(data, x, u)
+        except Exception as exc:  # noqa: BLE001 - see calc
+            self.error = self.error or f"{type(exc).__name__}: {exc}"
+
+    def _calc_diff(self, data: Any, x: np.ndarray, u: np.ndarray | None) -> None:
         terminal = u is None or self.terminal
         uu = np.zeros(self.plant.nu) if terminal else np.asarray(u)
         if self.costs:
@@ -266,6 +300,9 @@ def solve(plant: Any, x0: np.ndarray, running: Any, terminal: Any, horizon: int,
     if status != "failed" and not (np.all(np.isfinite(out_xs)) and np.all(np.isfinite(out_us))
                                    and np.all(np.isfinite(gains))):
         status, message = "failed", "the solver returned non-finite numbers"
+    errors = [m.error for m in [*models, term] if m.error is not None]
+    if status != "failed" and errors:
+        status, message = "failed", f"a node raised {errors[0]}"
     if status != "failed" and any(m.diverged for m in models) and sol.cost >= DIVERGED_COST:
         status, message = "failed", "a node of the plan diverged in the engine"
     return Plan(float(t0), interval, out_xs, out_us, gains, status, int(sol.iter), float(sol.cost), gap, seconds,

@@ -1,0 +1,145 @@
+"""Planning through the flexible base (issue 30): the cost of a node, and MPC on the planar roof strike.
+
+node
+    ``fbmm.ocp.Plant`` of the scenario's robot and surface, ``n_steps`` = 10 engine steps per node, at the state of
+    the scenario's SMIC run in contact (planar 1.7 s, spatial 3.0 s: the wall's friction active): ``calc`` is the
+    node's step (the native engine, ``Plant.step``) plus the running cost of ``sims.planning.task_costs``;
+    ``calcDiff`` is the chained step Jacobian (``Plant.derivatives``, ``fbmm.step_jacobian`` in Python) plus the
+    cost's Gauss-Newton derivatives. Best of ``--repeats``, wall time per node [µs].
+mpc
+    ``fbmm run planar --controller mpc`` in-process (``sims.planning.MPC_SETTINGS``: 10 ms nodes, 30 nodes, a
+    re-plan every 50 ms, 2 BoxFDDP iterations) over the scenario's duration (quick: 2.0 s), and SMIC alone on the
+    same scenario: the metrics of docs/design.md §7 (from the recorded state), the wall time of the run, and per
+    re-plan the solve's wall time (median, max), its iterations and the statuses (``info.mpc_status``).
+
+Usage::
+
+    python benchmarks/bench_mpc.py [--quick] [--json PATH] [--repeats N]
+
+JSON keys: ``benchmark, quick, repeats, node, mpc, versions, machine, source``; ``node[scenario]`` has
+``n_steps, nx, ndx, nu, friction, calc_us, calc_diff_us, calc_us_per_step, calc_diff_us_per_step``; ``mpc`` has
+``duration_s, settings, weights, wall_s, replans, solve_median_s, solve_max_s, iterations_median, statuses,
+metrics`` (``mpc`` and ``smic``: the keys of ``METRICS``).
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+if str(Path(__file__).resolve().parent) not in sys.path:
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+import bench_step as bs  # noqa: E402 - the sibling script's versions/machine/source/best_time
+
+import sims  # noqa: E402
+from controllers.planned import MPC_STATUS  # noqa: E402
+from fbmm.ocp import Plant  # noqa: E402
+from sims.planning import MPC_SETTINGS, WEIGHTS, task_costs  # noqa: E402
+
+#: The metrics compared (docs/design.md §7).
+METRICS = ("contact_onset_s", "base_vibration_rms_after_contact_m", "base_vibration_max_after_contact_m",
+           "contact_force_settling_time_s", "contact_force_steady_N", "contact_force_steady_error_N",
+           "ee_tangential_rms_error_m", "peak_joint_torque_contact_Nm", "peak_contact_force_N")
+#: Where each scenario's node is timed: its SMIC run at this time [s] (in contact).
+NODE_AT = {"planar": 1.7, "spatial": 3.0}
+
+
+def node(name: str, repeats: int, n_steps: int = 10) -> dict[str, Any]:
+    """Time ``calc`` and ``calcDiff`` of one node of ``name``'s plant at its SMIC run's contact state."""
+    sc = sims.load_scenario(name)
+    sim = sims.simulator(sc)
+    state = sim.reset(sc.q0, sc.v0)
+    sim.step(state, int(round(NODE_AT[name] / sc.dt)))
+    plant = Plant(sc.robot, sc.surface, sc.dt, n_steps)
+    running, _ = task_costs(sc, plant)
+    x = plant.state(state.q, state.v)
+    u = np.asarray(state.to_dict()["tau_cmd"])[plant.joints]
+
+    def calc() -> None:
+        plant.step(x, u)
+        running.evaluate(x, u, NODE_AT[name])
+
+    def calc_diff() -> Any:
+        running.evaluate(x, u, NODE_AT[name], derivatives=True)
+        return plant.derivatives(x, u)
+
+    calc()
+    d = calc_diff()
+    wall_calc = bs.best_time(calc, repeats)[0]
+    wall_diff = bs.best_time(calc_diff, repeats)[0]
+    return {"n_steps": n_steps, "nx": plant.nx, "ndx": plant.ndx, "nu": plant.nu, "friction": bool(d.friction_fd),
+            "calc_us": wall_calc * 1e6, "calc_diff_us": wall_diff * 1e6, "calc_us_per_step": wall_calc * 1e6 / n_steps,
+            "calc_diff_us_per_step": wall_diff * 1e6 / n_steps}
+
+
+def _metrics(result: Any, force: float) -> dict[str, Any]:
+    m = result.metrics(force_desired=force)
+    return {k: m.get(k) for k in METRICS}
+
+
+def mpc(duration: float) -> dict[str, Any]:
+    """The planar MPC run against SMIC alone (module docstring)."""
+    smic = sims.load_scenario("planar", duration=duration)
+    force = float(smic.params["F_d"])
+    ref = sims.run(smic)
+    sc = sims.load_scenario("planar", controller="mpc", duration=duration)
+    t0 = time.perf_counter()
+    res = sims.run(sc)
+    wall = time.perf_counter() - t0
+    solve_s = np.asarray(getattr(res, "info.mpc_solve_s"))
+    iters = np.asarray(getattr(res, "info.mpc_iterations"))
+    status = np.asarray(getattr(res, "info.mpc_status"))
+    replans = solve_s > 0.0
+    names = {v: k for k, v in MPC_STATUS.items()}
+    statuses = {names[float(s)]: int(np.sum(status[replans] == s)) for s in np.unique(status[replans])}
+    return {"duration_s": duration, "settings": MPC_SETTINGS, "weights": WEIGHTS, "wall_s": wall,
+            "replans": int(np.sum(replans)), "solve_median_s": float(np.median(solve_s[replans])),
+            "solve_max_s": float(np.max(solve_s[replans])), "iterations_median": float(np.median(iters[replans])),
+            "statuses": statuses, "metrics": {"mpc": _metrics(res, force), "smic": _metrics(ref, force)}}
+
+
+def run(quick: bool = False, repeats: int | None = None) -> dict[str, Any]:
+    """Measure; returns the JSON-ready report."""
+    repeats = repeats or (2 if quick else 5)
+    nodes = {name: node(name, repeats) for name in ("planar", "spatial")}
+    return {"benchmark": "bench_mpc", "quick": quick, "repeats": repeats, "node": nodes,
+            "mpc": mpc(2.0 if quick else float(sims.load_scenario("planar").duration)),
+            "versions": bs.versions(), "machine": bs.machine(), "source": bs.source()}
+
+
+def format_table(report: dict[str, Any]) -> str:
+    """The report as plain text."""
+    lines = [f"one node of 10 engine steps (best of {report['repeats']}), wall time",
+             f"{'scenario':<10}{'nx':>4}{'nu':>4}{'calc [us]':>11}{'calcDiff [us]':>15}  friction"]
+    for name, c in report["node"].items():
+        lines.append(f"{name:<10}{c['nx']:>4}{c['nu']:>4}{c['calc_us']:>11.1f}{c['calc_diff_us']:>15.1f}  "
+                     f"{c['friction']}")
+    m = report["mpc"]
+    lines.append(f"planar MPC, {m['duration_s']:g} s: wall {m['wall_s']:.1f} s, {m['replans']} re-plans, solve "
+                 f"median {m['solve_median_s'] * 1e3:.0f} ms, max {m['solve_max_s'] * 1e3:.0f} ms, iterations "
+                 f"{m['iterations_median']:g}, statuses {m['statuses']}")
+    lines.append(f"{'metric':<36}{'MPC':>14}{'SMIC alone':>14}")
+    for key in METRICS:
+        a, b = m["metrics"]["mpc"][key], m["metrics"]["smic"][key]
+        lines.append(f"{key:<36}{_fmt(a):>14}{_fmt(b):>14}")
+    return "\n".join(lines)
+
+
+def _fmt(x: Any) -> str:
+    return "None" if x is None else f"{x:.4g}"
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Command-line entry point; returns the exit code."""
+    ap = bs.parser(__doc__, "a 2 s MPC run and 2 repeats (a smoke test)", "best of N (default 5, quick 2)")
+    args = bs.parse(ap, argv, "repeats")
+    return bs.publish(run(quick=args.quick, repeats=args.repeats), format_table, args.json)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,159 @@
+"""The scenario controllers ``planned`` and ``mpc`` (issue 30; docs/STUDIES.md §8).
+
+Both plan on :class:`fbmm.ocp.Plant` of the scenario's own robot and surface (the model the controller plans with
+is the plant's, unless a study hands it another) with the scenario's task as costs:
+
+* the EE's world position on the scenario's trajectory (its task rows), :data:`WEIGHTS` ``position``;
+* the surface's normal force about the scenario's desired force, ``force``;
+* the flexible coordinates' velocities, ``vibration``;
+* the joint commands about the torques that hold the start pose (gravity at ``q0``), ``effort``;
+* the same position and vibration terms at the terminal node; the joints' URDF effort limits as BoxFDDP's bounds.
+
+``planned`` is a trajectory optimisation of the whole run, warm-started by the scenario's own SMIC run at the
+plan's interval (a feasible guess: that run holds each command for one interval, as the plan's nodes do);
+``mpc`` re-plans every :data:`MPC_SETTINGS` ``replan_period`` over ``horizon`` nodes, with the scenario's SMIC
+(and vibration control) as the fallback of the non-convergence policy (:mod:`controllers.planned`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+
+import fbmm
+from controllers.planned import MPC, Planned
+from fbmm.ocp import BaseVibration, ContactForce, Costs, EEPosition, Effort, Plant
+from fbmm.ocp.solver import Plan, solve
+
+__all__ = ["Task", "task_of", "WEIGHTS", "MPC_SETTINGS", "PLAN_SETTINGS", "plant_of", "task_costs", "hold_torques",
+           "build_mpc", "build_planned", "plan_scenario", "smic_guess", "with_planner"]
+
+#: Cost weights, each with the scale it stands for: 1 mm of EE error ≙ 1 (``position`` 1e3 /m); 1 N of contact
+#: force error ≙ 1 (``force`` 1 /N, with the roof's 1000 N/m the same as its 1 mm of penetration); 10 mm/s of
+#: flexible-coordinate velocity ≙ 1 (``vibration`` 1e2 s/m, about the 3.4 Hz planar base mode's speed at
+#: 0.5 mm); 10 N·m of command off the holding torques ≙ 1 mm (``effort`` 0.1 /(N·m)).
+WEIGHTS = {"position": 1e3, "force": 1.0, "vibration": 1e2, "effort": 1e-1}
+#: MPC: engine steps per node (10 ms at dt = 1 ms), nodes per plan (0.3 s, about one period of the planar base
+#: mode), time between re-plans, solver iterations per re-plan.
+MPC_SETTINGS = {"n_steps": 10, "horizon": 30, "replan_period": 0.05, "max_iterations": 2}
+#: Trajectory optimisation: engine steps per node and solver iterations.
+PLAN_SETTINGS = {"n_steps": 10, "max_iterations": 30}
+
+
+@dataclasses.dataclass
+class Task:
+    """What a planner takes of a scenario.
+
+    Not its parameter table: a parameter that acts in no part of the plan leaves the built controller unchanged
+    (tests/test_scenario_params.py holds it).
+    """
+
+    surface: fbmm.PlaneContact
+    q0: np.ndarray
+    v0: np.ndarray
+    dt: float
+    duration: float
+    trajectory: Any
+    task_rows: list[int]
+    f_d: float
+    controller: Any
+    sensors: Any
+
+
+def task_of(scenario: Any) -> Task:
+    """The scenario's :class:`Task` (a Task is returned as it is)."""
+    if isinstance(scenario, Task):
+        return scenario
+    return Task(scenario.surface, scenario.q0, scenario.v0, scenario.dt, scenario.duration,
+                scenario.trajectory, list(scenario.task_rows), float(scenario.params["F_d"]), scenario.controller,
+                scenario.sensors)
+
+
+def plant_of(scenario: Any, n_steps: int, robot: fbmm.Robot, surface: fbmm.PlaneContact | None = None) -> Plant:
+    """The plant of ``robot`` on the scenario's surface (or the model ``surface`` a study plans with)."""
+    return Plant(robot, surface or task_of(scenario).surface, task_of(scenario).dt, n_steps)
+
+
+def hold_torques(scenario: Any, plant: Plant) -> np.ndarray:
+    """The commanded joints' gravity torques at the start pose (the effort term's reference)."""
+    model = plant.robot.model
+    return np.asarray(pin.computeGeneralizedGravity(model, model.createData(), task_of(scenario).q0))[plant.joints]
+
+
+def task_costs(scenario: Any, plant: Plant, weights: dict[str, float] | None = None) -> tuple[Costs, Costs]:
+    """The running and terminal costs of the scenario's task (module docstring)."""
+    w = {**WEIGHTS, **(weights or {})}
+    task = task_of(scenario)
+    rows, f_d = task.task_rows, task.f_d
+    running = Costs(plant, [EEPosition(task.trajectory, rows, w["position"]),
+                            ContactForce(f_d, weight=w["force"]), BaseVibration(w["vibration"]),
+                            Effort(w["effort"], plant.nu, hold_torques(task, plant))])
+    terminal = Costs(plant, [EEPosition(task.trajectory, rows, w["position"]), BaseVibration(w["vibration"])])
+    return running, terminal
+
+
+def smic_guess(scenario: Any, plant: Plant, duration: float) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """A feasible guess: the scenario's SMIC run with its command held for one plan interval, at the nodes."""
+    task = task_of(scenario)
+    sim = fbmm.Simulator(plant.robot, task.surface, task.controller, task.sensors, task.dt, plant.interval)
+    state = sim.reset(task.q0, task.v0)
+    n = int(round(duration / plant.interval))
+    xs, us = [plant.state(state.q, state.v)], []
+    for _ in range(n):
+        sim.step(state, 1)  # the controller's call of this node: its command is held for the node
+        us.append(np.asarray(state.to_dict()["tau_cmd"])[plant.joints].copy())
+        sim.step(state, plant.n_steps - 1)
+        xs.append(plant.state(state.q, state.v))
+    return xs, us
+
+
+def plan_scenario(scenario: Any, plant: Plant, duration: float, max_iterations: int) -> Plan:
+    """The trajectory optimisation of the scenario over ``duration`` from its SMIC guess (module docstring)."""
+    xs, us = smic_guess(scenario, plant, duration)
+    running, terminal = task_costs(scenario, plant)
+    return solve(plant, xs[0], running, terminal, len(us), 0.0, xs=xs, us=us, max_iterations=max_iterations)
+
+
+def _planned(task: Task, duration: float, max_iterations: int, robot: fbmm.Robot) -> tuple[Plant, Plan]:
+    plant = plant_of(task, PLAN_SETTINGS["n_steps"], robot)
+    return plant, plan_scenario(task, plant, duration, max_iterations)
+
+
+def build_planned(scenario: Any, *, max_iterations: int | None = None, duration: float | None = None) -> Planned:
+    """``controllers.Planned`` of a trajectory optimisation of the scenario, solved at the run's first control call."""
+    task = task_of(scenario)
+    return Planned(planner=functools.partial(_planned, task, float(task.duration if duration is None else duration),
+                                             max_iterations or PLAN_SETTINGS["max_iterations"]))
+
+
+def _mpc_parts(task: Task, n_steps: int, model: fbmm.Robot | None, surface: fbmm.PlaneContact | None,
+               robot: fbmm.Robot) -> tuple[Plant, Costs, Costs, np.ndarray]:
+    plant = plant_of(task, n_steps, model or robot, surface)
+    running, terminal = task_costs(task, plant)
+    return plant, running, terminal, hold_torques(task, plant)
+
+
+def build_mpc(scenario: Any, *, warm_start: Plan | None = None, model: fbmm.Robot | None = None,
+              surface: fbmm.PlaneContact | None = None, **settings: Any) -> MPC:
+    """``controllers.MPC`` on the scenario's task (:data:`MPC_SETTINGS`, overridden by ``settings``).
+
+    The plant is built at the run's reset from the run's robot, or from ``model`` / ``surface`` when a study
+    plans with another model than the plant's.
+    """
+    s = {**MPC_SETTINGS, **settings}
+    task = task_of(scenario)
+    return MPC(None, None, None, s["horizon"], scenario.params["control_period"], s["replan_period"],
+               max_iterations=s["max_iterations"], warm_start=warm_start, fallback=task.controller,
+               build=functools.partial(_mpc_parts, task, s["n_steps"], model, surface))
+
+
+def with_planner(scenario: Any, kind: str) -> Any:
+    """The scenario with its controller replaced by ``planned`` or ``mpc`` (its SMIC kept as MPC's fallback)."""
+    ctrl = build_planned(scenario) if kind == "planned" else build_mpc(scenario)
+    meta = {**scenario.extra_meta, "planner": {"kind": kind, "weights": WEIGHTS,
+                                               "settings": PLAN_SETTINGS if kind == "planned" else MPC_SETTINGS}}
+    return dataclasses.replace(scenario, controller=ctrl, controller_kind=kind, extra_meta=meta)
