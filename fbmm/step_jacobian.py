@@ -19,11 +19,14 @@ force). What each part comes from:
   whose class gives no derivative — or a subclass that overrides ``compute`` without overriding the derivative —
   is differentiated by central differences of its ``compute`` alone (:func:`element_derivatives`: a kinematics
   pass per evaluation, no dynamics).
-* **Coulomb friction** (the joint solve of :func:`fbmm.forces.friction.solve_friction`) has no analytic
-  derivative here: its correction ``Δa = M⁻¹ Σ Jᵢᵀ fᵢ`` and the forces ``fᵢ`` are central differences of the
-  solve alone, in the configuration (``M⁻¹`` and the contact Jacobians recomputed), in ``w = v + dt·a_free``
-  (the only way the solve sees ``v`` and ``a_free``, so ``∂/∂v = ∂/∂w`` and ``∂/∂a_free = dt·∂/∂w``; and ``w``
-  only through the tangential slips, two per contact) and in each contact's normal force.
+* **Coulomb friction** (the joint solve of :func:`fbmm.forces.friction.solve_friction`): by the implicit-function
+  theorem at the solve's fixed point (:meth:`StepLinearisation._friction_analytic`): each contact's force is the
+  radial projection onto its cone of the force that stops its slip, so its derivative in the configuration (the
+  contact Jacobians through their kinematic Hessians, ``M⁻¹`` through ``∂(M x)/∂q`` of the RNEA derivatives),
+  in ``w = v + dt·a_free`` (the only way the solve sees ``v`` and ``a_free``, so ``∂/∂v = ∂/∂w`` and
+  ``∂/∂a_free = dt·∂/∂w``), in each contact's normal force and in its ``μ`` is one small linear solve
+  (``friction="fd"``: central differences of the solve alone instead, as before; the two agree within the
+  differences' error, 1e-6 of the largest entry, sliding and sticking, one contact or two: ``tests/test_identify.py``).
 * **Integration**: ``v⁺ = v + dt·a``, ``q⁺ = q ⊕ dt·v⁺``, so ``δq⁺ = D₀ δq + dt·D₁ δv⁺`` with
   ``D₀, D₁ = dIntegrate(q, dt·v⁺, ARG0 / ARG1)``.
 * **Accelerometers**: ``p⁺ = J_p v`` for each point (``∂(J_p v)/∂q`` from the kinematic Hessian) and
@@ -44,9 +47,11 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pinocchio as pin
 
+from fbmm.errors import ParameterError
 from fbmm.forces import Actuator, ForceElement, PlaneContact, PointActuator
 from fbmm.forces.base import point_jacobian, point_jacobians
 from fbmm.forces.friction import solve_friction
+from fbmm.linalg import pinv_symmetric
 
 if TYPE_CHECKING:
     from fbmm.core.setup import Setup
@@ -72,6 +77,8 @@ class StepJacobian:
         friction_fd: Whether friction was differentiated (a contact with friction was active).
         P: ``∂z⁺/∂p`` (nz, n_params) for the parameters asked for (:class:`StepParameter`), or None.
         latency_p: ``∂/∂p`` of the latency forces (n_latency, n_params), or None.
+        latency: The latency forces themselves (n_latency), or None: what the force sensor reads of this step
+            at the next.
     """
 
     q: np.ndarray
@@ -85,6 +92,7 @@ class StepJacobian:
     friction_fd: bool
     P: np.ndarray | None = None
     latency_p: np.ndarray | None = None
+    latency: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -200,13 +208,28 @@ class StepLinearisation:
 
     Args:
         setup: The simulator's setup (:attr:`fbmm.Simulator.setup`).
-        eps: Relative step of the finite differences that remain (friction, elements without a derivative).
+        eps: Relative step of the finite differences that remain (elements without a derivative; friction with
+            ``friction="fd"``).
+        friction: How the friction solve is differentiated: ``"analytic"`` (the implicit-function theorem at the
+            solve's fixed point, :meth:`_friction_analytic`) or ``"fd"`` (central differences of the solve).
+
+    Raises:
+        ParameterError: another ``friction``.
     """
 
-    def __init__(self, setup: Setup, eps: float = 1e-6) -> None:
+    def __init__(self, setup: Setup, eps: float = 1e-6, friction: str = "analytic") -> None:
+        if friction not in ("analytic", "fd"):
+            raise ParameterError("friction", friction, "'analytic' (implicit-function derivative of the solve) or "
+                                 "'fd' (central differences of the solve)")
         self.setup = setup
         self.eps = float(eps)
+        self.friction = friction
         self.model = setup.model
+        # the same model without gravity: its RNEA at zero velocity is M(q)·x, whose q-derivative ∂(M x)/∂q the
+        # analytic friction derivative needs (∂M⁻¹ = −M⁻¹ ∂M M⁻¹)
+        self._model0 = self.model.copy()
+        self._model0.gravity = pin.Motion.Zero()
+        self._data0 = self._model0.createData()
         self.data = self.model.createData()
         self._dyn = self.model.createData()
         self._fric = self.model.createData()
@@ -269,14 +292,6 @@ class StepLinearisation:
             e[k] = h
             dv[k] = (fn(q, v + e) - fn(q, v - e)) / (2 * h)
         return dq, dv
-
-    def _param_derivative(self, el: ForceElement, q: np.ndarray, v: np.ndarray, t: float, attr: str) -> np.ndarray:
-        """``∂τ_e/∂p`` of one element's attribute (its own derivative, or central differences of its compute)."""
-        if own_derivative(el, "param_derivatives"):
-            out = el.param_derivatives(self.model, self.data, q, v, t)
-            if out is not None and attr in out:
-                return np.asarray(out[attr], dtype=float)
-        return element_param_derivatives(el, self.model, q, v, t, attr, self.eps)
 
     def _normal_force_param(self, c: PlaneContact, q: np.ndarray, v: np.ndarray, t: float, attr: str) -> float:
         """``∂f_n/∂p`` of a surface's attribute (its own derivative, or central differences of its compute)."""
@@ -376,6 +391,94 @@ class StepLinearisation:
         d_fn = _central(lambda ff: self._friction(setup, w, ff), fn, eps * np.maximum(1.0, np.abs(fn)), along)
         return value, d_q, d_s @ tangent, d_fn
 
+    def _friction_analytic(self, active: list[PlaneContact], q: np.ndarray, w: np.ndarray, fn: np.ndarray
+                           ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        r"""The solve's value and its derivatives in ``δq``, ``w``, the normal forces and the ``μ`` of each contact.
+
+        By the implicit-function theorem at the solve's fixed point (docs/design.md §12): per contact,
+        :math:`f_i = \Pi_i(f^*_i)`, :math:`f^*_i = -G_{ii}^+ r_i/\Delta t`,
+        :math:`r_i = s_i + \Delta t \sum_{j \ne i} G_{ij} f_j`, :math:`s_i = T_i w`, with :math:`\Pi_i` the
+        radial projection onto the cone of radius :math:`L_i = \mu_i f_{n,i}` (identity inside; outside
+        :math:`\partial\Pi = (L/|f^*|)(I - \hat u\hat u^T)` and :math:`\partial\Pi/\partial L = \hat u`).
+        Linearising every contact's equation gives a linear system ``K δf = rhs`` in the tangential forces
+        (``K = I`` for one contact); the configuration enters through ``T_i`` (the kinematic Hessian of the
+        contact frame, in ``self.data``), through ``M⁻¹`` (``∂M⁻¹ = −M⁻¹ ∂M M⁻¹``, ``∂(M x)/∂q`` from the RNEA
+        derivatives of the gravity-free model at zero velocity) and through the pseudo-inverse of ``G_ii``
+        (Golub–Pereyra, constant rank). The branch (stick or slip) is the point's, as for every piecewise law.
+
+        Returns:
+            ``value = (Δa, f_1, …, f_m)``, ``∂value/∂δq``, ``∂value/∂w``, ``∂value/∂f_n`` and ``∂value/∂μ``
+            (one column per contact).
+        """
+        model, data, nv, dt = self.model, self.data, self.model.nv, self.setup.dt
+        minv, views = self._friction_setup(active, q)
+        value = self._friction((minv, views), w, fn)
+        n = len(active)
+        basis = [view.tangents for view in views]  # E_i (2, 3), orthonormal rows
+        t_rows, d_t = [], []
+        for view, e in zip(views, basis, strict=True):
+            jac, hess = point_jacobians(model, data, view.frame_id)
+            t_rows.append(e @ jac)  # T_i (2, nv)
+            d_t.append(np.einsum("ab,bjk->ajk", e, hess))  # ∂T_i/∂δq_k
+        f = [e @ value[nv + 3 * i:nv + 3 * i + 3] for i, e in enumerate(basis)]  # tangential forces (2)
+        y = [minv @ t.T for t in t_rows]  # M⁻¹ T_iᵀ (nv, 2)
+        gram = [[t_rows[i] @ y[j] for j in range(n)] for i in range(n)]
+        # ∂(M x)/∂q for x = each column of M⁻¹T_jᵀ and x = Δa
+        m0, d0 = self._model0, self._data0
+        zero = np.zeros(nv)
+
+        def dmx(x: np.ndarray) -> np.ndarray:
+            return np.array(pin.computeRNEADerivatives(m0, d0, q, zero, x)[0])
+
+        z_y = [[dmx(y[j][:, b]) for b in range(2)] for j in range(n)]
+        z_a = dmx(value[:nv])
+
+        def d_gram(i: int, j: int) -> np.ndarray:
+            """∂G_ij/∂δq (2, 2, nv)."""
+            out = np.einsum("ajk,jb->abk", d_t[i], y[j]) + np.einsum("ma,bmk->abk", y[i], d_t[j])
+            out -= np.einsum("ma,bmk->abk", y[i], np.stack(z_y[j]))
+            return out
+
+        n_dir = 2 * nv + 2 * n  # columns: δq, w, f_n, μ
+        rhs = np.zeros((2 * n, n_dir))
+        coupling = np.eye(2 * n)
+        for i in range(n):
+            g_inv = pinv_symmetric(gram[i][i], rcond=1e-10)
+            null = np.eye(2) - gram[i][i] @ g_inv
+            r = t_rows[i] @ w + sum((dt * (gram[i][j] @ f[j]) for j in range(n) if j != i), np.zeros(2))
+            f_star = -g_inv @ r / dt
+            limit = views[i].mu * fn[i]
+            mag = float(np.linalg.norm(f_star))
+            if mag <= limit:
+                proj, unit = np.eye(2), np.zeros(2)
+            else:
+                unit = f_star / mag
+                proj = (limit / mag) * (np.eye(2) - np.outer(unit, unit))
+            # δf*_i = −δ(G⁺) r/dt − G⁺ (δs + dt Σ_j δG_ij f_j + dt Σ_j G_ij δf_j)/dt
+            dg = d_gram(i, i)
+            d_ginv = (-np.einsum("ab,bck,cd->adk", g_inv, dg, g_inv)
+                      + np.einsum("ab,bck,cd->adk", g_inv @ g_inv, dg, null)
+                      + np.einsum("ab,bck,cd->adk", null, dg, g_inv @ g_inv))
+            ds_q = np.einsum("ajk,j->ak", d_t[i], w)
+            for j in range(n):
+                if j != i:
+                    ds_q = ds_q + dt * np.einsum("abk,b->ak", d_gram(i, j), f[j])
+                    coupling[2 * i:2 * i + 2, 2 * j:2 * j + 2] = proj @ g_inv @ gram[i][j]
+            rows = slice(2 * i, 2 * i + 2)
+            rhs[rows, :nv] = proj @ (-np.einsum("abk,b->ak", d_ginv, r) - g_inv @ ds_q) / dt
+            rhs[rows, nv:2 * nv] = -proj @ g_inv @ t_rows[i] / dt
+            rhs[rows, 2 * nv + i] = unit * views[i].mu
+            rhs[rows, 2 * nv + n + i] = unit * fn[i]
+        df = rhs if n == 1 else np.linalg.solve(coupling, rhs)
+        # Δa = Σ M⁻¹ T_iᵀ f_i; the world forces E_iᵀ f_i
+        out = np.zeros((nv + 3 * n, n_dir))
+        out[:nv, :nv] = -minv @ z_a
+        for i in range(n):
+            out[:nv, :nv] += minv @ np.einsum("ajk,a->jk", d_t[i], f[i])
+            out[:nv] += y[i] @ df[2 * i:2 * i + 2]
+            out[nv + 3 * i:nv + 3 * i + 3] = basis[i].T @ df[2 * i:2 * i + 2]
+        return value, out[:, :nv], out[:, nv:2 * nv], out[:, 2 * nv:2 * nv + n], out[:, 2 * nv + n:]
+
     # -- one step ---------------------------------------------------------------------------------------
     def jacobian(self, q: np.ndarray, v: np.ndarray, tau_cmd: np.ndarray, active_cmd: np.ndarray, t: float,
                  has_prev: bool = True, params: Sequence[StepParameter] = ()) -> StepJacobian:
@@ -411,10 +514,16 @@ class StepLinearisation:
             k_v += dv
         n_par = len(params)
         d_tau_p = np.zeros((nv, n_par))
+        own: dict[str, dict[str, np.ndarray] | None] = {}  # each element's param_derivatives, once per step
         for j, par in enumerate(params):
             for el in [*self.passive, *self.surfaces]:
                 if el.name in par.elements and par.attr != "mu":
-                    d_tau_p[:, j] += self._param_derivative(el, q, v, t, par.attr)
+                    if el.name not in own:
+                        own[el.name] = el.param_derivatives(model, data, q, v, t) \
+                            if own_derivative(el, "param_derivatives") else None
+                    table = own[el.name]
+                    d_tau_p[:, j] += np.asarray(table[par.attr], dtype=float) if table and par.attr in table \
+                        else element_param_derivatives(el, model, q, v, t, par.attr, self.eps)
         tau += np.where(s.mask > 0.0, tau_cmd, 0.0)
         b_u = np.zeros((nv, nu))
         b_u[:, :nv] = np.diag((s.mask > 0.0).astype(float))
@@ -440,11 +549,15 @@ class StepLinearisation:
         a = a_free
         lat_z, lat_u = np.zeros((self.n_latency, nz)), np.zeros((self.n_latency, nu))
         lat_p = np.zeros((self.n_latency, n_par))
+        lat_val = np.zeros(self.n_latency)
         active = [c for c in self.surfaces if c.in_contact and c.mu > 0.0]
         if active:
             fn = np.array([c.values["normal_force"][0] for c in active])
             w = v + dt * a_free
-            value, d_q, d_w, d_fn = self._friction_derivatives(active, q, w, fn)
+            if self.friction == "analytic":
+                value, d_q, d_w, d_fn, d_mu = self._friction_analytic(active, q, w, fn)
+            else:
+                value, d_q, d_w, d_fn = self._friction_derivatives(active, q, w, fn)
             a = a_free + value[:nv]
             dw_z = dt * da_z
             dw_z[:, sl["v"]] += np.eye(nv)
@@ -456,7 +569,10 @@ class StepLinearisation:
             dfr_u = d_w @ (dt * da_u)
             dfr_p = d_w @ (dt * da_p)
             for j, par in enumerate(params):
-                if par.attr == "mu":
+                if par.attr == "mu" and self.friction == "analytic":
+                    dfr_p[:, j] += sum((d_mu[:, i] for i, c in enumerate(active) if c.name in par.elements),
+                                       np.zeros(nv + 3 * len(active)))
+                elif par.attr == "mu":
                     dfr_p[:, j] += self._friction_mu(active, q, w, fn, par.elements)
                 else:
                     dfn_p = np.array([self._normal_force_param(c, q, v, t, par.attr) if c.name in par.elements
@@ -471,9 +587,11 @@ class StepLinearisation:
                 lat_z[j:j + 3] = dfr_z[rows]
                 lat_u[j:j + 3] = dfr_u[rows]
                 lat_p[j:j + 3] = dfr_p[rows]
+                lat_val[j:j + 3] = value[rows]
         if self.avee is not None and self.avee.active:
             col = nv + self._actuator_offset("avee")
             lat_u[-3:, col] = self.avee.direction
+            lat_val[-3:] = self.avee.values["force"][0] * self.avee.direction
         # integration
         v_next = v + dt * a
         q_next = pin.integrate(model, q, dt * v_next)
@@ -513,7 +631,7 @@ class StepLinearisation:
             p_mat[sl["dq"]] = dt * d1 @ dv_p
             p_mat[sl["v"]] = dv_p
         return StepJacobian(np.array(q), np.array(v), q_next, v_next, a_mat, b_mat, lat_z, lat_u, bool(active),
-                            p_mat, lat_p if n_par else None)
+                            p_mat, lat_p if n_par else None, lat_val)
 
     def _actuator_offset(self, name: str) -> int:
         offset = 0

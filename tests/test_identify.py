@@ -86,6 +86,37 @@ def test_step_parameter_derivative_against_central_differences():
         np.testing.assert_allclose(jac.P[:nv, m], fd_q, atol=1e-3 * sc.dt * scale + 1e-10)
 
 
+@pytest.mark.parametrize("mus", [(0.3, 0.2), (0.3, 1e6), (1e6, 1e6)])
+def test_analytic_friction_derivative_equals_central_differences_of_the_solve(mus):
+    """Two contacts with friction at once (the EE on a roof, link3 on a wall), sliding or sticking: the step's
+    derivatives with the friction solve differentiated analytically equal those with its central differences."""
+    robot = fbmm.load_robot("spatial")
+    model, data = robot.model, robot.model.createData()
+    rng = np.random.default_rng(5)
+    q = pin.integrate(model, robot.static_equilibrium(robot.q0), 0.02 * rng.standard_normal(model.nv))
+    v = 0.2 * rng.standard_normal(model.nv)
+    pin.framesForwardKinematics(model, data, q)
+    surfaces = []
+    for name, frame, normal, mu in (("w", "ee", [0, 0, -1.0], mus[0]), ("s", "link3", [1.0, 0, 0], mus[1])):
+        pos = data.oMf[model.getFrameId(frame)].translation
+        surfaces.append(PlaneContact(pos + 0.002 * np.array(normal), normal, 2000.0, 5.0, mu, frame=frame, name=name))
+    sim = fbmm.Simulator(robot, surfaces, None, dt=1e-3, engine="reference")
+    refs = [StepParameter(("w",), "mu"), StepParameter(("s",), "mu"), StepParameter(("w", "s"), "stiffness")]
+    out = {}
+    for mode in ("analytic", "fd"):
+        lin = StepLinearisation(sim.setup, friction=mode)
+        out[mode] = lin.jacobian(q, v, np.zeros(model.nv), np.zeros(lin.nu - model.nv), 0.0, params=refs)
+        assert all(c.in_contact for c in lin.surfaces)
+    for name in ("A", "P", "latency_z", "latency_p"):
+        exact, fd = getattr(out["analytic"], name), getattr(out["fd"], name)
+        np.testing.assert_allclose(exact, fd, rtol=0, atol=1e-6 * np.max(np.abs(fd)))  # the differences' error
+    sticks = [m > 100.0 for m in mus]  # a cone far wider than the force that stops the slip: no μ sensitivity
+    for m, stick in enumerate(sticks):
+        assert (np.max(np.abs(out["analytic"].latency_p[:, m])) == 0.0) == stick
+    with pytest.raises(ParameterError, match="'friction'"):
+        StepLinearisation(sim.setup, friction="exact")
+
+
 @pytest.fixture(scope="module")
 def planar_free():
     """A planar recording without contact (the arm's approach only), noise-free, and its truth."""
