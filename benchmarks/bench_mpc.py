@@ -11,19 +11,31 @@ mpc
     re-plan every 50 ms, 2 BoxFDDP iterations) over the scenario's duration (quick: 2.0 s), and SMIC alone on the
     same scenario: the metrics of docs/design.md §7 (from the recorded state), the wall time of the run, and per
     re-plan the solve's wall time (median, max), its iterations and the statuses (``info.mpc_status``).
+planned
+    ``fbmm run planar --controller planned``: a trajectory optimisation of the whole run (400 nodes, 30 BoxFDDP
+    iterations from the SMIC run held at the plan's interval), then followed in the simulator; the solve's wall
+    time, status and cost, and the run's metrics. Not in ``--quick``.
+robustness
+    the planar MPC planning with the nominal model while the plant's suspension stiffness ``k``, damping ``c``
+    or the roof's stiffness is 20 % off (each alone, both signs), and with noise on the encoders
+    (``noise_q`` = 1e-4 m or rad, ``noise_v`` = 1e-3 m/s or rad/s, an assumption); SMIC alone on the same
+    plant beside each. Not in ``--quick``.
 
 Usage::
 
     python benchmarks/bench_mpc.py [--quick] [--json PATH] [--repeats N]
 
-JSON keys: ``benchmark, quick, repeats, node, mpc, versions, machine, source``; ``node[scenario]`` has
-``n_steps, nx, ndx, nu, friction, calc_us, calc_diff_us, calc_us_per_step, calc_diff_us_per_step``; ``mpc`` has
-``duration_s, settings, weights, wall_s, replans, solve_median_s, solve_max_s, iterations_median, statuses,
-metrics`` (``mpc`` and ``smic``: the keys of ``METRICS``).
+JSON keys: ``benchmark, quick, repeats, node, mpc, planned, robustness, versions, machine, source``;
+``node[scenario]`` has ``n_steps, nx, ndx, nu, friction, calc_us, calc_diff_us, calc_us_per_step,
+calc_diff_us_per_step``; ``mpc`` has ``duration_s, settings, weights, wall_s, replans, solve_median_s, solve_max_s,
+iterations_median, statuses, metrics`` (``mpc`` and ``smic``: the keys of ``METRICS``); ``planned`` has
+``solve_s, status, iterations, cost, nodes, wall_s, metrics``; ``robustness[case]`` has ``overrides, wall_s,
+statuses, metrics`` (``mpc``, ``smic``).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 import time
 from collections.abc import Sequence
@@ -39,7 +51,7 @@ import bench_step as bs  # noqa: E402 - the sibling script's versions/machine/so
 import sims  # noqa: E402
 from controllers.planned import MPC_STATUS  # noqa: E402
 from fbmm.ocp import Plant  # noqa: E402
-from sims.planning import MPC_SETTINGS, WEIGHTS, task_costs  # noqa: E402
+from sims.planning import MPC_SETTINGS, WEIGHTS, build_mpc, task_costs  # noqa: E402
 
 #: The metrics compared (docs/design.md §7).
 METRICS = ("contact_onset_s", "base_vibration_rms_after_contact_m", "base_vibration_max_after_contact_m",
@@ -93,22 +105,62 @@ def mpc(duration: float) -> dict[str, Any]:
     wall = time.perf_counter() - t0
     solve_s = np.asarray(getattr(res, "info.mpc_solve_s"))
     iters = np.asarray(getattr(res, "info.mpc_iterations"))
-    status = np.asarray(getattr(res, "info.mpc_status"))
     replans = solve_s > 0.0
-    names = {v: k for k, v in MPC_STATUS.items()}
-    statuses = {names[float(s)]: int(np.sum(status[replans] == s)) for s in np.unique(status[replans])}
     return {"duration_s": duration, "settings": MPC_SETTINGS, "weights": WEIGHTS, "wall_s": wall,
             "replans": int(np.sum(replans)), "solve_median_s": float(np.median(solve_s[replans])),
             "solve_max_s": float(np.max(solve_s[replans])), "iterations_median": float(np.median(iters[replans])),
-            "statuses": statuses, "metrics": {"mpc": _metrics(res, force), "smic": _metrics(ref, force)}}
+            "statuses": _statuses(res), "metrics": {"mpc": _metrics(res, force), "smic": _metrics(ref, force)}}
+
+
+#: The plant's deviations from the model the MPC plans with (scenario parameters), and the noise case.
+ROBUSTNESS: dict[str, dict[str, Any]] = {
+    "k+20%": {"robot_k": 2400.0}, "k-20%": {"robot_k": 1600.0}, "c+20%": {"robot_c": 120.0},
+    "c-20%": {"robot_c": 80.0}, "roof+20%": {"wall_stiffness": 1200.0}, "roof-20%": {"wall_stiffness": 800.0},
+    "noise": {"noise_q": 1e-4, "noise_v": 1e-3}}
+
+
+def _statuses(res: Any) -> dict[str, int]:
+    status = np.asarray(getattr(res, "info.mpc_status"))
+    replans = np.asarray(getattr(res, "info.mpc_solve_s")) > 0.0
+    names = {v: k for k, v in MPC_STATUS.items()}
+    return {names[float(s)]: int(np.sum(status[replans] == s)) for s in np.unique(status[replans])}
+
+
+def robustness(duration: float) -> dict[str, Any]:
+    """The planar MPC with the nominal model on perturbed plants (module docstring)."""
+    nominal = sims.load_scenario("planar", duration=duration)
+    out: dict[str, Any] = {}
+    for name, overrides in ROBUSTNESS.items():
+        plant = sims.load_scenario("planar", duration=duration, **overrides)
+        force = float(plant.params["F_d"])
+        ref = sims.run(plant)
+        noise = "noise_q" in overrides  # the noise case plans with the plant's own (exact) model
+        mpc = build_mpc(plant, model=None if noise else nominal.robot, surface=None if noise else nominal.surface)
+        t0 = time.perf_counter()
+        res = sims.run(dataclasses.replace(plant, controller=mpc))
+        out[name] = {"overrides": overrides, "wall_s": time.perf_counter() - t0, "statuses": _statuses(res),
+                     "metrics": {"mpc": _metrics(res, force), "smic": _metrics(ref, force)}}
+    return out
+
+
+def planned(duration: float) -> dict[str, Any]:
+    """The planar trajectory optimisation followed in the simulator (module docstring)."""
+    sc = sims.load_scenario("planar", controller="planned", duration=duration)
+    t0 = time.perf_counter()
+    res = sims.run(sc)
+    wall = time.perf_counter() - t0
+    plan = sc.controller.plan  # fbmm.simulate steps the object it is given: its plan was solved at the reset
+    return {"solve_s": plan.seconds, "status": plan.status, "iterations": plan.iterations, "cost": plan.cost,
+            "nodes": len(plan.us), "wall_s": wall, "metrics": _metrics(res, float(sc.params["F_d"]))}
 
 
 def run(quick: bool = False, repeats: int | None = None) -> dict[str, Any]:
     """Measure; returns the JSON-ready report."""
     repeats = repeats or (2 if quick else 5)
     nodes = {name: node(name, repeats) for name in ("planar", "spatial")}
-    return {"benchmark": "bench_mpc", "quick": quick, "repeats": repeats, "node": nodes,
-            "mpc": mpc(2.0 if quick else float(sims.load_scenario("planar").duration)),
+    duration = 2.0 if quick else float(sims.load_scenario("planar").duration)
+    return {"benchmark": "bench_mpc", "quick": quick, "repeats": repeats, "node": nodes, "mpc": mpc(duration),
+            "planned": None if quick else planned(duration), "robustness": None if quick else robustness(duration),
             "versions": bs.versions(), "machine": bs.machine(), "source": bs.source()}
 
 
@@ -119,14 +171,25 @@ def format_table(report: dict[str, Any]) -> str:
     for name, c in report["node"].items():
         lines.append(f"{name:<10}{c['nx']:>4}{c['nu']:>4}{c['calc_us']:>11.1f}{c['calc_diff_us']:>15.1f}  "
                      f"{c['friction']}")
+    if report.get("planned"):
+        p = report["planned"]
+        lines.append(f"planar planned: {p['nodes']} nodes solved in {p['solve_s']:.1f} s ({p['status']}, "
+                     f"{p['iterations']} iterations, cost {p['cost']:.4g}); run wall {p['wall_s']:.1f} s")
     m = report["mpc"]
     lines.append(f"planar MPC, {m['duration_s']:g} s: wall {m['wall_s']:.1f} s, {m['replans']} re-plans, solve "
                  f"median {m['solve_median_s'] * 1e3:.0f} ms, max {m['solve_max_s'] * 1e3:.0f} ms, iterations "
                  f"{m['iterations_median']:g}, statuses {m['statuses']}")
-    lines.append(f"{'metric':<36}{'MPC':>14}{'SMIC alone':>14}")
+    lines.append(f"{'metric':<36}{'MPC':>14}{'SMIC alone':>14}" + (f"{'planned':>14}" if report.get("planned")
+                                                                        else ""))
     for key in METRICS:
         a, b = m["metrics"]["mpc"][key], m["metrics"]["smic"][key]
-        lines.append(f"{key:<36}{_fmt(a):>14}{_fmt(b):>14}")
+        lines.append(f"{key:<36}{_fmt(a):>14}{_fmt(b):>14}" + (
+            f"{_fmt(report['planned']['metrics'][key]):>14}" if report.get("planned") else ""))
+    for name, c in (report.get("robustness") or {}).items():
+        lines.append(f"{name}: statuses {c['statuses']}, base vibration MPC "
+                     f"{_fmt(c['metrics']['mpc']['base_vibration_rms_after_contact_m'])} m, SMIC "
+                     f"{_fmt(c['metrics']['smic']['base_vibration_rms_after_contact_m'])} m; force steady error MPC "
+                     f"{_fmt(c['metrics']['mpc']['contact_force_steady_error_N'])} N")
     return "\n".join(lines)
 
 

@@ -63,6 +63,12 @@ def _command(plant: Plant, u: np.ndarray, info: dict[str, Any]) -> Command:
     return Command(tau, active, info)
 
 
+def _reference_info(reference: Any, t: float, info: dict[str, Any]) -> dict[str, Any]:
+    if reference is not None:
+        info["x_d"] = np.asarray(reference(t)[0], dtype=float).copy()
+    return info
+
+
 def plan_control(plant: Plant, plan: Plan, t: float, x: np.ndarray) -> tuple[np.ndarray, int]:
     """``u_k − K_k (x ⊖ x_ref(t))`` of ``plan`` at time ``t`` and state ``x``, and the node ``k``."""
     k = plan.node(t)
@@ -80,16 +86,18 @@ class Planned:
         planner: Instead of ``plant`` and ``plan``: ``robot -> (plant, plan)``, called at :meth:`reset` (the first
             control call of a run, which hands the controller its robot), so that building the controller costs
             nothing and holds no robot.
+        reference: ``t -> (p, v, a)``, the task's desired EE position, logged as ``info.x_d`` (the world metrics of
+            docs/design.md §7 compare the EE with it), or None.
 
     Raises:
         ParameterError: neither a plant and a plan nor a planner.
     """
 
     def __init__(self, plant: Plant | None = None, plan: Plan | None = None,
-                 planner: Callable[[Robot], tuple[Plant, Plan]] | None = None) -> None:
+                 planner: Callable[[Robot], tuple[Plant, Plan]] | None = None, reference: Any = None) -> None:
         if (plant is None or plan is None) and planner is None:
             raise ParameterError("plan", plan, "a plant and its solved fbmm.ocp.solver.Plan, or a planner")
-        self.plant, self.plan, self.planner = plant, plan, planner
+        self.plant, self.plan, self.planner, self.reference = plant, plan, planner, reference
 
     def __repr__(self) -> str:
         if self.plan is None:
@@ -108,7 +116,7 @@ class Planned:
             raise SimulationError("Planned was called before reset (its plan is solved there)")
         x = self.plant.state(measurement.q, measurement.v)
         u, k = plan_control(self.plant, self.plan, t, x)
-        return _command(self.plant, u, {"plan_node": float(k)})
+        return _command(self.plant, u, _reference_info(self.reference, t, {"plan_node": float(k)}))
 
 
 class MPC:
@@ -128,6 +136,7 @@ class MPC:
         fallback: The controller that commands when there is no usable plan (stepped at every call), or None.
         guess: The controls of the first solve's guess when there is no warm start (default zeros; e.g. the
             torques that hold the start pose).
+        reference: As :class:`Planned`'s (``info.x_d``).
         build: Instead of ``plant``, ``running``, ``terminal`` (None): ``robot -> (plant, running, terminal,
             guess)``, called at :meth:`reset` (which hands the controller its robot); the plant's interval is then
             checked there.
@@ -139,11 +148,11 @@ class MPC:
     def __init__(self, plant: Plant | None, running: Any, terminal: Any, horizon: int, control_period: float,
                  replan_period: float, *, max_iterations: int = 2, solver: str = "boxfddp",
                  warm_start: Plan | None = None, fallback: Any = None, guess: Any = None,
-                 build: Callable[[Robot], tuple[Plant, Any, Any, Any]] | None = None) -> None:
+                 build: Callable[[Robot], tuple[Plant, Any, Any, Any]] | None = None, reference: Any = None) -> None:
         if plant is None and build is None:
             raise ParameterError("plant", plant, "a fbmm.ocp.Plant, or build=robot -> (plant, running, terminal, "
                                  "guess)")
-        self.build = build
+        self.build, self.reference = build, reference
         self.horizon = check_integer("horizon", horizon, 1, "an integer >= 1 (nodes)")
         try:
             self.control_period = float(control_period)
@@ -243,7 +252,8 @@ class MPC:
                 raise SimulationError(f"MPC has no usable plan at t = {t:g} s (the last solve: status "
                                       f"{self.log[-1]['status'] if self.log else 'none'}) and no fallback "
                                       "controller (controllers.MPC(..., fallback=...))")
-            return Command(fallback_cmd.tau, fallback_cmd.active,
-                           {**info, "mpc_status": MPC_STATUS["fallback"], "plan_node": -1.0})
+            return Command(fallback_cmd.tau, fallback_cmd.active, _reference_info(
+                self.reference, t, {**info, "mpc_status": MPC_STATUS["fallback"], "plan_node": -1.0}))
         u, k = plan_control(plant, plan, t, x)
-        return _command(plant, u, {**info, "mpc_status": self._status, "plan_node": float(k)})
+        return _command(plant, u, _reference_info(self.reference, t, {**info, "mpc_status": self._status,
+                                                                      "plan_node": float(k)}))

@@ -127,7 +127,8 @@ def build_planned(scenario: Any, *, max_iterations: int | None = None, duration:
     """``controllers.Planned`` of a trajectory optimisation of the scenario, solved at the run's first control call."""
     task = task_of(scenario)
     return Planned(planner=functools.partial(_planned, task, float(task.duration if duration is None else duration),
-                                             max_iterations or PLAN_SETTINGS["max_iterations"]))
+                                             max_iterations or PLAN_SETTINGS["max_iterations"]),
+                   reference=task.trajectory)
 
 
 def _mpc_parts(task: Task, n_steps: int, model: fbmm.Robot | None, surface: fbmm.PlaneContact | None,
@@ -148,7 +149,7 @@ def build_mpc(scenario: Any, *, warm_start: Plan | None = None, model: fbmm.Robo
     task = task_of(scenario)
     return MPC(None, None, None, s["horizon"], scenario.params["control_period"], s["replan_period"],
                max_iterations=s["max_iterations"], warm_start=warm_start, fallback=task.controller,
-               build=functools.partial(_mpc_parts, task, s["n_steps"], model, surface))
+               build=functools.partial(_mpc_parts, task, s["n_steps"], model, surface), reference=task.trajectory)
 
 
 def with_planner(scenario: Any, kind: str) -> Any:
