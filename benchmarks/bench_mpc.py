@@ -11,6 +11,9 @@ mpc
     re-plan every 50 ms, 2 BoxFDDP iterations) over the scenario's duration (quick: 2.0 s), and SMIC alone on the
     same scenario: the metrics of docs/design.md §7 (from the recorded state), the wall time of the run, and per
     re-plan the solve's wall time (median, max), its iterations and the statuses (``info.mpc_status``).
+spatial (``--spatial``)
+    ``fbmm run spatial --controller mpc`` planning with the nominal model, on the nominal plant and with the tyre
+    stiffness (K1, K2), the tyre damping or the wall stiffness 20 % off; SMIC alone on the same plant beside each.
 planned
     ``fbmm run planar --controller planned``: a trajectory optimisation of the whole run (400 nodes, 30 BoxFDDP
     iterations from the SMIC run held at the plan's interval), then followed in the simulator; the solve's wall
@@ -23,14 +26,15 @@ robustness
 
 Usage::
 
-    python benchmarks/bench_mpc.py [--quick] [--json PATH] [--repeats N]
+    python benchmarks/bench_mpc.py [--quick] [--spatial] [--json PATH] [--repeats N]
 
-JSON keys: ``benchmark, quick, repeats, node, mpc, planned, robustness, versions, machine, source``;
+JSON keys: ``benchmark, quick, repeats, node, mpc, planned, robustness, spatial, versions, machine, source``;
 ``node[scenario]`` has ``n_steps, nx, ndx, nu, friction, calc_us, calc_diff_us, calc_us_per_step,
 calc_diff_us_per_step``; ``mpc`` has ``duration_s, settings, weights, wall_s, replans, solve_median_s, solve_max_s,
 iterations_median, statuses, metrics`` (``mpc`` and ``smic``: the keys of ``METRICS``); ``planned`` has
 ``solve_s, status, iterations, cost, nodes, wall_s, metrics``; ``robustness[case]`` has ``overrides, wall_s,
-statuses, metrics`` (``mpc``, ``smic``).
+statuses, metrics`` (``mpc``, ``smic``); ``spatial[case]`` has ``overrides, wall_s, statuses, solve_median_s,
+solve_max_s, mpc, smic`` (each the keys of ``SPATIAL_METRICS``, or ``diverged``: the divergence's message).
 """
 
 from __future__ import annotations
@@ -48,6 +52,7 @@ if str(Path(__file__).resolve().parent) not in sys.path:
     sys.path.insert(0, str(Path(__file__).resolve().parent))
 import bench_step as bs  # noqa: E402 - the sibling script's versions/machine/source/best_time
 
+import fbmm  # noqa: E402
 import sims  # noqa: E402
 from controllers.planned import MPC_STATUS  # noqa: E402
 from fbmm.ocp import Plant  # noqa: E402
@@ -143,6 +148,54 @@ def robustness(duration: float) -> dict[str, Any]:
     return out
 
 
+#: The spatial plant's deviations from the model (``--spatial``): tyre stiffness (K1 and K2 together), tyre damping,
+#: wall stiffness, each 20 % off.
+SPATIAL_ROBUSTNESS: dict[str, dict[str, Any]] = {
+    "tyre+20%": {"robot_K1": 1200.0, "robot_K2": 12000.0}, "tyre-20%": {"robot_K1": 800.0, "robot_K2": 8000.0},
+    "c_t+20%": {"robot_c_t": 240.0}, "c_t-20%": {"robot_c_t": 160.0}, "wall+20%": {"wall_stiffness": 1200.0},
+    "wall-20%": {"wall_stiffness": 800.0}}
+#: The spatial metrics of the issue's targets (docs/design.md §7).
+SPATIAL_METRICS = ("contact_onset_s", "ee_path_rms_error_m", "ee_path_max_error_m", "ee_tangential_rms_error_m",
+                   "base_vibration_rms_after_contact_m", "base_vibration_max_after_contact_m",
+                   "contact_force_steady_error_N", "peak_joint_torque_contact_Nm")
+
+
+def spatial(cases: Sequence[str] = ("nominal", *SPATIAL_ROBUSTNESS)) -> dict[str, Any]:
+    """The spatial circle with MPC (nominal model) on the nominal and perturbed plants, SMIC alone beside each."""
+    nominal = sims.load_scenario("spatial")
+    out: dict[str, Any] = {}
+    for name in cases:
+        overrides = {} if name == "nominal" else SPATIAL_ROBUSTNESS[name]
+        plant = sims.load_scenario("spatial", **overrides)
+        ref = _run_or_diverged(plant)
+        mpc = build_mpc(plant, model=nominal.robot, surface=nominal.surface)
+        t0 = time.perf_counter()
+        res = _run_or_diverged(dataclasses.replace(plant, controller=mpc))
+        wall = time.perf_counter() - t0
+        entry: dict[str, Any] = {"overrides": overrides, "wall_s": wall}
+        for key, r in (("mpc", res), ("smic", ref)):
+            if isinstance(r, str):
+                entry[key] = {"diverged": r}
+                continue
+            m = r.metrics()
+            entry[key] = {k: m.get(k) for k in SPATIAL_METRICS}
+            if key == "mpc":
+                solve_s = np.asarray(getattr(r, "info.mpc_solve_s"))
+                entry.update(statuses=_statuses(r), solve_median_s=float(np.median(solve_s[solve_s > 0])),
+                             solve_max_s=float(solve_s.max()))
+        out[name] = entry
+        print(name, entry, flush=True)
+    return out
+
+
+def _run_or_diverged(scenario: Any) -> Any:
+    """The scenario's result, or the divergence's message (a plant 20 % off can throw SMIC out)."""
+    try:
+        return sims.run(scenario)
+    except fbmm.SimulationDiverged as exc:
+        return str(exc)
+
+
 def planned(duration: float) -> dict[str, Any]:
     """The planar trajectory optimisation followed in the simulator (module docstring)."""
     sc = sims.load_scenario("planar", controller="planned", duration=duration)
@@ -200,8 +253,12 @@ def _fmt(x: Any) -> str:
 def main(argv: Sequence[str] | None = None) -> int:
     """Command-line entry point; returns the exit code."""
     ap = bs.parser(__doc__, "a 2 s MPC run and 2 repeats (a smoke test)", "best of N (default 5, quick 2)")
+    ap.add_argument("--spatial", action="store_true", help="also the spatial circle: MPC on the nominal plant and "
+                    "the six 20 %% deviations (about 5 min each on 2 cores)")
     args = bs.parse(ap, argv, "repeats")
-    return bs.publish(run(quick=args.quick, repeats=args.repeats), format_table, args.json)
+    report = run(quick=args.quick, repeats=args.repeats)
+    report["spatial"] = spatial() if args.spatial else None
+    return bs.publish(report, format_table, args.json)
 
 
 if __name__ == "__main__":  # pragma: no cover
