@@ -13,7 +13,8 @@ fits
     and sensitivity passes; a sensitivity step costs more than a plain one), wall time, residual evaluations,
     Jacobians, the estimates, their standard errors and relative errors against the truth, and whether it
     converged. ``--seeds N`` adds the coverage count of the analytic fit over N noise seeds: for each parameter,
-    in how many the ±2σ interval covers the truth.
+    in how many the ±2σ interval covers the truth, with the fit's standard errors (the HAC sandwich) and with the
+    iid formula's (``covered_iid``), one line per seed on stderr.
 per step
     the cost of one plain step (native engine, the recorded commands replayed by a Python controller, with the
     channels computed) and one sensitivity step (the Python step's Jacobian with the parameters, in contact with
@@ -21,11 +22,11 @@ per step
 
 Usage::
 
-    python benchmarks/bench_identify.py [--robot planar|spatial] [--json PATH] [--seeds N] [--no-fd]
+    python benchmarks/bench_identify.py [--robot planar|spatial] [--json PATH] [--seeds N] [--jobs N] [--no-fd]
 
 JSON keys: ``benchmark, robot, duration_s, noise, offset, truth, start, fits, per_step, coverage, versions,
 machine, source``; ``fits[analytic|fd]`` has ``steps, wall_s, n_fun, n_jac, converged, message, estimate,
-stderr, rel_error, sigma2``.
+stderr, stderr_iid, rel_error, sigma2, covariance``; ``coverage`` has ``seeds, covered, covered_iid, per_seed``.
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ import json
 import sys
 import time
 from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
 
@@ -60,6 +62,10 @@ def _fit(rec: ident.Recording, names: list[str], start: dict[str, float], kind: 
             "rel_error": dict(zip(names, ((fit.estimate - truth) / truth).tolist(), strict=True)),
             "within_2sigma": dict(zip(names, (np.abs(fit.estimate - truth) <= 2 * fit.stderr).tolist(),
                                       strict=True)),
+            "stderr_iid": dict(zip(names, np.asarray(fit.stderr_iid).tolist(), strict=True)),
+            "within_2sigma_iid": dict(zip(names, (np.abs(fit.estimate - truth)
+                                                  <= 2 * np.asarray(fit.stderr_iid)).tolist(), strict=True)),
+            "covariance": fit.covariance,
             "identifiable": dict(zip(names, fit.identifiable, strict=True)), "sigma2": fit.sigma2}
 
 
@@ -82,9 +88,17 @@ def per_step(rec: ident.Recording, names: list[str], segment: float) -> dict[str
             "sensitivity_ms": 1e3 * sens, "ratio": sens / plain}
 
 
+def _coverage_fit(robot: str, overrides: dict[str, Any], noise: float, seed: int, names: list[str],
+                  start: dict[str, float], segment: float) -> dict[str, Any]:
+    """One seed of the coverage count (a worker process's task with ``--jobs``)."""
+    r, _ = experiment.synthetic_recording(experiment.excitation(robot, **overrides), noise=noise, seed=seed)
+    return _fit(r, names, start, "analytic", segment, False)
+
+
 def run(robot: str = "planar", duration: float | None = None, noise: float = 0.01, offset: float = 0.5,
-        seed: int = 0, seeds: int = 0, fd: bool = True, segment: float = 0.5, verbose: bool = False) -> dict[str, Any]:
-    """Measure; returns the JSON-ready report."""
+        seed: int = 0, seeds: int = 0, fd: bool = True, segment: float = 0.5, verbose: bool = False,
+        jobs: int = 1) -> dict[str, Any]:
+    """Measure; returns the JSON-ready report (``jobs`` processes fit the coverage seeds)."""
     overrides = {} if duration is None else {"duration": duration}
     scenario = experiment.excitation(robot, **overrides)
     names = experiment.FIT_DEFAULTS[robot]
@@ -98,13 +112,25 @@ def run(robot: str = "planar", duration: float | None = None, noise: float = 0.0
         fits["fd_over_analytic_wall"] = fits["fd"]["wall_s"] / fits["analytic"]["wall_s"]
     coverage = None
     if seeds:
-        counts = dict.fromkeys(names, 0)
-        for s in range(seeds):
-            r, _ = experiment.synthetic_recording(scenario, noise=noise, seed=1000 + s)
-            out = _fit(r, names, start, "analytic", segment, False)
+        counts, counts_iid, per_seed = dict.fromkeys(names, 0), dict.fromkeys(names, 0), []
+        outs: dict[int, dict[str, Any]] = {}
+        with ProcessPoolExecutor(max_workers=jobs) as pool:
+            futures = {pool.submit(_coverage_fit, robot, overrides, noise, 1000 + s, names, start, segment): 1000 + s
+                       for s in range(seeds)}
+            for fut in as_completed(futures):  # a line per seed as it finishes
+                out = outs[futures[fut]] = fut.result()
+                print(f"seed {futures[fut]}: " + ", ".join(f"{n} {100 * out['rel_error'][n]:+.3f} % "
+                                                          f"({'in' if out['within_2sigma'][n] else 'OUT'})"
+                                                          for n in names)
+                      + f"; sigma2 {out['sigma2']:.3f}, {out['wall_s']:.0f} s", file=sys.stderr, flush=True)
+        for key in sorted(outs):
+            out = outs[key]
             for n in names:
                 counts[n] += int(out["within_2sigma"][n])
-        coverage = {"seeds": seeds, "covered": counts}
+                counts_iid[n] += int(out["within_2sigma_iid"][n])
+            per_seed.append({"seed": key, **{k: out[k] for k in ("converged", "rel_error", "stderr", "stderr_iid",
+                                                                  "sigma2", "steps", "wall_s", "covariance")}})
+        coverage = {"seeds": seeds, "covered": counts, "covered_iid": counts_iid, "per_seed": per_seed}
     return {"benchmark": "bench_identify", "robot": robot, "duration_s": scenario.duration, "noise": noise,
             "offset": offset, "segment_s": segment, "truth": truth, "start": start, "fits": fits,
             "per_step": per_step(rec, names, segment), "coverage": coverage, "versions": bs.versions(),
@@ -131,8 +157,10 @@ def format_table(report: dict[str, Any]) -> str:
                  f"({p['ratio']:.0f}x; segment {p['segment']}, {'in contact' if p['in_contact'] else 'free'})")
     if report["coverage"]:
         c = report["coverage"]
-        lines.append(f"coverage over {c['seeds']} seeds: " + ", ".join(f"{n} {k}/{c['seeds']}"
-                                                                    for n, k in c["covered"].items()))
+        lines.append(f"coverage over {c['seeds']} seeds (HAC): " + ", ".join(f"{n} {k}/{c['seeds']}"
+                                                                          for n, k in c["covered"].items()))
+        lines.append(f"coverage over {c['seeds']} seeds (iid): " + ", ".join(f"{n} {k}/{c['seeds']}"
+                                                                          for n, k in c["covered_iid"].items()))
     return "\n".join(lines)
 
 
@@ -146,12 +174,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--segment", type=float, default=0.5)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--seeds", type=int, default=0, help="coverage over N more noise seeds (analytic fits)")
+    ap.add_argument("--jobs", type=int, default=1, help="processes for the coverage seeds (default 1)")
     ap.add_argument("--no-fd", action="store_true", help="skip the finite-difference fit")
     ap.add_argument("--verbose", action="store_true", help="progress lines on stderr")
     ap.add_argument("--json", type=Path, metavar="PATH", help="write the report as JSON")
     args = ap.parse_args(argv)
+    if args.jobs < 1:
+        ap.error(f"--jobs must be at least 1 (got {args.jobs})")
     report = run(args.robot, args.duration, args.noise, args.offset, args.seed, args.seeds, not args.no_fd,
-                 args.segment, args.verbose)
+                 args.segment, args.verbose, args.jobs)
     print(format_table(report))
     if args.json is not None:
         args.json.write_text(json.dumps(report, indent=2, default=str))

@@ -63,7 +63,7 @@ from fbmm.step_jacobian import StepLinearisation, StepParameter
 
 __all__ = ["Recording", "Fit", "FitParameter", "identify", "recording_from_result", "resolve_parameters",
            "predict", "CHANNELS", "CSV_UNITS", "write_template", "load_recording", "NOT_IDENTIFIABLE_REL_SE",
-           "SINGULAR_REL", "parameter_names"]
+           "SINGULAR_REL", "parameter_names", "COVARIANCES", "validate", "Validation"]
 
 #: The measured channels a recording may hold.
 CHANNELS = ("encoders", "base_acceleration", "ee_force")
@@ -74,8 +74,13 @@ NOT_IDENTIFIABLE_REL_SE = 0.25
 #: A direction of the (scaled) reduced Fisher matrix whose singular value is below this fraction of the largest is
 #: unidentifiable; the parameters it mostly moves are reported.
 SINGULAR_REL = 1e-8
+#: The error models of the standard errors: Newey–West (HAC) from the residuals sample by sample, or iid residuals.
+COVARIANCES = ("hac", "iid")
 #: Accelerometer samples left out at the start of each segment (the filter starts from zero there).
 ACCEL_SKIP = 40
+#: The growing horizons (fractions of each segment) of the start states' fits and of each stage's fit, each from
+#: the last's solution, before the whole segments (docs/design.md §12).
+HORIZONS = (0.25, 0.5)
 #: Whether a segment's start guess is moved onto the penetration its measured normal force gives.
 ONTO_CONTACT = True
 #: Half width [samples] of the cubic fit to the encoders that gives a segment's start guess (position, velocity).
@@ -340,6 +345,12 @@ class _Segment:
     q_ref: np.ndarray
     v_ref: np.ndarray
 
+    def truncated(self, fraction: float) -> _Segment:
+        """The segment's first ``fraction`` (at least twice :data:`ACCEL_SKIP` samples), same start state."""
+        n = self.stop - self.start
+        return _Segment(self.start, self.start + min(n, max(2 * ACCEL_SKIP, int(fraction * n))), self.q_ref,
+                        self.v_ref)
+
 
 class _Problem:
     """The residuals and their Jacobian over segments, for parameter values ``p`` and segment states ``ξ``."""
@@ -372,6 +383,7 @@ class _Problem:
         self.best_x: np.ndarray | None = None
         self.best_cost = math.inf
         self.fd_states = False
+        self._state_cost = math.nan
 
     @classmethod
     def sub(cls, full: _Problem, params: list[FitParameter], keep: list[int]) -> _Problem:
@@ -429,7 +441,10 @@ class _Problem:
         """Move the flexible coordinates (least norm) onto each surface's penetration of its measured force.
 
         The penetration is the measured normal force over the current stiffness; the encoders' noise alone puts the
-        tool millimetres off the surface (:data:`ONTO_CONTACT`).
+        tool millimetres off the surface (:data:`ONTO_CONTACT`). Where the sensor measures no force but the guess
+        lies inside a surface (the static equilibrium of start values far off: the spatial robot on tyres 50 % too
+        soft rolls its tool 0.38 m into the wall), the guess is moved onto the surface: a start inside it diverges
+        at the first step and leaves its fit without a gradient.
         """
         rec, robot, model = self.rec, self.robot, self.robot.model
         if "ee_force" not in rec.channels or robot.flexible.size == 0:
@@ -440,9 +455,13 @@ class _Problem:
         data = model.createData()
         for srf in self.lin.surfaces:
             f_n = float(force @ srf.normal)
-            if not f_n > 10.0 * sigma:
+            pin.framesForwardKinematics(model, data, q)
+            if f_n > 10.0 * sigma:
+                target = f_n / srf.stiffness
+            elif srf.penetration(data.oMf[srf.frame_id].translation) > 0.0:
+                target = 0.0  # no force measured: a guess inside the surface (soft start values) is moved onto it
+            else:
                 continue
-            target = f_n / srf.stiffness
             for _ in range(3):
                 pin.computeJointJacobians(model, data, q)
                 pin.updateFramePlacements(model, data)
@@ -575,8 +594,13 @@ class _Problem:
         return sum(len(rows[c]) * len(self.columns[c]) for c in self.channels)
 
     # -- sensitivities (Python step) ---------------------------------------------------------------------
-    def sensitivities(self, seg: _Segment, xi: np.ndarray) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
-        """Channels and their derivatives ``∂y/∂(p, ξ)`` (rows, m, n_p + 2nv) over one segment (Python step)."""
+    def sensitivities(self, seg: _Segment, xi: np.ndarray, with_params: bool = True
+                      ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+        """Channels and their derivatives ``∂y/∂(p, ξ)`` (rows, m, n_p + 2nv) over one segment (Python step).
+
+        Without ``with_params`` the parameters' columns are left zero and the step is not differentiated in them
+        (a start-state fit needs only the states').
+        """
         lin, rec, robot = self.lin, self.rec, self.robot
         s = lin.setup
         model, nv, dt = lin.model, self.nv, rec.dt
@@ -593,7 +617,7 @@ class _Problem:
         ders = {c: np.zeros((n, vals[c].shape[1], n_th)) for c in vals}
         lat_val = np.zeros(lin.n_latency)
         lat_der = np.zeros((lin.n_latency, n_th))
-        refs = [p.ref for p in self.params]
+        refs = [p.ref for p in self.params] if with_params else []
         acc = np.zeros(3 * len(s.accel_ids))
         prev = np.zeros(3 * len(s.accel_ids))
         for i in range(n):
@@ -611,10 +635,11 @@ class _Problem:
                 fn, d_q, d_v = c.normal_force_derivatives(model, lin.data, q, v)
                 d_fn = np.zeros(n_th)
                 d_fn += d_q @ sens[sl["dq"]] + d_v @ sens[sl["v"]]
-                dp = c.normal_force_param_derivatives(model, lin.data, q, v)
-                for m, par in enumerate(self.params):
-                    if c.name in par.ref.elements:
-                        d_fn[m] += dp[par.ref.attr]
+                if refs:
+                    dp = c.normal_force_param_derivatives(model, lin.data, q, v)
+                    for m, par in enumerate(self.params):
+                        if c.name in par.ref.elements:
+                            d_fn[m] += dp[par.ref.attr]
                 force += fn * c.normal + lat_val[3 * j:3 * j + 3]
                 d_force += np.outer(c.normal, d_fn) + lat_der[3 * j:3 * j + 3]
             if s.avee is not None:
@@ -622,11 +647,13 @@ class _Problem:
                 d_force += lat_der[-3:]
             vals["ee_force"][i], ders["ee_force"][i] = force, d_force
             # the latency forces this step leaves (values from a friction solve at this state)
-            lat_val = self._latency(q, v, jac, cmd, k * dt)
+            assert jac.latency is not None
+            lat_val = jac.latency
             lat_der = jac.latency_z @ sens
-            lat_der[:, :self.n_p] += jac.latency_p
             new = jac.A @ sens
-            new[:, :self.n_p] += jac.P
+            if refs:
+                lat_der[:, :self.n_p] += jac.latency_p
+                new[:, :self.n_p] += jac.P
             sens = new
             # the accelerometers after this step's update
             pts = np.concatenate([pin.getFrameVelocity(model, lin.data, fid, RF).linear for fid in s.accel_ids])
@@ -638,28 +665,10 @@ class _Problem:
             q, v = jac.q_next, jac.v_next
         return vals, ders
 
-    def _latency(self, q: np.ndarray, v: np.ndarray, jac: Any, cmd: np.ndarray, t: float) -> np.ndarray:
-        """The friction and AVEE forces the step from ``(q, v)`` leaves (for the force sensor's next reading)."""
-        out = np.zeros(self.lin.n_latency)
-        s = self.lin.setup
-        a_free = None
-        active = [c for c in self.lin.surfaces if c.in_contact and c.mu > 0.0]
-        if active:
-            model, data = self.lin.model, self.lin._dyn
-            a_free = np.array(data.ddq)
-            minv, views = self.lin._friction_setup(active, q)
-            fn = np.array([c.values["normal_force"][0] for c in active])
-            value = self.lin._friction((minv, views), v + s.dt * a_free, fn)
-            for i, c in enumerate(active):
-                j = 3 * s.surface_index[c.name]
-                out[j:j + 3] = value[model.nv + 3 * i:model.nv + 3 * i + 3]
-        if self.lin.avee is not None and self.lin.avee.active:
-            out[-3:] = self.lin.avee.values["force"][0] * self.lin.avee.direction
-        return out
-
-    def segment_jacobian(self, seg: _Segment, xi: np.ndarray, p: np.ndarray) -> np.ndarray:
+    def segment_jacobian(self, seg: _Segment, xi: np.ndarray, p: np.ndarray, with_params: bool = True
+                         ) -> np.ndarray:
         """The weighted Jacobian of one segment's residuals in ``(log p, ξ)`` (rows, n_p + 2nv)."""
-        _, ders = self.sensitivities(seg, xi)
+        _, ders = self.sensitivities(seg, xi, with_params)
         rows = self._rows(seg)
         mats = []
         for c in self.channels:
@@ -689,38 +698,50 @@ class _Problem:
         return sparse.vstack(blocks).tocsr()
 
     def fit_states(self, x: np.ndarray, max_nfev: int, skip: Sequence[int] = ()) -> np.ndarray:
-        """Each segment's start state fitted alone with the parameters held (segments ``skip`` kept as they are)."""
+        """Each segment's start state fitted alone with the parameters held (segments ``skip`` kept as they are).
+
+        On a growing horizon (:data:`HORIZONS` of the segment, each fit from the last's state): over a
+        short horizon the open-loop response is close to linear in the start state, which a guess far off (the
+        base's unmeasured roll rate) needs; the whole segment's fit then starts near its optimum.
+        """
         p, xis = self.split(x)
         self.set_params(p)
         out = x.copy()
-        for j, (seg, xi) in enumerate(zip(self.segments, xis, strict=True)):
+        for j, (whole, xi) in enumerate(zip(self.segments, xis, strict=True)):
             if j in skip:
                 continue
-            def fun(z: np.ndarray, seg: _Segment = seg) -> np.ndarray:
-                self.n_fun += 1
-                try:
-                    return self.residual_segment(seg, self.simulate(seg, z))
-                except (SimulationError, ParameterError):
-                    return np.full(self.n_rows(seg), 1e6)
-
-            def jac(z: np.ndarray, seg: _Segment = seg) -> np.ndarray:
-                self.n_jac += 1
-                if self.fd_states:
-                    base = fun(z)
-                    cols = []
-                    for c in range(z.size):
-                        zp = z.copy()
-                        zp[c] += 1e-7
-                        cols.append((fun(zp) - base) / 1e-7)
-                    return np.column_stack(cols)
-                return self.segment_jacobian(seg, z, p)[:, self.n_p:]
-
-            sol = optimize.least_squares(fun, xi, jac=jac, method="lm", x_scale="jac", max_nfev=max_nfev)
-            out[self.n_p + 2 * self.nv * j:self.n_p + 2 * self.nv * (j + 1)] = sol.x
+            for frac in (*HORIZONS, 1.0):
+                xi = self._fit_state(whole.truncated(frac), xi, p, max_nfev)
+            out[self.n_p + 2 * self.nv * j:self.n_p + 2 * self.nv * (j + 1)] = xi
             if self.progress is not None:
-                self.progress(f"  start state of segment {j + 1}/{len(self.segments)}: cost {sol.cost:.6g} "
+                self.progress(f"  start state of segment {j + 1}/{len(self.segments)}: cost {self._state_cost:.6g} "
                               f"[{self.steps} steps]")
         return out
+
+    def _fit_state(self, seg: _Segment, xi: np.ndarray, p: np.ndarray, max_nfev: int) -> np.ndarray:
+        """One segment's start state by least squares over the segment ``seg`` (parameters ``p`` held)."""
+        def fun(z: np.ndarray) -> np.ndarray:
+            self.n_fun += 1
+            try:
+                return self.residual_segment(seg, self.simulate(seg, z))
+            except (SimulationError, ParameterError):
+                return np.full(self.n_rows(seg), 1e6)
+
+        def jac(z: np.ndarray) -> np.ndarray:
+            self.n_jac += 1
+            if self.fd_states:
+                base = fun(z)
+                cols = []
+                for c in range(z.size):
+                    zp = z.copy()
+                    zp[c] += 1e-7
+                    cols.append((fun(zp) - base) / 1e-7)
+                return np.column_stack(cols)
+            return self.segment_jacobian(seg, z, p, with_params=False)[:, self.n_p:]
+
+        sol = optimize.least_squares(fun, xi, jac=jac, method="lm", x_scale="jac", max_nfev=max_nfev)
+        self._state_cost = float(sol.cost)
+        return np.asarray(sol.x)
 
 
 def _noise(rec: Recording, channel: str) -> np.ndarray:
@@ -756,6 +777,9 @@ class Fit:
         truth: The recording's truth when it has one.
         states: Each segment's estimated initial ``(q, v)``.
         segments: The segments' sample ranges.
+        stderr_iid: The standard errors of independent residuals of equal variance (``s²(JᵀJ)⁻¹``), beside
+            ``stderr`` when that is the segments' sandwich.
+        covariance: What ``stderr`` and ``correlation`` come from (:data:`COVARIANCES`).
     """
 
     names: list[str]
@@ -781,6 +805,8 @@ class Fit:
     truth: dict[str, float] | None = None
     states: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)
     segments: list[tuple[int, int]] = field(default_factory=list)
+    stderr_iid: np.ndarray | None = None
+    covariance: str = "iid"
 
     def table(self) -> str:
         """The estimates ± standard error beside the start (and the truth when known), one line each."""
@@ -804,13 +830,15 @@ class Fit:
                 "noise": {k: v.tolist() for k, v in self.noise.items()},
                 "converged": self.converged, "message": self.message, "cost": self.cost, "sigma2": self.sigma2,
                 "simulated_steps": self.steps, "n_fun": self.n_fun, "n_jac": self.n_jac, "wall_s": self.wall,
-                "jacobian": self.jacobian, "segments": self.segments}
+                "jacobian": self.jacobian, "segments": self.segments, "covariance": self.covariance,
+                "stderr_iid": None if self.stderr_iid is None else
+                dict(zip(self.names, (float(x) for x in self.stderr_iid), strict=True))}
 
 
 def identify(recording: Recording, fit: Sequence[str], *, start: Mapping[str, float] | None = None,
              channels: Sequence[str] = CHANNELS, segment: float = 0.5, jacobian: str = "analytic",
              max_nfev: int = 60, state_nfev: int = 20, staged: bool = True, robot: Robot | None = None,
-             progress: Callable[[str], None] | None = None) -> Fit:
+             covariance: str = "hac", progress: Callable[[str], None] | None = None) -> Fit:
     """Fit the parameters ``fit`` to ``recording`` (see the module docstring).
 
     With ``staged`` (the default) the fit runs in three stages, each a ``least_squares`` (Levenberg–Marquardt) from
@@ -832,6 +860,9 @@ def identify(recording: Recording, fit: Sequence[str], *, start: Mapping[str, fl
         state_nfev: Most residual evaluations of each segment's start-state fit.
         staged: Fit in the three stages above (else one joint fit).
         robot: The robot (default: ``fbmm.load_robot(recording.robot, **recording.robot_params)``).
+        covariance: The error model of the standard errors (:data:`COVARIANCES`): ``"hac"`` (default), the
+            sandwich with the Newey–West estimate of the residuals' correlation in time (:func:`_statistics`);
+            ``"iid"``, independent residuals of one variance.
         progress: Called with one line of text per evaluation.
 
     Returns:
@@ -844,6 +875,8 @@ def identify(recording: Recording, fit: Sequence[str], *, start: Mapping[str, fl
     t_start = time.perf_counter()
     if jacobian not in ("analytic", "fd"):
         raise ParameterError("jacobian", jacobian, "'analytic' or 'fd'")
+    if covariance not in COVARIANCES:
+        raise ParameterError("covariance", covariance, f"one of {', '.join(COVARIANCES)}")
     channels = list(channels)
     if not channels:
         raise ParameterError("channels", channels, f"one or more of {', '.join(CHANNELS)}")
@@ -907,6 +940,18 @@ def identify(recording: Recording, fit: Sequence[str], *, start: Mapping[str, fl
         ok, msg = False, "interrupted"
         try:
             x = prob.fit_states(x, state_nfev, skip=[j for j, idx in enumerate(keep) if idx in states])
+            for frac in HORIZONS:  # the parameters and states on a growing horizon, then on the whole segments
+                short = _Problem.sub(full, names, keep)
+                short.start_values = prob.start_values  # x holds log(p / the stage's start values)
+                short.fd_states = prob.fd_states
+                short.segments = [seg.truncated(frac) for seg in short.segments]
+                if progress is not None:
+                    progress(f"  horizon {frac:g} of each segment")
+                x, _, _ = _least_squares(short, x, jacobian, max_nfev, progress, t_start)
+                for key in counters:
+                    counters[key] += getattr(short, key)
+            if progress is not None:
+                progress("  whole segments")
             x, ok, msg = _least_squares(prob, x, jacobian, max_nfev, progress, t_start)
         except KeyboardInterrupt:
             interrupted = True
@@ -943,7 +988,7 @@ def identify(recording: Recording, fit: Sequence[str], *, start: Mapping[str, fl
     for key in counters:
         counters[key] += getattr(prob, key) if interrupted else 0
     out = _statistics(prob, x, r, jac_opt, converged and not interrupted, message, time.perf_counter() - t_start,
-                      jacobian, recording.truth)
+                      jacobian, recording.truth, covariance)
     out.steps, out.n_fun, out.n_jac = counters["steps"] + prob.steps, counters["n_fun"], counters["n_jac"]
     return out
 
@@ -985,12 +1030,98 @@ def _least_squares(prob: _Problem, x0: np.ndarray, jacobian: str, max_nfev: int,
     return x, bool(sol.status > 0), str(sol.message)
 
 
+def _sample_scores(prob: _Problem, jac: np.ndarray, r: np.ndarray) -> list[np.ndarray]:
+    """Per segment, the parameters' score of each sample with the segment's start state projected out.
+
+    Row by row ``J̃_sᵀ r_s``, ``J̃_s = J_s,p − J_s,ξ (J_s,ξᵀ J_s,ξ)⁺ J_s,ξᵀ J_s,p`` (the segment's rows of the
+    parameters' columns less what its own start state absorbs; the Schur complement of :func:`_statistics` is
+    ``Σ_s J̃_sᵀ J̃_s``), summed over the channels' columns of each sample: (samples of the segment, n_p) each.
+    """
+    n_p, n2 = prob.n_p, 2 * prob.nv
+    out, pos = [], 0
+    for j, seg in enumerate(prob.segments):
+        n = prob.n_rows(seg)
+        j_p, j_s, r_s = jac[pos:pos + n, :n_p], jac[pos:pos + n, n_p + n2 * j:n_p + n2 * (j + 1)], r[pos:pos + n]
+        coef = np.linalg.pinv(j_s.T @ j_s, rcond=1e-12, hermitian=True) @ (j_s.T @ j_p)
+        per_row = (j_p - j_s @ coef) * r_s[:, None]
+        rows = prob._rows(seg)
+        sample = np.concatenate([np.repeat(rows[c], len(prob.columns[c])) for c in prob.channels])
+        score = np.zeros((seg.stop - seg.start, n_p))
+        np.add.at(score, sample, per_row)
+        out.append(score)
+        pos += n
+    return out
+
+
+def hac_bandwidth(scores: Sequence[np.ndarray]) -> int:
+    """The Bartlett kernel's lag window by Andrews' (1991) AR(1) plug-in rule, from the samples' scores.
+
+    Each score component's AR(1) coefficient ``ρ_a`` and innovation variance ``σ_a²`` (pooled over the segments)
+    give ``α = Σ 4ρ²σ⁴/((1−ρ)⁶(1+ρ)²) / Σ σ⁴/(1−ρ)⁴`` and the window ``1.1447 (α T)^{1/3}`` (``T`` samples), at
+    most the longest segment less one: residuals correlated over many samples widen it, white ones keep it short.
+    """
+    lagged = [(s[1:], s[:-1]) for s in scores if len(s) > 2]
+    if not lagged:
+        return 0
+    now, before = np.vstack([a for a, _ in lagged]), np.vstack([b for _, b in lagged])
+    den = np.sum(before * before, axis=0)
+    rho = np.clip(np.divide(np.sum(now * before, axis=0), den, out=np.zeros_like(den), where=den > 0), -0.99, 0.99)
+    var = np.mean((now - rho * before) ** 2, axis=0)
+    top = float(np.sum(4 * rho ** 2 * var ** 2 / ((1 - rho) ** 6 * (1 + rho) ** 2)))
+    bottom = float(np.sum(var ** 2 / (1 - rho) ** 4))
+    total = sum(len(s) for s in scores)
+    if not bottom > 0:
+        return 0
+    return int(min(max(len(s) for s in scores) - 1, math.floor(1.1447 * (top / bottom * total) ** (1 / 3))))
+
+
+def hac_meat(scores: Sequence[np.ndarray], lags: int) -> np.ndarray:
+    """Newey–West: ``Σ_s Σ_{|l| ≤ L} (1 − |l|/(L+1)) Σ_t g_t g_{t−l}ᵀ`` within each segment (segments independent)."""
+    n_p = scores[0].shape[1] if scores else 0
+    out = np.zeros((n_p, n_p))
+    for g in scores:
+        out += g.T @ g
+        for lag in range(1, min(lags, len(g) - 1) + 1):
+            gamma = g[lag:].T @ g[:-lag]
+            out += (1.0 - lag / (lags + 1.0)) * (gamma + gamma.T)
+    return out
+
+
+def _residual_rms(prob: _Problem, r: np.ndarray) -> dict[str, np.ndarray]:
+    """Per channel and column, the RMS of the (unweighted) residuals ``r`` of ``prob``."""
+    res_rms: dict[str, list[np.ndarray]] = {c: [] for c in prob.channels}
+    pos = 0
+    for seg in prob.segments:
+        rows = prob._rows(seg)
+        for c in prob.channels:
+            cols = prob.columns[c]
+            blk = np.zeros((len(rows[c]), prob.rec.channels[c].shape[1]))
+            blk[:, cols] = r[pos:pos + len(rows[c]) * len(cols)].reshape(len(rows[c]), len(cols)) / \
+                prob.weights[c][cols]
+            res_rms[c].append(blk)
+            pos += len(rows[c]) * len(cols)
+    return {c: np.sqrt(np.mean(np.vstack(v) ** 2, axis=0)) for c, v in res_rms.items()}
+
+
 def _statistics(prob: _Problem, x: np.ndarray, r: np.ndarray, jac: np.ndarray, converged: bool, message: str,
-                wall: float, kind: str, truth: dict[str, float] | None) -> Fit:
-    """Standard errors, correlation, identifiability and residuals at the optimum ``x``."""
+                wall: float, kind: str, truth: dict[str, float] | None, covariance: str = "hac") -> Fit:
+    """Standard errors, correlation, identifiability and residuals at the optimum ``x``.
+
+    ``covariance`` (:data:`COVARIANCES`): ``"hac"``, the sandwich ``A⁻¹ B A⁻¹`` with ``A`` the reduced Fisher
+    matrix and ``B`` the Newey–West estimate of the scores' covariance from the residuals sample by sample
+    (correlated in time within a segment, independent between segments; :func:`hac_bandwidth`), or ``"iid"``,
+    ``s² A⁻¹`` (independent residuals of one variance; the Cramér–Rao bound of a design). ``stderr_iid`` is
+    the latter whichever is chosen.
+    """
     n_p = prob.n_p
     dof = max(1, r.size - prob.n_x)
     sigma2 = float(r @ r) / dof
+    sandwich = covariance == "hac"
+    meat, lags = np.zeros((n_p, n_p)), 0
+    if sandwich:
+        scores = _sample_scores(prob, jac, r)
+        lags = hac_bandwidth(scores)
+        meat = (r.size / dof) * hac_meat(scores, lags)  # N/(N−K): the fitted parameters and states
     info = jac.T @ jac
     # the parameters' block of the inverse: the inverse of the Schur complement (states eliminated)
     a, b, d = info[:n_p, :n_p], info[:n_p, n_p:], info[n_p:, n_p:]
@@ -1005,14 +1136,21 @@ def _statistics(prob: _Problem, x: np.ndarray, r: np.ndarray, jac: np.ndarray, c
         notes[names[int(idx)]] = "the channels carry no information on it (zero sensitivity)"
     seen = np.flatnonzero(~blind)
     cov = np.full((n_p, n_p), np.nan)
+    stderr_iid = np.full(n_p, np.inf)
     sv = np.zeros(0)
     if seen.size:
         scale = np.sqrt(diag[seen])
         scaled = reduced[np.ix_(seen, seen)] / np.outer(scale, scale)
         u, sv, _ = np.linalg.svd(scaled)
         weak = sv < SINGULAR_REL * sv[0]
-        cov_x = np.linalg.pinv(scaled, rcond=SINGULAR_REL, hermitian=True) / np.outer(scale, scale)
-        cov[np.ix_(seen, seen)] = sigma2 * cov_x * np.outer(p[seen], p[seen])  # x = log(p / p_start): ∂p/∂x = p
+        inv = np.linalg.pinv(scaled, rcond=SINGULAR_REL, hermitian=True)
+        cov_iid = sigma2 * inv / np.outer(scale, scale) * np.outer(p[seen], p[seen])  # x = log(p/p_start): ∂p/∂x = p
+        stderr_iid[seen] = np.sqrt(np.maximum(np.diag(cov_iid), 0.0))
+        if sandwich:  # A⁻¹ B A⁻¹
+            cov_x = inv @ (meat[np.ix_(seen, seen)] / np.outer(scale, scale)) @ inv / np.outer(scale, scale)
+            cov[np.ix_(seen, seen)] = cov_x * np.outer(p[seen], p[seen])
+        else:
+            cov[np.ix_(seen, seen)] = cov_iid
         for k, idx in enumerate(seen):
             if any(weak[m] and abs(u[k, m]) > 0.3 for m in range(len(sv))):
                 notes[names[int(idx)]] = ("lies along a direction the recording does not determine (singular value "
@@ -1030,26 +1168,15 @@ def _statistics(prob: _Problem, x: np.ndarray, r: np.ndarray, jac: np.ndarray, c
         if name not in notes and not rel <= NOT_IDENTIFIABLE_REL_SE:
             notes[name] = f"standard error {100 * rel:.0f} % of the value"
         ok.append(name not in notes)
-    # residuals per channel (unweighted)
-    res_rms: dict[str, list[np.ndarray]] = {c: [] for c in prob.channels}
-    pos = 0
-    for seg in prob.segments:
-        rows = prob._rows(seg)
-        for c in prob.channels:
-            cols = prob.columns[c]
-            blk = np.zeros((len(rows[c]), prob.rec.channels[c].shape[1]))
-            blk[:, cols] = r[pos:pos + len(rows[c]) * len(cols)].reshape(len(rows[c]), len(cols)) / \
-                prob.weights[c][cols]
-            res_rms[c].append(blk)
-            pos += len(rows[c]) * len(cols)
-    rms = {c: np.sqrt(np.mean(np.vstack(v) ** 2, axis=0)) for c, v in res_rms.items()}
+    rms = _residual_rms(prob, r)
     _, xis = prob.split(x)
     return Fit(names, [q.unit for q in prob.params], prob.start_values.copy(), p, stderr, corr, ok, notes, sv, rms,
                {c: 1.0 / prob.weights[c] for c in prob.channels}, converged, message, 0.5 * float(r @ r), sigma2,
                prob.steps, prob.n_fun, prob.n_jac, wall, kind,
                None if truth is None else {n: truth[n] for n in names if n in truth},
                [prob._state(seg, xi) for seg, xi in zip(prob.segments, xis, strict=True)],
-               [(seg.start, seg.stop) for seg in prob.segments])
+               [(seg.start, seg.stop) for seg in prob.segments], stderr_iid,
+               f"hac (Bartlett, {lags} lags)" if sandwich else "iid")
 
 
 def predict(recording: Recording, fit: Fit, robot: Robot | None = None) -> dict[str, np.ndarray]:
@@ -1067,6 +1194,60 @@ def predict(recording: Recording, fit: Fit, robot: Robot | None = None) -> dict[
         for c in out:
             out[c][a:b] = pred[c]
     return out
+
+
+@dataclass
+class Validation:
+    """How a fitted model predicts another recording (:func:`validate`).
+
+    Attributes:
+        error_over_noise: Per channel, the RMS of the prediction error over the noise level (1 where the model
+            predicts to the noise; the columns' ratios averaged in the square); a channel that never changes in
+            the recording (the force sensor without contact) is left out.
+        residual_rms, noise: Per channel and column, the prediction error's RMS and the noise level.
+        segments: The segments' sample ranges; steps: simulated steps.
+    """
+
+    error_over_noise: dict[str, float]
+    residual_rms: dict[str, np.ndarray]
+    noise: dict[str, np.ndarray]
+    segments: list[tuple[int, int]]
+    steps: int
+
+
+def validate(recording: Recording, fit: Fit, *, channels: Sequence[str] | None = None, segment: float = 0.5,
+             state_nfev: int = 20, robot: Robot | None = None,
+             progress: Callable[[str], None] | None = None) -> Validation:
+    """The fitted model's prediction of ``recording`` (another motion, held out of the fit).
+
+    The parameters are held at ``fit.estimate``; only each segment's start state is fitted (the base's deflection
+    and rates are not measured, and the recorded torques replayed open loop do not hold the arm over a long
+    horizon, docs/design.md §12), as :func:`identify` does. Only the start states see the recording: the
+    prediction error then measures the parameters.
+
+    Raises:
+        ParameterError: a channel the recording lacks, a bad ``segment``.
+    """
+    channels = list(channels or fit.noise)
+    for c in channels:
+        if c not in recording.channels:
+            raise ParameterError("channels", c, f"channels the recording has: {', '.join(recording.channels)}")
+    if not (isinstance(segment, int | float) and segment >= 10 * recording.dt):
+        raise ParameterError("segment", segment, f">= 10 steps ({10 * recording.dt:g} s)")
+    robot = robot or load_robot(recording.robot, **recording.robot_params)
+    surfaces = _surfaces(robot, recording.surfaces)
+    params = resolve_parameters(robot, surfaces, fit.names)
+    prob = _Problem(recording, robot, surfaces, params, channels, segment, progress)
+    prob.set_params(fit.estimate)
+    prob.start_values = np.asarray(fit.estimate, dtype=float).copy()
+    for seg in prob.segments:  # guessed with the fitted parameters
+        seg.q_ref, seg.v_ref = prob._guess(seg.start)
+    x = prob.fit_states(np.zeros(prob.n_x), state_nfev)
+    rms = _residual_rms(prob, prob.residuals(x))
+    noise = {c: 1.0 / prob.weights[c] for c in channels}
+    ratio = {c: float(np.sqrt(np.mean((rms[c][prob.columns[c]] / noise[c][prob.columns[c]]) ** 2)))
+             for c in channels if prob.columns[c].size}  # a channel that never changes (no contact) carries nothing
+    return Validation(ratio, rms, noise, [(s.start, s.stop) for s in prob.segments], prob.steps)
 
 
 # -- files ----------------------------------------------------------------------------------------------------

@@ -101,7 +101,7 @@ def design(scenario: Scenario, fit: Sequence[str], noise: float = 0.01, segment:
     x = np.concatenate([np.zeros(prob.n_p), *xis])
     r = prob.residuals(x)
     jac = prob.jacobian(x).toarray()
-    out = ident._statistics(prob, x, r, jac, True, "design at the truth", 0.0, "analytic", rec.truth)
+    out = ident._statistics(prob, x, r, jac, True, "design at the truth", 0.0, "analytic", rec.truth, "iid")
     # at the truth the residual is the model's rounding: the standard errors are those of unit weighted noise
     scale = np.sqrt(1.0 / max(out.sigma2, 1e-300))
     out.stderr = out.stderr * scale

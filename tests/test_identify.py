@@ -2,6 +2,8 @@
 native engine and against central differences, recovery of known parameters, honest standard errors,
 non-identifiability, bad input and the CLI."""
 
+import copy
+
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -166,14 +168,62 @@ def test_recovers_known_parameters_noise_free(planar_free):
     assert all(fit.identifiable)
 
 
-def test_standard_errors_cover_the_truth(planar_free):
+def test_the_fitted_model_predicts_another_motion_to_the_noise(free_fits):
+    """Fitted on one recording, the model predicts another motion (an approach 0.65 s shorter, another noise
+    seed; only the segments' start states fitted) to the noise; with k 30 % off, the base IMU sees it."""
+    fit = copy.deepcopy(free_fits[0])
+    sc = ident_scenario_with(approach_end=1.2)
+    other = fbmm.simulate(sc.robot, sc.q0, sc.v0, 0.8, sc.dt, controller=sc.controller)
+    held_out = ident.recording_from_result(other, noise=0.01, seed=1)
+    val = ident.validate(held_out, fit, segment=0.4)
+    assert set(val.error_over_noise) == {"encoders", "base_acceleration"}  # no contact: the force sensor reads 0
+    assert all(ratio < 1.2 for ratio in val.error_over_noise.values())
+    fit.estimate = fit.estimate * np.array([1.3, 1.0])
+    assert ident.validate(held_out, fit, segment=0.4).error_over_noise["base_acceleration"] > 3.0
+
+
+def ident_scenario_with(**overrides):
+    import sims.identify
+
+    return sims.identify.excitation("planar", **overrides)
+
+
+@pytest.fixture(scope="module")
+def free_fits(planar_free):
+    """k and c fitted to the free recording with 1 % noise, seeds 0-2."""
+    return [ident.identify(ident.recording_from_result(planar_free, noise=0.01, seed=seed), ["k", "c"],
+                           start={"k": 2200.0, "c": 90.0}, segment=0.4) for seed in range(3)]
+
+
+def test_standard_errors_cover_the_truth(free_fits):
     inside = 0
-    for seed in range(3):
-        rec = ident.recording_from_result(planar_free, noise=0.01, seed=seed)
-        fit = ident.identify(rec, ["k", "c"], start={"k": 2200.0, "c": 90.0}, segment=0.4)
+    for fit in free_fits:
+        assert fit.covariance.startswith("hac")
         inside += int(np.all(np.abs(fit.estimate - [2000.0, 100.0]) <= 2 * fit.stderr))
         assert 0.5 < fit.sigma2 < 2.0  # the weights are the noise levels: unit residual variance
     assert inside >= 2
+
+
+@pytest.mark.parametrize("rho", [0.0, 0.9])
+def test_newey_west_recovers_the_long_run_variance_of_correlated_scores(rho):
+    """AR(1) scores in 4 independent segments: the HAC estimate of var(Σ g) is near T/(1-ρ)² (Bartlett's bias
+    is downward, a few tens of per cent at ρ = 0.9), where the iid formula gives T, 100 times less."""
+    rng = np.random.default_rng(0)
+    ratios, lags = [], []
+    for _ in range(10):
+        segments = []
+        for _ in range(4):
+            e = rng.standard_normal(500)
+            x = np.zeros(500)
+            x[0] = e[0] / np.sqrt(1.0 - rho ** 2)
+            for t in range(1, 500):
+                x[t] = rho * x[t - 1] + e[t]
+            segments.append(x[:, None])
+        lag = ident.hac_bandwidth(segments)
+        lags.append(lag)
+        ratios.append(ident.hac_meat(segments, lag)[0, 0] / (2000 / (1.0 - rho) ** 2))
+    assert 0.6 < np.mean(ratios) < 1.2
+    assert (np.mean(lags) < 3) == (rho == 0.0)
 
 
 def test_friction_without_sliding_is_not_identifiable(planar_free):
@@ -187,15 +237,22 @@ def test_friction_without_sliding_is_not_identifiable(planar_free):
 
 def test_a_fit_stopped_early_says_so_and_keeps_its_best(planar_free):
     rec = ident.recording_from_result(planar_free, noise=0.0)
-    fit = ident.identify(rec, ["k"], start={"k": 3000.0}, max_nfev=2, state_nfev=1)
+    lines = []
+    fit = ident.identify(rec, ["k"], start={"k": 3000.0}, max_nfev=2, state_nfev=1, progress=lines.append)
     assert not fit.converged
-    assert abs(fit.estimate[0] - 2000.0) < abs(3000.0 - 2000.0)
+    # the last Levenberg-Marquardt run's evaluations (on the whole segments): the estimate is its cheapest point
+    last = [ln for ln in lines[lines.index("  whole segments"):] if ln.startswith("evaluation")]
+    seen = [(float(ln.split("cost ")[1].split()[0]), float(ln.split("k=")[1].split(")")[0])) for ln in last]
+    assert len(seen) >= 2
+    assert fit.estimate[0] == pytest.approx(min(seen)[1], rel=1e-5)
 
 
 def test_bad_input_is_a_named_error(planar_free, tmp_path):
     rec = ident.recording_from_result(planar_free, noise=0.0)
     with pytest.raises(ParameterError, match="'fit'.*valid: .*k, c"):
         ident.identify(rec, ["K9"])
+    with pytest.raises(ParameterError, match="'covariance' = 'white'.*hac, iid"):
+        ident.identify(rec, ["k"], covariance="white")
     lacking = ident.Recording(rec.t, rec.dt, {"encoders": rec.channels["encoders"]}, rec.tau, {}, "planar")
     with pytest.raises(ParameterError, match="'channels' = 'ee_force'.*encoders"):
         ident.identify(lacking, ["k"], channels=["encoders", "ee_force"])
