@@ -28,6 +28,8 @@ PACKAGES = ("fbmm", "controllers", "sims")
 OPTIONAL = {
     "fbmm.plots": "matplotlib (extra plot)",
     "sims.gym": "gymnasium (extra rl)",
+    "controllers.planned": "crocoddyl (extra ocp)",
+    "sims.planning": "crocoddyl (extra ocp)",
 }
 #: The layers: a module of a package may import only from the packages listed for it.
 ALLOWED = {"fbmm": {"fbmm"}, "controllers": {"fbmm", "controllers"}, "sims": {"fbmm", "controllers", "sims"}}

@@ -33,6 +33,7 @@ import pinocchio as pin
 from fbmm.errors import ParameterError, SimulationError
 from fbmm.forces import PlaneContact
 from fbmm.robot import Robot
+from fbmm.simulator import Simulator
 from fbmm.step_jacobian import StepLinearisation
 from fbmm.validation import check_integer
 
@@ -82,8 +83,6 @@ class Plant:
     def __init__(self, robot: Robot, surfaces: PlaneContact | Sequence[PlaneContact] | None = (), dt: float = 1e-3,
                  n_steps: int = 1, *, joints: Sequence[int] | None = None, actuators: Sequence[str] = (),
                  avee: bool = True, engine: str = "native") -> None:
-        from fbmm.simulator import Simulator  # fbmm.simulator imports the package that imports this module
-
         self.robot = robot
         self.n_steps = check_integer("n_steps", n_steps, 1)
         self.sim = Simulator(robot, surfaces, None, dt=dt, engine=engine, avee=avee)
