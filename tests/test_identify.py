@@ -266,10 +266,16 @@ def test_bad_input_is_a_named_error(planar_free, tmp_path):
         ident.load_recording(path)
 
 
-def test_cli_template_and_errors(tmp_path, capsys):
+def test_cli_template_and_errors(tmp_path, capsys, planar_free):
     assert main(["identify", "--template", str(tmp_path), "--robot", "spatial"]) == 0
     header = (tmp_path / "recording.csv").read_text().splitlines()[0]
     assert header.startswith("t [s],encoders.x_b [m],") and "base_acceleration.tyre_fl.z [m/s^2]" in header
     assert main(["identify", str(tmp_path / "recording.csv"), "--fit", "K9", "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("fbmm: error:")
+    rec = ident.save_recording(ident.recording_from_result(planar_free, noise=0.0), tmp_path / "rec.csv",
+                               planar_free.robot())
+    assert main(["identify", str(rec), "--fit", "k", "--held-out", str(tmp_path / "no.csv"),
+                 "--out", str(tmp_path / "o")]) == 2  # refused before fitting
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "'recording'" in err[0] and "no.csv" in err[0]

@@ -11,6 +11,7 @@ stopped by Ctrl-C writes its best estimate first.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from typing import Any
 
@@ -79,9 +80,10 @@ def cmd_identify(args: argparse.Namespace) -> int:
         raise ParameterError("--out", None, "an output folder")
     out = output_folder(args.out, "--out")
     rec = ident.load_recording(args.recording, robot=args.robot)
+    held_out = None if args.held_out is None else ident.load_recording(args.held_out, robot=args.robot)
     channels = parse_list(args.channels, "--channels") if args.channels else list(ident.CHANNELS)
     fit = ident.identify(rec, parse_list(args.fit, "--fit"), start=parse_start(args.start), channels=channels,
-                         segment=args.segment, max_nfev=args.max_nfev,
+                         segment=args.segment, max_nfev=args.max_nfev, covariance=args.covariance,
                          progress=None if args.quiet else _say)
     report: dict[str, Any] = experiment.write_report(fit, rec, out, rec.robot, figure=not args.no_figure,
                                                       modes=not args.no_modes)
@@ -90,6 +92,14 @@ def cmd_identify(args: argparse.Namespace) -> int:
           f"{fit.wall:.1f} s; residual variance {fit.sigma2:.3g}")
     if "modes_table" in report:
         print(report["modes_table"])
+    if held_out is not None:
+        val = ident.validate(held_out, fit, channels=channels, segment=args.segment,
+                             progress=None if args.quiet else _say)
+        print("held-out recording, prediction error over noise: "
+              + ", ".join(f"{c} {r:.3g}" for c, r in val.error_over_noise.items()))
+        (out / "validation.json").write_text(json.dumps({"recording": str(args.held_out),
+                                                         "error_over_noise": val.error_over_noise,
+                                                         "segments": val.segments, "steps": val.steps}, indent=2))
     print(f"wrote {out / 'fit.json'}")
     return 0 if fit.converged else 1
 
@@ -107,6 +117,10 @@ def register(sub: Any) -> None:
     s.add_argument("--start", action="append", metavar="NAME=VALUE", help="start value of a parameter (repeatable)")
     s.add_argument("--segment", type=float, default=0.5, help="segment length [s] (default 0.5)")
     s.add_argument("--max-nfev", type=int, default=60, help="most evaluations per stage (default 60)")
+    s.add_argument("--covariance", choices=ident.COVARIANCES, default="hac",
+                   help="error model of the standard errors (default hac: Newey-West; iid)")
+    s.add_argument("--held-out", metavar="RECORDING", help="another recording the fitted model predicts "
+                   "(start states fitted, parameters held): its error over the noise per channel")
     s.add_argument("--out", help="output folder")
     s.add_argument("--template", metavar="DIR", help="write an empty recording (columns, units) for --robot")
     s.add_argument("--experiment", metavar="DIR", help="write the excitation experiment of --robot: motion.csv, "
