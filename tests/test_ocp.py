@@ -4,12 +4,13 @@ answer is the discrete Riccati equation's, and MPC's options and non-convergence
 from __future__ import annotations
 
 import numpy as np
+import pinocchio as pin
 import pytest
 import scipy.linalg
 
 import fbmm
 import sims
-from fbmm.ocp import BaseVibration, ContactForce, Costs, EEPosition, Effort, Plant
+from fbmm.ocp import BaseDeflection, BaseVibration, ContactForce, Costs, EEPosition, Effort, Plant
 from fbmm.ocp.plant import NodeDerivatives
 
 crocoddyl = pytest.importorskip("crocoddyl")
@@ -281,3 +282,27 @@ def test_planar_mpc_closes_the_loop_and_beats_smic_alone_on_base_vibration() -> 
     m, m0 = res.metrics(force_desired=2.25), smic.metrics(force_desired=2.25)
     assert m["contact_onset_s"] is not None and abs(m["contact_force_steady_error_N"]) < 0.1
     assert m["base_vibration_rms_after_contact_m"] < m0["base_vibration_rms_after_contact_m"]
+
+
+@pytest.mark.parametrize("case", ["planar", "spatial"])
+def test_base_deflection_derivative_and_its_zero(case: str) -> None:
+    """BaseDeflection: zero at Robot.static_equilibrium, the flexible offset itself on the planar robot's linear
+    suspension, and its Jacobian against central differences (in contact on both robots)."""
+    sc, q, v = _planar_in_contact() if case == "planar" else _spatial_in_contact()
+    plant = Plant(sc.robot, sc.surface, sc.dt, 1)
+    costs = Costs(plant, [BaseDeflection(1.0)])
+    x = plant.state(q, v)
+    _, r, rx, _ = costs.evaluate(x, np.zeros(plant.nu), 0.0, derivatives=True)
+    h = 1e-7
+    num = np.column_stack([(costs.evaluate(plant.integrate(x, h * e), np.zeros(plant.nu), 0.0)[1]
+                            - costs.evaluate(plant.integrate(x, -h * e), np.zeros(plant.nu), 0.0)[1]) / (2 * h)
+                           for e in np.eye(plant.ndx)])
+    assert np.allclose(rx, num, rtol=1e-6, atol=1e-6 * np.abs(num).max())
+    free = Costs(Plant(sc.robot, (), sc.dt, 1), [BaseDeflection(1.0)])  # no surface: the equilibrium of gravity
+    q_eq = sc.robot.static_equilibrium(q)
+    assert np.allclose(free.evaluate(plant.state(q_eq, 0 * v), np.zeros(plant.nu), 0.0)[1], 0.0, atol=1e-9)
+    if case == "planar":
+        dq = np.zeros(plant.nv)
+        dq[sc.robot.flexible] = 1e-3
+        r_off = free.evaluate(plant.state(pin.integrate(sc.robot.model, q_eq, dq), 0 * v), np.zeros(plant.nu), 0.0)[1]
+        assert np.allclose(r_off, 1e-3, rtol=1e-9)

@@ -10,6 +10,9 @@ or the force elements' own derivatives:
 * :class:`ContactForce`: a surface's normal force ``f_n(q, v)`` about a desired value (the surface's own
   :meth:`~fbmm.forces.PlaneContact.normal_force_derivatives`; zero with no gradient out of contact);
 * :class:`BaseVibration`: the flexible coordinates' velocities (``robot.flexible``);
+* :class:`BaseDeflection`: the flexible coordinates' deflection from their quasi-static equilibrium, linearised:
+  ``−K⁻¹ r_s(q)`` with ``r_s`` the static generalised force on them (passive elements and surfaces at zero
+  velocity, minus gravity: zero at equilibrium) and ``K`` its stiffness in them at the robot's ``q0`` (fixed);
 * :class:`Effort`: the control about a reference (e.g. the torques that hold the start pose).
 
 The weights are per row, non-negative and finite; a term may be switched on from a time (``start``) and off at
@@ -27,11 +30,13 @@ import numpy as np
 import pinocchio as pin
 
 from fbmm.errors import ParameterError
+from fbmm.step_jacobian import element_derivatives, own_derivative
 
 if TYPE_CHECKING:
     from fbmm.ocp.plant import Plant
 
-__all__ = ["Cost", "Costs", "EEPosition", "ContactForce", "BaseVibration", "Effort", "check_weight"]
+__all__ = ["Cost", "Costs", "EEPosition", "ContactForce", "BaseVibration", "BaseDeflection", "Effort",
+           "check_weight"]
 
 RF = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
@@ -146,12 +151,8 @@ class ContactForce(Cost):
         return np.array([fn - self.desired]), rx, np.zeros((1, plant.nu))
 
 
-class BaseVibration(Cost):
-    """The velocities of the flexible coordinates (``robot.flexible``: suspension, heave, roll, pitch).
-
-    Args:
-        weight: One per flexible coordinate, or a scalar [s/m or s/rad].
-    """
+class _FlexibleTerm(Cost):
+    """A term with one row per flexible coordinate (``robot.flexible``), its weight checked when bound."""
 
     def __init__(self, weight: Any = 1.0, start: float = -np.inf, stop: float = np.inf) -> None:
         self.size = int(np.size(weight))
@@ -162,7 +163,15 @@ class BaseVibration(Cost):
         """See :meth:`Cost.bind`."""
         self.flexible = [int(i) for i in plant.robot.flexible]
         self.size = len(self.flexible)
-        self.weight = check_weight("BaseVibration.weight", self._raw, self.size)
+        self.weight = check_weight(f"{type(self).__name__}.weight", self._raw, self.size)
+
+
+class BaseVibration(_FlexibleTerm):
+    """The velocities of the flexible coordinates (``robot.flexible``: suspension, heave, roll, pitch).
+
+    Args:
+        weight: One per flexible coordinate, or a scalar [s/m or s/rad].
+    """
 
     def residual(self, plant: Plant, kin: Kinematics, u: np.ndarray, t: float
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -170,6 +179,55 @@ class BaseVibration(Cost):
         rx = np.zeros((self.size, plant.ndx))
         rx[np.arange(self.size), plant.nv + np.asarray(self.flexible)] = 1.0
         return kin.v[self.flexible].copy(), rx, np.zeros((self.size, plant.nu))
+
+
+class BaseDeflection(_FlexibleTerm):
+    """The flexible coordinates' deflection from quasi-static equilibrium (module docstring) [m or rad].
+
+    The static load is what :mod:`fbmm.run_metrics`' equilibrium holds: the passive elements (suspension, tyres)
+    and the surfaces' normal forces at ``(q, 0)``, gravity, the other coordinates held; ``K`` is
+    ``−∂r_s/∂q`` over the flexible coordinates from the passive elements and gravity at ``robot.q0`` (the
+    surfaces' force is a load, as in the metric), fixed when the term is bound; the residual is ``d = −K⁻¹ r_s(q)``
+    (``r_s ≈ −K d`` about the equilibrium) and ``R_q = −K⁻¹ ∂r_s/∂q`` its exact derivative.
+
+    Args:
+        weight: One per flexible coordinate, or a scalar [1/m or 1/rad].
+    """
+
+    def bind(self, plant: Plant) -> None:
+        """See :meth:`Cost.bind`."""
+        super().bind(plant)
+        setup = plant.sim.setup
+        self._passive = copy.deepcopy(setup.passive)
+        self._surfaces = copy.deepcopy(setup.surfaces)
+        self._data = plant.robot.model.createData()
+        _, dq = self._static(plant, np.asarray(plant.robot.q0, dtype=float), self._passive)
+        stiffness = -dq[np.ix_(self.flexible, self.flexible)]
+        self._k_inv = np.linalg.inv(stiffness)
+
+    def _static(self, plant: Plant, q: np.ndarray, elements: Sequence[Any]) -> tuple[np.ndarray, np.ndarray]:
+        """``r_s(q)`` (nv) and ``∂r_s/∂q`` (nv, nv) of ``elements`` and gravity at zero velocity."""
+        model, data = plant.robot.model, self._data
+        zero = np.zeros(model.nv)
+        pin.forwardKinematics(model, data, q, zero)
+        pin.updateFramePlacements(model, data)
+        pin.computeJointJacobians(model, data)
+        pin.computeJointKinematicHessians(model, data)
+        tau = -np.asarray(pin.computeGeneralizedGravity(model, data, q))
+        dq = -np.asarray(pin.computeGeneralizedGravityDerivatives(model, data, q))
+        for el in elements:
+            el.compute(model, data, q, zero, 0.0, tau)
+            out = el.tau_derivatives(model, data, q, zero, 0.0) if own_derivative(el, "tau_derivatives") else None
+            dq = dq + (out[0] if out is not None else element_derivatives(el, model, q, zero, 0.0)[0])
+        return tau, dq
+
+    def residual(self, plant: Plant, kin: Kinematics, u: np.ndarray, t: float
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """See :meth:`Cost.residual`."""
+        tau, dq = self._static(plant, kin.q, [*self._passive, *self._surfaces])
+        rx = np.zeros((self.size, plant.ndx))
+        rx[:, :plant.nv] = -self._k_inv @ dq[self.flexible]  # d = −K⁻¹ r_s: r_s ≈ −K d about the equilibrium
+        return -self._k_inv @ tau[self.flexible], rx, np.zeros((self.size, plant.nu))
 
 
 class Effort(Cost):
