@@ -21,7 +21,6 @@ The controller sees only its :class:`fbmm.Measurement` (encoders and the base po
 
 from __future__ import annotations
 
-import copy
 import math
 from collections.abc import Callable
 from typing import Any
@@ -186,12 +185,6 @@ class MPC:
                     f"{self.solver}, {self.max_iterations} iterations; its plant built at reset)")
         return (f"MPC(horizon={self.horizon} x {self.plant.interval:g} s, replan every "
                 f"{self.replan_every * self.control_period:g} s, {self.solver}, {self.max_iterations} iterations)")
-
-    def __deepcopy__(self, memo: dict[int, Any]) -> MPC:
-        out = copy.copy(self)
-        out.fallback = copy.deepcopy(self.fallback, memo)
-        out.log = []
-        return out
 
     def reset(self, robot: Robot, measurement: Measurement) -> None:
         """Forget the plans (the warm start is kept); reset the fallback; build the plant if it was left to build."""
