@@ -44,7 +44,8 @@ from fbmm.sweep import random_samples, read_results, run_id, run_sweep
 from sims.modal import SETTLED_RESIDUAL, analyse
 from sims.scenario import Scenario, acting, check_shared, load_scenario, run
 
-__all__ = ["SCENARIOS", "CASES", "GAIN_SPACES", "FORCE_ERROR_LIMIT", "case_settings", "base_vibration",
+__all__ = ["SCENARIOS", "CASES", "PLANNER_CASES", "case_controller", "GAIN_SPACES", "FORCE_ERROR_LIMIT",
+           "case_settings", "base_vibration",
            "case_metrics", "objective", "compare_damping", "DampingStudy", "merge", "run_case",
            "tune", "tune_case", "cutoff_study", "format_cutoffs", "plot_base_vibration", "format_table", "write_study",
            "coupling_numbers", "MODAL_SCENARIOS"]
@@ -53,6 +54,9 @@ __all__ = ["SCENARIOS", "CASES", "GAIN_SPACES", "FORCE_ERROR_LIMIT", "case_setti
 SCENARIOS = ("planar", "spatial", "ur5-wall")
 #: The cases: the scenario's vibration choice, and ``arm+epc`` = arm damping plus end-point correction.
 CASES = ("none", "avcb", "avee", "arm", "arm+epc")
+#: Cases that plan (issue 30; the extra ``ocp``): the scenario's ``--controller mpc`` / ``planned`` with no
+#: vibration control; asked for by name (``--cases none,mpc``), not run by default (minutes per spatial run).
+PLANNER_CASES = ("mpc", "planned")
 
 #: Scenarios whose closed-loop base mode the modal analysis validates (docs/STUDIES.md §1: the spatial roll and
 #: pitch modes do not, the slow feedback's 50 ms equilibrium refresh is an outer sampled loop).
@@ -74,11 +78,18 @@ GAIN_SPACES["arm+epc"] = dict(GAIN_SPACES["arm"])  # the correction's cut-off st
 
 def case_settings(case: str) -> tuple[str, dict[str, Any]]:
     """The scenario's ``vibration`` choice and the parameter overrides of a case."""
-    if case not in CASES:
-        raise ParameterError("case", case, f"one of {list(CASES)}")
+    if case not in CASES + PLANNER_CASES:
+        raise ParameterError("case", case, f"one of {list(CASES + PLANNER_CASES)}")
     if case == "arm+epc":
         return "arm", {"endpoint_correction": True}
+    if case in PLANNER_CASES:
+        return "none", {}
     return case, {}
+
+
+def case_controller(case: str) -> str:
+    """The scenario's main controller of a case: ``smic``, or the planner of a planning case."""
+    return case if case in PLANNER_CASES else "smic"
 
 
 def shared_overrides(name: str, case: str, overrides: Mapping[str, Any]) -> dict[str, Any]:
@@ -88,13 +99,13 @@ def shared_overrides(name: str, case: str, overrides: Mapping[str, Any]) -> dict
     in some case.
     """
     vibration, extra = case_settings(case)
-    own = acting(name, vibration, "smic", {**extra, **overrides})
+    own = acting(name, vibration, case_controller(case), {**extra, **overrides})
     return {k: v for k, v in own.items() if k not in extra}
 
 
 def check_cases(name: str, cases: Sequence[str], overrides: Mapping[str, Any]) -> None:
     """Every parameter of ``overrides`` acts in at least one of ``cases`` (else the error names what would use it)."""
-    check_shared(name, [(*case_settings(c)[:1], "smic", case_settings(c)[1]) for c in cases], overrides)
+    check_shared(name, [(*case_settings(c)[:1], case_controller(c), case_settings(c)[1]) for c in cases], overrides)
 
 
 def _applicable(name: str, case: str) -> bool:
@@ -274,7 +285,7 @@ def merge(study: DampingStudy, other: DampingStudy, *, suffix: str,
 def run_case(name: str, case: str, **overrides: Any) -> tuple[Scenario, Result]:
     """Build and run one case; a diverged run returns its partial result (status ``diverged``)."""
     vibration, extra = case_settings(case)
-    scenario = load_scenario(name, vibration, **{**extra, **overrides})
+    scenario = load_scenario(name, vibration, case_controller(case), **{**extra, **overrides})
     try:
         result = run(scenario)
     except SimulationDiverged as exc:
@@ -340,7 +351,7 @@ def compare_damping(scenarios: Sequence[str] = SCENARIOS, cases: Sequence[str] =
         m["wall_time_s"] = wall
         study.metrics.setdefault(name, {})[case] = m
         study.gains.setdefault(name, {})[case] = {**scenario.gains(), **({"tuned": g} if g else {})}
-        if name in MODAL_SCENARIOS and modal:
+        if name in MODAL_SCENARIOS and modal and case not in PLANNER_CASES:  # a plan is no linear feedback law
             m.update(_base_mode(name, case, {**own, **g}))
         study.vibration.setdefault(name, {})[case] = {"t": vib["t"], "vibration": vib["vibration"],
                                                       "onset": m["contact_onset_s"]}

@@ -15,7 +15,17 @@ from fbmm.errors import ParameterError
 from fbmm.files import output_folder
 from fbmm.validation import check_integer
 from sims.cli.common import Progress, parse_set
-from sims.damping import CASES, SCENARIOS, compare_damping, cutoff_study, format_table, merge, tune, write_study
+from sims.damping import (
+    CASES,
+    PLANNER_CASES,
+    SCENARIOS,
+    compare_damping,
+    cutoff_study,
+    format_table,
+    merge,
+    tune,
+    write_study,
+)
 from sims.scenario import scenario_names
 
 __all__ = ["register", "cmd_compare_damping"]
@@ -23,9 +33,9 @@ __all__ = ["register", "cmd_compare_damping"]
 
 def _cases(text: str) -> list[str]:
     cases = [c.strip() for c in text.split(",") if c.strip()]
-    bad = [c for c in cases if c not in CASES]
+    bad = [c for c in cases if c not in CASES + PLANNER_CASES]
     if not cases or bad:
-        raise ParameterError("--cases", text, f"a comma-separated list of {list(CASES)}")
+        raise ParameterError("--cases", text, f"a comma-separated list of {list(CASES + PLANNER_CASES)}")
     return cases
 
 
@@ -96,7 +106,8 @@ def register(subparsers: Any) -> None:
         "quasi-static equilibrium, the tracking in the world and the effort; write DIR/damping.json, damping.md and "
         "a base-vibration figure per scenario.")
     s.add_argument("scenarios", nargs="*", help="scenarios (default: planar spatial ur5-wall)")
-    s.add_argument("--cases", default="none,avcb,avee,arm,arm+epc", help="comma-separated cases")
+    s.add_argument("--cases", default="none,avcb,avee,arm,arm+epc",
+                   help="comma-separated cases; also mpc and planned (issue 30, extra ocp; not by default)")
     s.add_argument("--set", action="append", metavar="NAME=VALUE", help="a scenario parameter for every run")
     s.add_argument("--duration", type=float, help="simulated time of every run [s]")
     s.add_argument("--tune", type=int, default=0, metavar="N",
