@@ -69,11 +69,16 @@ def _reference_info(reference: Any, t: float, info: dict[str, Any]) -> dict[str,
 
 
 def plan_control(plant: Plant, plan: Plan, t: float, x: np.ndarray) -> tuple[np.ndarray, int]:
-    """``u_k − K_k (x ⊖ x_ref(t))`` of ``plan`` at time ``t`` and state ``x``, and the node ``k``."""
+    """``u_k − K_k (x ⊖ x_ref(t))`` of ``plan`` at time ``t`` and state ``x``, and the node ``k``.
+
+    Clipped to the joints' effort limits (:meth:`fbmm.ocp.Plant.control_limits`): BoxFDDP keeps ``u_k`` within
+    them, the feedback term can leave them.
+    """
     k = plan.node(t)
     frac = min(max((t - plan.t0) / plan.interval - k, 0.0), 1.0)
     ref = plant.integrate(plan.xs[k], frac * plant.difference(plan.xs[k], plan.xs[k + 1]))
-    return plan.us[k] - plan.K[k] @ plant.difference(ref, x), k
+    lower, upper = plant.control_limits()
+    return np.clip(plan.us[k] - plan.K[k] @ plant.difference(ref, x), lower, upper), k
 
 
 class Planned:
