@@ -26,17 +26,19 @@ import pinocchio as pin
 
 import fbmm
 from controllers.planned import MPC, Planned
-from fbmm.ocp import BaseVibration, ContactForce, Costs, EEPosition, Effort, Plant
+from fbmm.ocp import BaseVibration, ContactForce, Costs, EEPosition, Effort, Plant, Posture
 from fbmm.ocp.solver import Plan, solve
 
 __all__ = ["Task", "task_of", "WEIGHTS", "MPC_SETTINGS", "PLAN_SETTINGS", "plant_of", "task_costs", "hold_torques",
-           "build_mpc", "build_planned", "plan_scenario", "smic_guess", "with_planner"]
+           "build_mpc", "build_planned", "plan_scenario", "smic_guess", "with_planner", "drive_reference"]
 
 #: Cost weights, each with the scale it stands for: 1 mm of EE error ≙ 1 (``position`` 1e3 /m); 1 N of contact
 #: force error ≙ 1 (``force`` 1 /N, with the roof's 1000 N/m the same as its 1 mm of penetration); 10 mm/s of
 #: flexible-coordinate velocity ≙ 1 (``vibration`` 1e2 s/m, about the 3.4 Hz planar base mode's speed at
-#: 0.5 mm); 10 N·m of command off the holding torques ≙ 1 mm (``effort`` 0.1 /(N·m)).
-WEIGHTS = {"position": 1e3, "force": 1.0, "vibration": 1e2, "effort": 1e-1}
+#: 0.5 mm); 10 N·m of command off the holding torques ≙ 1 mm (``effort`` 0.1 /(N·m)); the drive's excursion from
+#: the vehicle's path (``drive``, 1/m or 1/rad on ``robot.base``) is off (0) in the runs of docs/STUDIES.md §8, which
+#: measures what it costs to leave it off and one run with it (``build_mpc(sc, weights={"drive": 1e2})``).
+WEIGHTS = {"position": 1e3, "force": 1.0, "vibration": 1e2, "effort": 1e-1, "drive": 0.0}
 #: MPC: engine steps per node (10 ms at dt = 1 ms), nodes per plan (0.3 s, about one period of the planar base
 #: mode), time between re-plans, solver iterations per re-plan.
 MPC_SETTINGS = {"n_steps": 10, "horizon": 30, "replan_period": 0.05, "max_iterations": 2}
@@ -62,6 +64,7 @@ class Task:
     f_d: float
     controller: Any
     sensors: Any
+    base_path: Any = None
 
 
 def task_of(scenario: Any) -> Task:
@@ -70,7 +73,7 @@ def task_of(scenario: Any) -> Task:
         return scenario
     return Task(scenario.surface, scenario.q0, scenario.v0, scenario.dt, scenario.duration,
                 scenario.trajectory, list(scenario.task_rows), float(scenario.params["F_d"]), scenario.controller,
-                scenario.sensors)
+                scenario.sensors, scenario.base_path)
 
 
 def plant_of(scenario: Any, n_steps: int, robot: fbmm.Robot, surface: fbmm.PlaneContact | None = None) -> Plant:
@@ -84,14 +87,29 @@ def hold_torques(scenario: Any, plant: Plant) -> np.ndarray:
     return np.asarray(pin.computeGeneralizedGravity(model, model.createData(), task_of(scenario).q0))[plant.joints]
 
 
+def drive_reference(scenario: Any, t: float) -> np.ndarray:
+    """The start configuration with the vehicle on its path at ``t``.
+
+    The first drive coordinate follows the scenario's ``base_path`` where it has one (the planar vehicle's travel);
+    else the start pose is held.
+    """
+    task = task_of(scenario)
+    q = np.array(task.q0, dtype=float)
+    if task.base_path is not None:
+        q[0] = float(task.base_path(t)[0][0])
+    return q
+
+
 def task_costs(scenario: Any, plant: Plant, weights: dict[str, float] | None = None) -> tuple[Costs, Costs]:
     """The running and terminal costs of the scenario's task (module docstring)."""
     w = {**WEIGHTS, **(weights or {})}
     task = task_of(scenario)
     rows, f_d = task.task_rows, task.f_d
-    running = Costs(plant, [EEPosition(task.trajectory, rows, w["position"]),
-                            ContactForce(f_d, weight=w["force"]), BaseVibration(w["vibration"]),
-                            Effort(w["effort"], plant.nu, hold_torques(task, plant))])
+    terms = [EEPosition(task.trajectory, rows, w["position"]), ContactForce(f_d, weight=w["force"]),
+             BaseVibration(w["vibration"]), Effort(w["effort"], plant.nu, hold_torques(task, plant))]
+    if w["drive"] > 0.0:
+        terms.append(Posture(list(plant.robot.base), functools.partial(drive_reference, task), w["drive"]))
+    running = Costs(plant, terms)
     terminal = Costs(plant, [EEPosition(task.trajectory, rows, w["position"]), BaseVibration(w["vibration"])])
     return running, terminal
 
@@ -132,14 +150,15 @@ def build_planned(scenario: Any, *, max_iterations: int | None = None, duration:
 
 
 def _mpc_parts(task: Task, n_steps: int, model: fbmm.Robot | None, surface: fbmm.PlaneContact | None,
-               robot: fbmm.Robot) -> tuple[Plant, Costs, Costs, np.ndarray]:
+               weights: dict[str, float] | None, robot: fbmm.Robot) -> tuple[Plant, Costs, Costs, np.ndarray]:
     plant = plant_of(task, n_steps, model or robot, surface)
-    running, terminal = task_costs(task, plant)
+    running, terminal = task_costs(task, plant, weights)
     return plant, running, terminal, hold_torques(task, plant)
 
 
 def build_mpc(scenario: Any, *, warm_start: Plan | None = None, model: fbmm.Robot | None = None,
-              surface: fbmm.PlaneContact | None = None, **settings: Any) -> MPC:
+              surface: fbmm.PlaneContact | None = None, weights: dict[str, float] | None = None,
+              **settings: Any) -> MPC:
     """``controllers.MPC`` on the scenario's task (:data:`MPC_SETTINGS`, overridden by ``settings``).
 
     The plant is built at the run's reset from the run's robot, or from ``model`` / ``surface`` when a study
@@ -149,7 +168,8 @@ def build_mpc(scenario: Any, *, warm_start: Plan | None = None, model: fbmm.Robo
     task = task_of(scenario)
     return MPC(None, None, None, s["horizon"], scenario.params["control_period"], s["replan_period"],
                max_iterations=s["max_iterations"], warm_start=warm_start, fallback=task.controller,
-               build=functools.partial(_mpc_parts, task, s["n_steps"], model, surface), reference=task.trajectory)
+               build=functools.partial(_mpc_parts, task, s["n_steps"], model, surface, weights),
+               reference=task.trajectory)
 
 
 def with_planner(scenario: Any, kind: str) -> Any:

@@ -10,7 +10,7 @@ import scipy.linalg
 
 import fbmm
 import sims
-from fbmm.ocp import BaseDeflection, BaseVibration, ContactForce, Costs, EEPosition, Effort, Plant
+from fbmm.ocp import BaseDeflection, BaseVibration, ContactForce, Costs, EEPosition, Effort, Plant, Posture
 from fbmm.ocp.plant import NodeDerivatives
 
 crocoddyl = pytest.importorskip("crocoddyl")
@@ -93,10 +93,11 @@ def test_cost_derivatives_against_central_differences() -> None:
     sc, q, v = _planar_in_contact()
     plant = Plant(sc.robot, sc.surface, sc.dt, 1)
     costs = Costs(plant, [EEPosition(sc.trajectory, [0, 2], 1e3), ContactForce(2.25, weight=2.0),
-                          BaseVibration(10.0), Effort([0.1, 0.2, 0.3], plant.nu, np.ones(plant.nu))])
+                          BaseVibration(10.0), Posture([0, 2], lambda t: sc.q0 + 0.1 * t, [3.0, 4.0]),
+                          Effort([0.1, 0.2, 0.3], plant.nu, np.ones(plant.nu))])
     x, u, t = plant.state(q, v), np.array([1.0, 2.0, -1.0]), 1.7
     _, r, rx, ru = costs.evaluate(x, u, t, derivatives=True)
-    assert r.size == 2 + 1 + 1 + 3
+    assert r.size == 2 + 1 + 1 + 2 + 3
     h = 1e-7
     num = np.column_stack([(costs.evaluate(plant.integrate(x, h * e), u, t)[1]
                             - costs.evaluate(plant.integrate(x, -h * e), u, t)[1]) / (2 * h)
@@ -306,3 +307,18 @@ def test_base_deflection_derivative_and_its_zero(case: str) -> None:
         dq[sc.robot.flexible] = 1e-3
         r_off = free.evaluate(plant.state(pin.integrate(sc.robot.model, q_eq, dq), 0 * v), np.zeros(plant.nu), 0.0)[1]
         assert np.allclose(r_off, 1e-3, rtol=1e-9)
+
+
+def test_posture_on_the_free_flyer_against_central_differences() -> None:
+    """Posture on the spatial base's drive rows (x, y, yaw of the free flyer): its Jacobian on the manifold."""
+    sc, q, v = _spatial_in_contact()
+    plant = Plant(sc.robot, sc.surface, sc.dt, 1)
+    costs = Costs(plant, [Posture(list(sc.robot.base), sc.q0, 2.0)])
+    x = plant.state(q, v)
+    _, r, rx, _ = costs.evaluate(x, np.zeros(plant.nu), 0.0, derivatives=True)
+    h = 1e-7
+    num = np.column_stack([(costs.evaluate(plant.integrate(x, h * e), np.zeros(plant.nu), 0.0)[1]
+                            - costs.evaluate(plant.integrate(x, -h * e), np.zeros(plant.nu), 0.0)[1]) / (2 * h)
+                           for e in np.eye(plant.ndx)])
+    assert np.allclose(rx, num, atol=1e-7)
+    assert np.allclose(r, 2.0 * pin.difference(sc.robot.model, sc.q0, q)[sc.robot.base])

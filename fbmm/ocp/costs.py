@@ -13,6 +13,8 @@ or the force elements' own derivatives:
 * :class:`BaseDeflection`: the flexible coordinates' deflection from their quasi-static equilibrium, linearised:
   ``−K⁻¹ r_s(q)`` with ``r_s`` the static generalised force on them (passive elements and surfaces at zero
   velocity, minus gravity: zero at equilibrium) and ``K`` its stiffness in them at the robot's ``q0`` (fixed);
+* :class:`Posture`: some coordinates of the configuration about a reference (``q_ref(t) ⊖ q`` on their rows; e.g.
+  the drive holding the vehicle on its path);
 * :class:`Effort`: the control about a reference (e.g. the torques that hold the start pose).
 
 The weights are per row, non-negative and finite; a term may be switched on from a time (``start``) and off at
@@ -35,7 +37,7 @@ from fbmm.step_jacobian import element_derivatives, own_derivative
 if TYPE_CHECKING:
     from fbmm.ocp.plant import Plant
 
-__all__ = ["Cost", "Costs", "EEPosition", "ContactForce", "BaseVibration", "BaseDeflection", "Effort",
+__all__ = ["Cost", "Costs", "EEPosition", "ContactForce", "BaseVibration", "BaseDeflection", "Posture", "Effort",
            "check_weight"]
 
 RF = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
@@ -228,6 +230,32 @@ class BaseDeflection(_FlexibleTerm):
         rx = np.zeros((self.size, plant.ndx))
         rx[:, :plant.nv] = -self._k_inv @ dq[self.flexible]  # d = −K⁻¹ r_s: r_s ≈ −K d about the equilibrium
         return -self._k_inv @ tau[self.flexible], rx, np.zeros((self.size, plant.nu))
+
+
+class Posture(Cost):
+    """Velocity-coordinate rows of ``q ⊖ q_ref(t)`` (Pinocchio's ``difference``), e.g. the drive's excursion.
+
+    Args:
+        rows: The velocity coordinates (indices into ``v``, as ``robot.base``).
+        reference: ``q_ref`` (nq), or ``t -> q_ref``.
+        weight: Per row [1/m or 1/rad].
+    """
+
+    def __init__(self, rows: Sequence[int], reference: Any, weight: Any = 1.0, start: float = -np.inf,
+                 stop: float = np.inf) -> None:
+        self.rows = [int(r) for r in rows]
+        self.size = len(self.rows)
+        super().__init__(weight, start, stop)
+        self.reference = reference
+
+    def residual(self, plant: Plant, kin: Kinematics, u: np.ndarray, t: float
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """See :meth:`Cost.residual`."""
+        model = plant.robot.model
+        ref = np.asarray(self.reference(t) if callable(self.reference) else self.reference, dtype=float)
+        rx = np.zeros((self.size, plant.ndx))
+        rx[:, :plant.nv] = pin.dDifference(model, ref, kin.q, pin.ArgumentPosition.ARG1)[self.rows]
+        return pin.difference(model, ref, kin.q)[self.rows], rx, np.zeros((self.size, plant.nu))
 
 
 class Effort(Cost):
