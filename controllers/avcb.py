@@ -72,4 +72,4 @@ class AVCB(BuiltinController):
                        info={"y_b": y})
 
     def __repr__(self) -> str:
-        return f"AVCB(K_bI={self.gains.K_I:g}, K_bD={self.gains.K_D:g}, K_bP={self.gains.K_P:g})"
+        return f"AVCB({PAPER_GAINS['avcb'].describe(self.gains)})"

@@ -20,16 +20,33 @@ from controllers.task import task_rows_for
 from controllers.vibration import PAPER_GAINS, VibrationGains
 from fbmm.controller import Command, Measurement
 from fbmm.errors import ParameterError
+from fbmm.forces import Actuator, PlaneContact, PointActuator
 from fbmm.robot import Robot
 from fbmm.trajectory import Trajectory
 from fbmm.validation import check_unit_vector
 
-__all__ = ["AVEE", "PAPER_AVEE_GAINS"]
+__all__ = ["AVEE", "PAPER_AVEE_GAINS", "ACTUATOR", "avee_actuator"]
+
+#: The name of the AVEE's actuator (its command ``Command.active["avee"]``, its series ``active.avee``).
+ACTUATOR = "avee"
 
 #: The paper's AVEE gains (Case 2), from :data:`controllers.vibration.PAPER_GAINS`.
 PAPER_AVEE_GAINS = PAPER_GAINS["avee"].gains
 
 RF = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+
+
+def avee_actuator(robot: Robot, surfaces: Sequence[PlaneContact]) -> list[Actuator]:
+    """The paper's end-effector actuator, as the one-element list a controller declares (or empty).
+
+    A force between the EE and the first of ``surfaces`` the EE touches (its contact frame is the EE frame), along
+    that surface's outward normal, acting only in contact. It acts where the EE force sensor measures, so the sensor
+    reads its force (docs/design.md §4). An empty list if no surface is at the EE.
+    """
+    for srf in surfaces:
+        if (srf.frame or robot.ee_frame) == robot.ee_frame:  # an unbound surface is at the EE
+            return [PointActuator([robot.ee_frame], gate=srf, name=ACTUATOR)]
+    return []
 
 
 class AVEE(BuiltinController):
@@ -56,6 +73,10 @@ class AVEE(BuiltinController):
             raise ParameterError("gains", gains, "a controllers.VibrationGains (K_eI, K_eD, K_eP)")
         self.task_rows = None if task_rows is None else list(task_rows)
         self.robot: Robot | None = None
+
+    def actuators(self, robot: Robot, surfaces: list[PlaneContact]) -> list[Actuator]:
+        """The actuator this controller commands (:func:`avee_actuator`; the simulator adds it to the run)."""
+        return avee_actuator(robot, surfaces)
 
     def reset(self, robot: Robot, measurement: Measurement) -> None:
         """Bind to the robot."""
@@ -84,8 +105,8 @@ class AVEE(BuiltinController):
             f = float(self.gains.force(np.array(y), np.array(y_dot), np.array(y_ddot)))
         else:
             f = 0.0
-        return Command(tau=np.zeros(self.robot.nv), active={"avee": np.array([f])},  # type: ignore[union-attr]
+        return Command(tau=np.zeros(self.robot.nv), active={ACTUATOR: np.array([f])},  # type: ignore[union-attr]
                        info={"y_e": y})
 
     def __repr__(self) -> str:
-        return f"AVEE(K_eI={self.gains.K_I:g}, K_eD={self.gains.K_D:g}, K_eP={self.gains.K_P:g})"
+        return f"AVEE({PAPER_GAINS['avee'].describe(self.gains)})"

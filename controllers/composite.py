@@ -9,6 +9,7 @@ import numpy as np
 from controllers.kernels import composite_kernel
 from fbmm.controller import Command, Controller, Measurement
 from fbmm.errors import ParameterError
+from fbmm.forces import Actuator, PlaneContact
 from fbmm.robot import Robot
 
 __all__ = ["Composite"]
@@ -27,6 +28,15 @@ class Composite:
             if not (callable(p) and hasattr(p, "reset")):
                 raise ParameterError("parts", p, "objects with reset(robot, measurement) and __call__(t, m)")
         self.parts = list(parts)
+
+    def actuators(self, robot: Robot, surfaces: list[PlaneContact]) -> list[Actuator]:
+        """The actuators the parts declare (:class:`fbmm.controller.ActuatedController`), each name once."""
+        out: dict[str, Actuator] = {}
+        for p in self.parts:
+            declared = getattr(p, "actuators", None)
+            for act in (declared(robot, surfaces) if callable(declared) else []):
+                out.setdefault(act.name, act)
+        return list(out.values())
 
     def reset(self, robot: Robot, measurement: Measurement) -> None:
         """Reset every part."""

@@ -10,8 +10,9 @@ the scenario tables' rows, the modal gain studies and the gain maps all read it.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -55,7 +56,9 @@ class PaperGains:
 
     Attributes:
         case: where the paper gives them (``"Case 1 AVCB"``).
-        names: the scenario parameters that hold ``(K_I, K_D, K_P)`` (``("K_bI", "K_bD", "K_bP")``).
+        names: the scenario parameters that hold ``(K_I, K_D, K_P)`` (``("K_bI", "K_bD", "K_bP")``): a gain's
+            name from the scenario table to the kernel (docs/design.md §5). The kernel gets the gains from the
+            controller's :class:`VibrationGains` in this order; these names are written nowhere else in code.
         gains: the values.
     """
 
@@ -66,6 +69,22 @@ class PaperGains:
     def params(self, scale: float = 1.0) -> dict[str, float]:
         """``{name: value × scale}``: scenario overrides that set these gains times ``scale`` (>= 0)."""
         return dict(zip(self.names, self.gains.scaled(scale).as_tuple(), strict=True))
+
+    def gains_of(self, params: Mapping[str, Any]) -> VibrationGains:
+        """The gains that the scenario parameters ``params`` hold under :attr:`names` (``K_eD`` is the D gain)."""
+        return VibrationGains(*(params[name] for name in self.names))
+
+    def named(self, gains: VibrationGains) -> dict[str, float]:
+        """``gains`` under :attr:`names`: ``{"K_eI": ..., "K_eD": ..., "K_eP": ...}``."""
+        return dict(zip(self.names, gains.as_tuple(), strict=True))
+
+    def describe(self, gains: VibrationGains) -> str:
+        """``"K_eI=0.6, K_eD=7, K_eP=1"``: ``gains`` under their names, for a controller's ``repr``."""
+        return ", ".join(f"{name}={value:g}" for name, value in self.named(gains).items())
+
+    def labels(self) -> list[str]:
+        """``["K_eI [kg]", "K_eD [N·s/m]", "K_eP [N/m]"]``: the names with their units."""
+        return [f"{name} [{unit}]" for name, unit in zip(self.names, VibrationGains.UNITS, strict=True)]
 
     def text(self) -> str:
         """``"(K_I, K_D, K_P)"`` as the paper writes them, e.g. ``"(8, 80, 8)"``."""

@@ -19,9 +19,10 @@ from typing import TYPE_CHECKING, Protocol, runtime_checkable
 import numpy as np
 
 if TYPE_CHECKING:
+    from fbmm.forces import Actuator, PlaneContact
     from fbmm.robot import Robot
 
-__all__ = ["Command", "Controller", "Measurement", "NativeController", "StatefulController"]
+__all__ = ["ActuatedController", "Command", "Controller", "Measurement", "NativeController", "StatefulController"]
 
 
 @dataclass
@@ -79,6 +80,20 @@ class Controller(Protocol):
 
     def __call__(self, t: float, measurement: Measurement) -> Command:
         """The command at time ``t`` [s]."""
+        ...
+
+
+@runtime_checkable
+class ActuatedController(Controller, Protocol):
+    """A controller that commands actuators the robot does not carry (optional extension of the protocol).
+
+    The simulator asks it once, when it is built (:class:`fbmm.Simulator`), and adds the actuators to the run
+    beside the robot's: :class:`controllers.AVEE` declares its actuator between the EE and the surface it
+    touches. fbmm itself knows no such actuator; an actuator given to the simulator by name takes precedence.
+    """
+
+    def actuators(self, robot: Robot, surfaces: list[PlaneContact]) -> list[Actuator]:
+        """The actuators this controller commands beside the robot's (fbmm copies and binds them)."""
         ...
 
 

@@ -55,7 +55,7 @@ from scipy import optimize, sparse
 
 from fbmm.controller import Command, Measurement
 from fbmm.errors import ParameterError, ResultFileError, SimulationError
-from fbmm.forces import LinearSuspension, PlaneContact, Tyre
+from fbmm.forces import LinearSuspension, PlaneContact, PointActuator, Tyre
 from fbmm.result import Result, load_result
 from fbmm.robot import Robot, load_robot
 from fbmm.simulator import Simulator
@@ -105,6 +105,9 @@ class Recording:
         surfaces: The surfaces as ``fbmm.Result.meta["surfaces"]`` lists them (point, normal, stiffness, ...).
         noise: Per-column noise standard deviation of each channel (None: estimated).
         truth: Parameters the recording was made with (synthetic recordings), for reports only.
+        actuators: The run's point actuators that the robot does not carry, as ``fbmm.Result.meta
+            ["added_actuators"]`` lists them (name, frames, direction, gate): the identified model replays their
+            recorded commands (the paper's AVEE actuator of a scenario run), and the force sensor reads those at the EE.
     """
 
     t: np.ndarray
@@ -117,6 +120,7 @@ class Recording:
     surfaces: list[dict[str, Any]] = field(default_factory=list)
     noise: dict[str, np.ndarray] | None = None
     truth: dict[str, float] | None = None
+    actuators: list[dict[str, Any]] = field(default_factory=list)
 
     def __len__(self) -> int:
         return len(self.t)
@@ -175,7 +179,7 @@ def _channel_names(robot: Robot) -> dict[str, list[str]]:
 
 
 def _channels_from_states(sim: Simulator, q: np.ndarray, v: np.ndarray, normal_force: dict[str, np.ndarray],
-                          friction: dict[str, np.ndarray], avee: np.ndarray | None) -> dict[str, np.ndarray]:
+                          friction: dict[str, np.ndarray], active: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
     """The noise-free channels of a recorded run (rows = steps from a fresh sensor state)."""
     s = sim.setup
     robot, model = s.robot, s.model
@@ -199,8 +203,9 @@ def _channels_from_states(sim: Simulator, q: np.ndarray, v: np.ndarray, normal_f
         c = s.surfaces[i]
         force += normal_force[c.name][:, None] * c.normal
         force[1:] += friction[c.name][:-1]
-    if avee is not None and s.avee is not None:
-        force[1:] += avee[:-1, None] * s.avee.direction
+    for act in s.sensed:  # the actuators at the sensor (one frame each), one step late as friction
+        if act.name in active:
+            force[1:] += np.asarray(active[act.name]).reshape(n, -1)[:-1, :1] * act.direction
     return {"encoders": enc, "base_acceleration": acc, "ee_force": force}
 
 
@@ -224,26 +229,41 @@ def recording_from_result(result: Result, noise: float = 0.01, seed: int = 0,
         raise ParameterError("noise", noise, "a fraction of each channel's RMS in [0, 1)")
     robot = result.robot()
     surfaces = _surfaces(robot, meta.get("surfaces") or [])
-    sim = Simulator(robot, surfaces, None, dt=float(meta["dt"]), engine="reference")
+    added = result.added_actuators()
+    sim = Simulator(robot, surfaces, None, dt=float(meta["dt"]), engine="reference",
+                    actuators=_actuators(surfaces, added))
     names = [c.name for c in surfaces]
     series = result.arrays
-    avee = series.get("active.avee")
+    active = {k.removeprefix("active."): np.asarray(v).reshape(len(result), -1)
+              for k, v in series.items() if k.startswith("active.")}
     clean = _channels_from_states(sim, np.asarray(series["q"]), np.asarray(series["v"]),
                                   {n: np.asarray(series[f"contact.{n}.normal_force"]) for n in names},
-                                  {n: np.asarray(series[f"contact.{n}.friction"]) for n in names},
-                                  None if avee is None else np.asarray(avee).reshape(len(result), -1)[:, 0])
+                                  {n: np.asarray(series[f"contact.{n}.friction"]) for n in names}, active)
     rng = np.random.default_rng(seed)
     channels, sigma = {}, {}
     for name, arr in clean.items():
         rms = np.sqrt(np.mean(arr * arr, axis=0))
         sigma[name] = (noise or 0.01) * rms  # a noise-free recording is weighted as with 1 % noise
         channels[name] = arr + rng.standard_normal(arr.shape) * (noise * rms)
-    active = {k.removeprefix("active."): np.asarray(v).reshape(len(result), -1)
-              for k, v in series.items() if k.startswith("active.")}
     return Recording(np.asarray(series["t"]) - float(series["t"][0]), float(meta["dt"]), channels,
                      np.asarray(series["tau"]), active, robot.name, dict(meta.get("robot_params") or {}),
                      list(meta.get("surfaces") or []), sigma,
-                     dict(truth) if truth is not None else None)
+                     dict(truth) if truth is not None else None, added)
+
+
+def _actuators(surfaces: Sequence[PlaneContact], described: Sequence[Mapping[str, Any]]) -> list[PointActuator]:
+    """The point actuators ``described`` (name, frames, direction, gate: a surface's name or None)."""
+    by_name = {srf.name: srf for srf in surfaces}
+    out = []
+    for d in described:
+        try:
+            gate = None if d.get("gate") is None else by_name[d["gate"]]
+            out.append(PointActuator(list(d["frames"]), d.get("direction"), gate=gate, name=d["name"]))
+        except (KeyError, TypeError) as exc:
+            raise ParameterError("actuators", d, "an actuator as fbmm.Result.meta['added_actuators'] lists it "
+                                 f"(name, frames, direction, gate: one of the surfaces {sorted(by_name)} or None)") \
+                from exc
+    return out
 
 
 def _surfaces(robot: Robot, described: Sequence[Mapping[str, Any]]) -> list[PlaneContact]:
@@ -361,7 +381,8 @@ class _Problem:
         self.channels = list(channels)
         self.progress = progress
         self.nv = robot.nv
-        self.sim_ref = Simulator(robot, surfaces, None, dt=rec.dt, engine="reference")
+        self.added = _actuators(surfaces, rec.actuators)
+        self.sim_ref = Simulator(robot, surfaces, None, dt=rec.dt, engine="reference", actuators=self.added)
         self.lin = StepLinearisation(self.sim_ref.setup)
         self.elements = {e.name: e for e in [*self.lin.passive, *self.lin.surfaces]}
         self.start_values = np.array([p.value(self.elements) for p in params])
@@ -520,16 +541,15 @@ class _Problem:
         a, b = seg.start, seg.stop
         ctrl = _Replay(rec.tau[a:b], {n: rec.active[n][a:b] for n in rec.active if n in self.act_names},
                        rec.dt, 0.0)
-        sim = Simulator(robot, surfaces, ctrl, dt=rec.dt)
+        sim = Simulator(robot, surfaces, ctrl, dt=rec.dt, actuators=self.added)
         q0, v0 = self._state(seg, xi)
         res = sim.run(sim.reset(q0, v0), (b - a - 1) * rec.dt)
         self.steps += b - a - 1
         names = [c.name for c in sim.setup.surfaces]
-        avee = res.arrays.get("active.avee")
+        active = {k.removeprefix("active."): np.asarray(v) for k, v in res.arrays.items() if k.startswith("active.")}
         return _channels_from_states(sim, np.asarray(res.q), np.asarray(res.v),
                                      {n: np.asarray(res.arrays[f"contact.{n}.normal_force"]) for n in names},
-                                     {n: np.asarray(res.arrays[f"contact.{n}.friction"]) for n in names},
-                                     None if avee is None else np.asarray(avee).reshape(len(res), -1)[:, 0])
+                                     {n: np.asarray(res.arrays[f"contact.{n}.friction"]) for n in names}, active)
 
     def residual_segment(self, seg: _Segment, pred: dict[str, np.ndarray]) -> np.ndarray:
         rows = self._rows(seg)
@@ -642,7 +662,7 @@ class _Problem:
                             d_fn[m] += dp[par.ref.attr]
                 force += fn * c.normal + lat_val[3 * j:3 * j + 3]
                 d_force += np.outer(c.normal, d_fn) + lat_der[3 * j:3 * j + 3]
-            if s.avee is not None:
+            if s.sensed:
                 force += lat_val[-3:]
                 d_force += lat_der[-3:]
             vals["ee_force"][i], ders["ee_force"][i] = force, d_force
@@ -1311,7 +1331,7 @@ def save_recording(rec: Recording, path: str | Path, robot: Robot) -> Path:
             w.writerow([repr(float(x)) for x in row])
     meta = {"robot": rec.robot, "robot_params": rec.robot_params, "surfaces": rec.surfaces,
             "noise": None if rec.noise is None else {k: np.asarray(v).tolist() for k, v in rec.noise.items()},
-            "truth": rec.truth}
+            "truth": rec.truth, "actuators": rec.actuators}
     path.with_suffix(".json").write_text(json.dumps(meta, indent=2))
     return path
 
@@ -1370,4 +1390,5 @@ def load_recording(path: str | Path, robot: str | None = None) -> Recording:
     noise = meta.get("noise")
     return Recording(t - t[0], dt, channels, tau, {}, name, dict(meta.get("robot_params") or {}),
                      list(meta.get("surfaces") or []),
-                     None if not noise else {k: np.asarray(v) for k, v in noise.items()}, meta.get("truth"))
+                     None if not noise else {k: np.asarray(v) for k, v in noise.items()}, meta.get("truth"),
+                     list(meta.get("actuators") or []))

@@ -102,6 +102,30 @@ class Result:
             total += np.sum(np.abs(np.reshape(a, (len(self), -1))), axis=1)
         return total
 
+    def added_actuators(self) -> list[dict[str, Any]]:
+        """The point actuators the run had beside its robot's: ``name``, ``frames``, ``direction``, ``gate``.
+
+        As :meth:`fbmm.Simulator.added_actuators` recorded them (``meta["added_actuators"]``). A result written
+        before fbmm recorded them ran with the paper's AVEE actuator at the EE on its first surface whenever its
+        actuators name ``"avee"`` (``fbmm.Simulator`` added it then): that one is described.
+
+        Raises:
+            ResultFileError: ``meta["added_actuators"]`` is not a list of such descriptions (an edited file).
+        """
+        meta = self.meta
+        if "added_actuators" in meta:
+            raw = meta["added_actuators"] or []
+            if not isinstance(raw, list) or not all(isinstance(d, dict) and isinstance(d.get("name"), str)
+                                                    for d in raw):
+                raise ResultFileError("the result's meta['added_actuators'] is not a list of actuators (each a dict "
+                                      "with a name, frames, direction and gate)")
+            return [dict(d) for d in raw]
+        surfaces = meta.get("surfaces") or []
+        if "avee" in (meta.get("actuators") or []) and surfaces:
+            return [{"name": "avee", "frames": [meta.get("ee_frame")], "direction": list(surfaces[0]["normal"]),
+                     "gate": surfaces[0].get("name", "contact")}]
+        return []
+
     def robot(self, mesh_dirs: Iterable[str | Path] = ()) -> Robot:
         """The :class:`fbmm.Robot` this result was computed with.
 

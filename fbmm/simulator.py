@@ -43,7 +43,7 @@ from fbmm.sensors import Sensors
 from fbmm.validation import DT_MAX, check_control_period, check_dt, check_positive
 from fbmm.version import __version__
 
-__all__ = ["Simulator", "Setup", "simulate", "make_avee", "stability_estimate", "StabilityWarning", "ENGINES",
+__all__ = ["Simulator", "Setup", "simulate", "stability_estimate", "StabilityWarning", "ENGINES",
            "MAX_STEPS", "MAX_RECORDS", "MAX_SPEED"]
 
 #: Largest number of integration steps of one run, and of recorded samples (memory bound, ~1 GB of logs).
@@ -61,9 +61,54 @@ class StabilityWarning(UserWarning):
     """``dt`` is above the explicit-stability estimate of a stiff element (:func:`stability_estimate`)."""
 
 
-def make_avee(surface: PlaneContact, frame: str) -> PointActuator:
-    """The AVEE actuator: a force between ``frame`` and ``surface`` along its normal, only in contact."""
-    return PointActuator([frame], gate=surface, name="avee")
+def _run_actuators(robot: Robot, own: list[PlaneContact], given: Any, controller: Any) -> dict[str, Actuator]:
+    """The run's active actuators by name, bound to the robot.
+
+    Copies of the robot's, of ``given`` and of those the controller declares (``controller.actuators(robot,
+    surfaces)``, :class:`~fbmm.controller.ActuatedController`); an actuator gated on a surface is gated on the
+    simulator's copy of the surface of that name.
+    """
+    if given is None:
+        given = ()
+    if isinstance(given, Actuator) or not isinstance(given, Sequence) or isinstance(given, str) \
+            or not all(isinstance(a, Actuator) for a in given):
+        raise _bad("actuators", given, "a sequence of fbmm.Actuator (e.g. fbmm.PointActuator)")
+    out: dict[str, Actuator] = {name: copy.deepcopy(act) for name, act in robot.actuators.items()}
+    declared = getattr(controller, "actuators", None)
+    extra = list(given)
+    if callable(declared):
+        wanted = declared(robot, list(own))
+        if not isinstance(wanted, Sequence) or not all(isinstance(a, Actuator) for a in wanted):
+            raise ControllerError(describe_controller(controller), f"declared actuators {short_repr(wanted)}",
+                                  "a sequence of fbmm.Actuator from actuators(robot, surfaces)")
+        given_names = {a.name for a in extra}
+        extra += [a for a in wanted if a.name not in given_names]  # one given by name takes precedence
+    by_name = {srf.name: srf for srf in own}
+    for act in extra:
+        if act.name in out:
+            raise ParameterError("actuators", act.name, f"actuators with names other than the robot's {sorted(out)} "
+                                 "and each other's")
+        gate = getattr(act, "gate", None)
+        memo: dict[int, Any] = {}
+        if gate is not None:
+            if gate.name not in by_name:
+                raise ParameterError("actuators", act.name, f"an actuator gated on one of this run's surfaces "
+                                     f"{sorted(by_name)} (it is gated on {gate.name!r})")
+            memo[id(gate)] = by_name[gate.name]  # the copy is gated on the simulator's own surface
+        mine = copy.deepcopy(act, memo)
+        mine.bind(robot)
+        out[mine.name] = mine
+    return out
+
+
+def _sensed(robot: Robot, actuators: dict[str, Actuator]) -> list[PointActuator]:
+    """The actuators whose force the EE force sensor reads.
+
+    A :class:`~fbmm.forces.PointActuator` at the EE frame alone, gated on a surface, acts between the sensor and the
+    surface, where the contact's force acts.
+    """
+    return [act for act in actuators.values() if isinstance(act, PointActuator) and act.gate is not None
+            and list(act.frames) == [robot.ee_frame]]
 
 
 def _bad(name: str, value: Any, valid: str) -> ParameterError:
@@ -87,8 +132,7 @@ class Simulator:
 
     Args:
         robot: The robot (its force elements and actuators are applied; the simulator uses its own copies).
-        surfaces: Contact surfaces (:class:`~fbmm.forces.PlaneContact`, any number; copied). The first one
-            carries the AVEE actuator (with ``avee``).
+        surfaces: Contact surfaces (:class:`~fbmm.forces.PlaneContact`, any number; copied).
         controller: An object following :class:`~fbmm.controller.Controller`, or None (passive robot). It is
             a template: every state steps its own copy.
         sensors: The sensor configuration (default: noise-free, 50 Hz accelerometer filter).
@@ -97,7 +141,11 @@ class Simulator:
         engine: ``"native"`` (the C++ core, :mod:`fbmm.core.compiled`; Python force elements and controllers are
             called back from it) or ``"reference"`` (plain Python, :mod:`fbmm.core.reference`: the readable
             specification and the oracle). Both give the same results to rounding.
-        avee: Add the AVEE actuator on the first surface.
+        actuators: Active actuators of this run beside the robot's (copied; distinct names). One gated on a
+            surface acts on the simulator's copy of the surface of that name. The controller may declare more
+            (``controller.actuators(robot, surfaces)``, e.g. :class:`controllers.AVEE` its actuator at the EE);
+            one given here takes precedence over a declared one of its name. The EE force sensor reads a
+            :class:`~fbmm.forces.PointActuator` at the EE frame gated on a surface (it acts where the contact does).
         max_penetration: A penetration deeper than this [m] is a divergence.
         max_kinetic_energy: A kinetic energy above this [J] is a divergence (the default is ~60× the energy of
             the 35 kg spatial robot moving at 10 m/s).
@@ -114,8 +162,9 @@ class Simulator:
 
     def __init__(self, robot: Robot, surfaces: PlaneContact | Sequence[PlaneContact] | None = (),
                  controller: Controller | None = None, sensors: Sensors | None = None, dt: float = 1e-3,
-                 control_period: float | None = None, *, engine: str = "native", avee: bool = True,
-                 max_penetration: float = 0.1, max_kinetic_energy: float = 1e5, max_speed: float = MAX_SPEED,
+                 control_period: float | None = None, *, engine: str = "native",
+                 actuators: Sequence[Actuator] = (), max_penetration: float = 0.1,
+                 max_kinetic_energy: float = 1e5, max_speed: float = MAX_SPEED,
                  meta: dict[str, Any] | None = None, native_controller: bool = True) -> None:
         if not isinstance(robot, Robot):
             raise ParameterError("robot", robot, "a fbmm.Robot (fbmm.load_robot or fbmm.mount)")
@@ -136,12 +185,7 @@ class Simulator:
         for srf in own:
             srf.bind(robot)
         passive = [copy.deepcopy(el) for el in robot.force_elements]
-        actuators: dict[str, Actuator] = {name: copy.deepcopy(act) for name, act in robot.actuators.items()}
-        avee_act = None
-        if own and avee:
-            avee_act = make_avee(own[0], robot.ee_frame)
-            avee_act.bind(robot)
-            actuators["avee"] = avee_act
+        run_actuators = _run_actuators(robot, own, actuators, controller)
         accel_ids = [robot.ee_frame_id] + [robot.frame_id(f) for f in robot.suspension_frames]
         mask = np.zeros(robot.nv)
         mask[robot.actuated] = 1.0
@@ -149,9 +193,9 @@ class Simulator:
         if not isinstance(sensors, Sensors):
             raise ParameterError("sensors", sensors, "a fbmm.Sensors")
         layout = StateLayout(robot.nq, robot.nv, len(accel_ids), len(own),
-                             tuple((name, act.size) for name, act in actuators.items()), dt, ctrl_every)
-        self.setup = Setup(robot=robot, model=robot.model, passive=passive, surfaces=own, actuators=actuators,
-                           sensed=[] if avee_act is None else [avee_act], sensors=sensors,
+                             tuple((name, act.size) for name, act in run_actuators.items()), dt, ctrl_every)
+        self.setup = Setup(robot=robot, model=robot.model, passive=passive, surfaces=own, actuators=run_actuators,
+                           sensed=_sensed(robot, run_actuators), sensors=sensors,
                            alpha=sensors.filter_gain(dt), accel_ids=accel_ids,
                            ee_id=robot.ee_frame_id,
                            ee_surfaces=[i for i, srf in enumerate(own) if srf.frame_id == robot.ee_frame_id],
@@ -419,6 +463,18 @@ class Simulator:
                         "contact_friction": f"contact.{first}.friction", "contact_force": f"contact.{first}.force"})
         return out
 
+    def added_actuators(self) -> list[dict[str, Any]]:
+        """The run's point actuators that the robot does not carry (given, or declared by the controller).
+
+        As a result records them (``meta["added_actuators"]``): ``name``, ``frames``, ``direction`` and ``gate``
+        (a surface's name or None), from which ``fbmm.PointActuator(frames, direction, gate=surface, name=name)``
+        rebuilds each.
+        """
+        return [{"name": name, "frames": list(act.frames), "direction": act.direction.tolist(),
+                 "gate": None if act.gate is None else act.gate.name}
+                for name, act in self.setup.actuators.items()
+                if name not in self.robot.actuators and isinstance(act, PointActuator)]
+
     def result_meta(self, duration: float, record_every: int, meta: dict[str, Any] | None = None) -> dict[str, Any]:
         """The metadata every result of this simulator carries."""
         s = self.setup
@@ -432,7 +488,8 @@ class Simulator:
             "surfaces": [{"name": c.name, "point": c.point.tolist(), "normal": c.normal.tolist(),
                           "stiffness": c.stiffness, "damping": c.damping, "mu": c.mu, "frame": c.frame}
                          for c in s.surfaces],
-            "actuators": sorted(s.actuators), "sensors": s.sensors.to_dict(), "aliases": self.aliases(),
+            "actuators": sorted(s.actuators), "added_actuators": self.added_actuators(),
+            "sensors": s.sensors.to_dict(), "aliases": self.aliases(),
             **self.meta, **(meta or {})}
 
     def __repr__(self) -> str:
@@ -502,7 +559,7 @@ def simulate(robot: Robot, q0: np.ndarray | None = None, v0: np.ndarray | None =
              dt: float = 1e-3, controller: Controller | None = None,
              surface: PlaneContact | Sequence[PlaneContact] | None = None, *,
              sensors: Sensors | None = None, control_period: float | None = None, record_every: int = 1,
-             avee: bool = True, progress: Callable[[float], None] | None = None,
+             actuators: Sequence[Actuator] = (), progress: Callable[[float], None] | None = None,
              meta: dict[str, Any] | None = None, max_penetration: float = 0.1, max_kinetic_energy: float = 1e5,
              observer: Callable[[float, np.ndarray], None] | None = None, engine: str = "native",
              max_speed: float = MAX_SPEED) -> Result:
@@ -517,11 +574,11 @@ def simulate(robot: Robot, q0: np.ndarray | None = None, v0: np.ndarray | None =
         duration: Simulated time [s], > 0.
         dt: Integration step [s], in [1e-06, 0.1] (:data:`fbmm.validation.DT_MIN`, ``DT_MAX``).
         controller: An object following :class:`~fbmm.controller.Controller` (None: passive robot).
-        surface: One or more :class:`~fbmm.forces.PlaneContact`; the first one carries the AVEE actuator.
+        surface: One or more :class:`~fbmm.forces.PlaneContact`.
         sensors: The sensor suite (default: noise-free, 50 Hz accelerometer filter).
         control_period: Controller period [s], a multiple of ``dt`` (default ``dt``).
         record_every: Keep every n-th sample (the last one always).
-        avee: Add the AVEE actuator on the first surface.
+        actuators: Active actuators beside the robot's and the controller's (see :class:`Simulator`).
         progress: Called with the fraction done (0..1) about 100 times per run.
         meta: Extra metadata stored in the result (the scenario, ...).
         max_penetration: A penetration deeper than this [m] is reported as divergence.
@@ -544,9 +601,9 @@ def simulate(robot: Robot, q0: np.ndarray | None = None, v0: np.ndarray | None =
     if isinstance(control_period, float | int) and not isinstance(control_period, bool) and \
             duration < control_period < math.inf:
         raise ParameterError("control_period", control_period, f"a period <= duration = {duration:g} s")
-    sim = Simulator(robot, surface, controller, sensors, dt, control_period, engine=engine, avee=avee,
-                    max_penetration=max_penetration, max_kinetic_energy=max_kinetic_energy, max_speed=max_speed,
-                    meta=meta)
+    sim = Simulator(robot, surface, controller, sensors, dt, control_period, engine=engine,
+                    actuators=actuators, max_penetration=max_penetration, max_kinetic_energy=max_kinetic_energy,
+                    max_speed=max_speed, meta=meta)
     state = sim._reset(q0, v0, copy_controller=False)
     return sim.run(state, duration, record_every, progress, observer)
 

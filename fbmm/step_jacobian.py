@@ -48,7 +48,7 @@ import numpy as np
 import pinocchio as pin
 
 from fbmm.errors import ParameterError
-from fbmm.forces import Actuator, ForceElement, PlaneContact, PointActuator
+from fbmm.forces import Actuator, ForceElement, PlaneContact
 from fbmm.forces.base import point_jacobian, point_jacobians
 from fbmm.forces.friction import solve_friction
 from fbmm.linalg import pinv_symmetric
@@ -236,8 +236,8 @@ class StepLinearisation:
         self._fric_m = self.model.createData()
         # one deep copy, so that each actuator's gate is this copy's surface
         self.passive, self.surfaces, self.actuators = copy.deepcopy((setup.passive, setup.surfaces, setup.actuators))
-        avee = self.actuators.get("avee") if setup.avee is not None else None
-        self.avee = avee if isinstance(avee, PointActuator) else None
+        # the actuators the EE force sensor reads (one frame each: one command column, a force along its direction)
+        self.sensed = [self.actuators[act.name] for act in setup.sensed]
         nv, n_pts = self.model.nv, len(setup.accel_ids)
         self.nz = 2 * nv + 6 * n_pts
         self.nu = nv + setup.layout.n_active
@@ -588,10 +588,10 @@ class StepLinearisation:
                 lat_u[j:j + 3] = dfr_u[rows]
                 lat_p[j:j + 3] = dfr_p[rows]
                 lat_val[j:j + 3] = value[rows]
-        if self.avee is not None and self.avee.active:
-            col = nv + self._actuator_offset("avee")
-            lat_u[-3:, col] = self.avee.direction
-            lat_val[-3:] = self.avee.values["force"][0] * self.avee.direction
+        for act in self.sensed:
+            if act.active:
+                lat_u[-3:, nv + self._actuator_offset(act.name)] += act.direction
+                lat_val[-3:] += act.values["force"][0] * act.direction
         # integration
         v_next = v + dt * a
         q_next = pin.integrate(model, q, dt * v_next)

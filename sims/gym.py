@@ -73,6 +73,7 @@ from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
 from controllers import Composite
+from controllers.avee import ACTUATOR as AVEE_ACTUATOR
 from fbmm.core.compiled import divergence_error
 from fbmm.core.recorder import Recorder
 from fbmm.core.state import State
@@ -87,6 +88,7 @@ from fbmm.viz.live import LiveView
 from fbmm.viz.result_replay import replay_from_result
 from sims.gym_control import ACTION_MODES, ActionLimits, AgentPart, PythonAgentPart, action_bounds, action_names
 from sims.scenario import Scenario, load_scenario
+from sims.scenario import actuators as scenario_actuators
 
 __all__ = ["ENV_IDS", "FbmmEnv", "FbmmVectorEnv", "RewardScales", "register_envs"]
 
@@ -94,6 +96,12 @@ __all__ = ["ENV_IDS", "FbmmEnv", "FbmmVectorEnv", "RewardScales", "register_envs
 ENV_IDS = {"fbmm/PlanarRoof-v0": "planar", "fbmm/SpatialCircle-v0": "spatial"}
 
 RF = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+
+
+def _avee_direction(setup: Any) -> np.ndarray | None:
+    """The direction of the run's AVEE actuator (:data:`controllers.avee.ACTUATOR`), None without one."""
+    act = setup.actuators.get(AVEE_ACTUATOR)
+    return None if act is None else act.direction
 
 
 @dataclass(frozen=True)
@@ -140,7 +148,7 @@ class _World:
         self.surfaces = copy.deepcopy(setup.surfaces)
         self.susp_ids = [sim.robot.frame_id(f) for f in sim.robot.suspension_frames]
         self.ee_id = setup.ee_id
-        self.avee_dir = setup.avee.direction if setup.avee is not None else None
+        self.avee_dir = _avee_direction(setup)
         self.trajectory = scenario.trajectory
         self.rows = list(scenario.task_rows)
         normal = setup.surfaces[0].normal if setup.surfaces else np.zeros(3)
@@ -265,10 +273,10 @@ class FbmmEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         sc = self.scenario
         sensors = Sensors(sc.sensors.noise, seed=noise_seed, accel_cutoff=sc.sensors.accel_cutoff)
         if self.engine is None:  # the simulator's default engine
-            return Simulator(sc.robot, sc.surface, self._template, sensors, sc.dt, self.control_period, avee=True,
-                             meta=sc.meta())
-        return Simulator(sc.robot, sc.surface, self._template, sensors, sc.dt, self.control_period, avee=True,
-                         meta=sc.meta(), engine=self.engine)
+            return Simulator(sc.robot, sc.surface, self._template, sensors, sc.dt, self.control_period,
+                             actuators=scenario_actuators(sc), meta=sc.meta())
+        return Simulator(sc.robot, sc.surface, self._template, sensors, sc.dt, self.control_period,
+                         actuators=scenario_actuators(sc), meta=sc.meta(), engine=self.engine)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray,
                                                                                                dict[str, Any]]:
@@ -326,7 +334,7 @@ class FbmmEnv(gymnasium.Env[np.ndarray, np.ndarray]):
                        high=box.high, agent_part=len(self._template.parts) - 1, ee_frame=setup.ee_id,
                        suspension_frames=[robot.frame_id(f) for f in robot.suspension_frames], f_d=f_d, rows=rows,
                        push=push, trajectory=sc.trajectory, effort="action" if self.mode == "residual" else "avee",
-                       avee_direction=setup.avee.direction if setup.avee is not None else None,
+                       avee_direction=_avee_direction(setup),
                        period=self.control_period, scales=(s.base, s.force * f_d, s.track, s.effort),
                        divergence_cost_rate=s.divergence_cost_rate)
 

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from controllers import AVEE, VibrationGains
+from controllers.vibration import PAPER_GAINS
 from fbmm.controller import Command, Measurement
 from fbmm.errors import ParameterError
 from fbmm.robot import Robot
@@ -90,7 +91,7 @@ def action_names(mode: str, arm_names: Sequence[str]) -> list[str]:
         return ["F_avee [N]"]
     if mode == "residual":
         return [f"tau_residual[{n}] [N·m]" for n in arm_names]
-    return ["K_eI [kg]", "K_eD [N·s/m]", "K_eP [N/m]"]
+    return PAPER_GAINS["avee"].labels()
 
 
 class AgentPart:

@@ -27,6 +27,7 @@ from controllers import (
     SMICGains,
     VibrationGains,
 )
+from controllers.avee import avee_actuator
 from controllers.task import DYNAMICS, TASK_FEEDBACK
 from fbmm.errors import ParameterError
 from fbmm.forces import PlaneContact
@@ -316,10 +317,9 @@ class Scenario:
                                                           "beta", "phi")}}
         if self.controller_kind == "impedance":
             g = {"impedance": {k: p[k] for k in ("M_m", "B_m", "K_m", "K_f")}}
-        if self.vibration == "avcb":
-            g["avcb"] = {"K_bI": p["K_bI"], "K_bD": p["K_bD"], "K_bP": p["K_bP"]}
-        if self.vibration == "avee":
-            g["avee"] = {"K_eI": p["K_eI"], "K_eD": p["K_eD"], "K_eP": p["K_eP"]}
+        if self.vibration in PAPER_GAINS:
+            paper = PAPER_GAINS[self.vibration]
+            g[self.vibration] = {name: p[name] for name in paper.names}
         if self.vibration == "arm":
             g["arm"] = {k: p[k] for k in ("arm_zeta_heave", "arm_zeta_roll", "arm_zeta_pitch")}
         if p["endpoint_correction"]:
@@ -487,10 +487,9 @@ def build_controller(kind: str, vibration: str, p: dict[str, Any], trajectory: T
         main = Impedance.from_gains(trajectory, force, gains, **opts)
     parts = [main]
     if vibration == "avcb":
-        parts.append(AVCB(VibrationGains(p["K_bI"], p["K_bD"], p["K_bP"])))
+        parts.append(AVCB(PAPER_GAINS["avcb"].gains_of(p)))
     elif vibration == "avee":
-        parts.append(AVEE(surface.normal, trajectory, VibrationGains(p["K_eI"], p["K_eD"], p["K_eP"]),
-                          task_rows=rows))
+        parts.append(AVEE(surface.normal, trajectory, PAPER_GAINS["avee"].gains_of(p), task_rows=rows))
     return Composite(*parts) if len(parts) > 1 else main
 
 
@@ -621,13 +620,23 @@ def load_scenario(name: str, vibration: str = "none", controller: str = "smic", 
     return _BUILDERS[name](params, vibration, controller)
 
 
+def actuators(scenario: Scenario) -> list[fbmm.Actuator]:
+    """The actuators a scenario adds to its robot's.
+
+    The paper's EE actuator (:func:`controllers.avee.avee_actuator`) on its surface, in every case, so that every
+    case records the same channels (``active.avee`` is zero where no AVEE commands it).
+    """
+    return avee_actuator(scenario.robot, [scenario.surface])
+
+
 def simulator(scenario: Scenario, **kwargs: Any) -> fbmm.Simulator:
     """The :class:`fbmm.Simulator` of ``scenario`` (``engine=``, limits: keyword arguments of the simulator).
 
     Its states start from ``scenario.q0, scenario.v0`` (``sim.reset(scenario.q0, scenario.v0)``).
     """
     return fbmm.Simulator(scenario.robot, scenario.surface, scenario.controller, scenario.sensors, scenario.dt,
-                          scenario.params["control_period"], meta=scenario.meta(), avee=True, **kwargs)
+                          scenario.params["control_period"], meta=scenario.meta(), actuators=actuators(scenario),
+                          **kwargs)
 
 
 def run(scenario: Scenario, progress: Callable[[float], None] | None = None, **kwargs: Any) -> Result:
@@ -635,4 +644,4 @@ def run(scenario: Scenario, progress: Callable[[float], None] | None = None, **k
     return fbmm.simulate(scenario.robot, scenario.q0, scenario.v0, scenario.duration, scenario.dt,
                          scenario.controller, scenario.surface, sensors=scenario.sensors,
                          control_period=scenario.params["control_period"], progress=progress,
-                         meta=scenario.meta(), avee=True, **kwargs)
+                         meta=scenario.meta(), actuators=actuators(scenario), **kwargs)

@@ -68,8 +68,7 @@ def run(axes: str, f_t: tuple[float, ...], mu: float = MU, v0: np.ndarray | None
     floor = fbmm.PlaneContact(point=[0, 0, 0], normal=[0, 0, 1], stiffness=K_W, damping=100.0, mu=mu)
     q0 = np.zeros(robot.nq)
     q0[-1] = -FN / K_W  # static penetration
-    res = fbmm.simulate(robot, q0, v0, duration=duration, dt=1e-3, controller=Push(f_t), surface=floor,
-                        avee=False)
+    res = fbmm.simulate(robot, q0, v0, duration=duration, dt=1e-3, controller=Push(f_t), surface=floor)
     return robot, res
 
 
@@ -152,7 +151,7 @@ def between_walls(mu_left: float, mu_right: float, duration: float = 1.0) -> fbm
     robot = fbmm.Robot("point_mass", point_mass_urdf("xyz"))
     left = fbmm.PlaneContact([EPS, 0, 0], [1, 0, 0], stiffness=K_W, mu=mu_left, name="left")
     right = fbmm.PlaneContact([-EPS, 0, 0], [-1, 0, 0], stiffness=K_W, mu=mu_right, name="right")
-    return fbmm.simulate(robot, np.zeros(3), None, duration=duration, dt=1e-3, surface=[left, right], avee=False)
+    return fbmm.simulate(robot, np.zeros(3), None, duration=duration, dt=1e-3, surface=[left, right])
 
 
 @pytest.mark.parametrize(("mu_l", "mu_r"), [(0.15, 0.05), (0.25, 0.0), (0.1, 0.1)])

@@ -102,7 +102,7 @@ def test_zero_noise_reports_the_true_state() -> None:
     # The arm falls under gravity (no torque) and its EE drops onto a floor 2 cm below it.
     floor = fbmm.PlaneContact([0.0, 0.0, p0[2] - 0.02], [0.0, 0.0, 1.0], 1000.0, 0.0, 0.0, name="floor")
     probe = Probe()
-    res = fbmm.simulate(robot, q0, None, 0.4, 1e-3, probe, floor, avee=False)
+    res = fbmm.simulate(robot, q0, None, 0.4, 1e-3, probe, floor)
     assert len(probe.seen) == len(res.t)
     q = np.array([m.q for m in probe.seen])
     v = np.array([m.v for m in probe.seen])

@@ -16,6 +16,7 @@ import pytest
 
 import fbmm
 import sims
+from controllers.avee import avee_actuator
 from fbmm.controller import Command, Measurement
 
 ENGINES = fbmm.simulator.ENGINES
@@ -143,7 +144,8 @@ def test_bad_commands_name_the_controller(value: Any, match: str, engine: str) -
     robot = fbmm.load_robot("planar")
     roof = fbmm.PlaneContact([0.0, 0.0, 2.0], [0.0, 0.0, -1.0], 1000.0)
     with pytest.raises(fbmm.ControllerError, match=match) as info:
-        fbmm.simulate(robot, duration=0.01, controller=Returns(value), surface=roof, engine=engine)
+        fbmm.simulate(robot, duration=0.01, controller=Returns(value), surface=roof, engine=engine,
+                      actuators=avee_actuator(robot, [roof]))
     err = info.value
     assert isinstance(err, fbmm.SimulationError) and isinstance(err, fbmm.ParameterError)
     assert err.name == "controller" and err.controller.startswith("Returns(") and err.expected in str(err)
@@ -257,3 +259,56 @@ def test_separate_native_simulators_run_in_parallel_threads() -> None:
     for a, b in zip(alone, together, strict=True):
         for key in ("q", "v", "tau", "info.s", "contact_friction"):
             np.testing.assert_array_equal(a.arrays[key], b.arrays[key], err_msg=key)
+
+
+# -- the run's actuators: the robot's, the caller's, the controller's (docs/design.md §4, "Sensors") -------------
+def test_the_avee_controller_declares_its_actuator_and_the_sensor_reads_it():
+    sc = sims.load_scenario("planar", "avee", duration=0.3)
+    declared = fbmm.Simulator(sc.robot, sc.surface, sc.controller, sc.sensors, sc.dt)
+    given = fbmm.Simulator(sc.robot, sc.surface, sc.controller, sc.sensors, sc.dt,
+                           actuators=avee_actuator(sc.robot, [sc.surface]))
+    for sim in (declared, given):
+        act = sim.setup.actuators["avee"]
+        assert sim.setup.sensed == [act] and act.gate is sim.setup.surfaces[0]  # the simulator's own surface
+    a, b = (sim.run(sim.reset(sc.q0, sc.v0), 0.3) for sim in (declared, given))
+    for key in ("q", "active.avee", "ee_force_sensor"):
+        np.testing.assert_array_equal(a.arrays[key], b.arrays[key])
+    smic_only = fbmm.Simulator(sc.robot, sc.surface, None, sc.sensors, sc.dt)
+    assert "avee" not in smic_only.setup.actuators and smic_only.setup.sensed == []
+
+
+def test_an_actuator_elsewhere_is_not_sensed_and_acts_on_the_simulators_surface():
+    robot = fbmm.load_robot("planar")
+    roof = fbmm.PlaneContact([0.0, 0.0, 2.0], [0.0, 0.0, -1.0], 1000.0, name="roof")
+    push = fbmm.PointActuator(["base"], direction=[0.0, 0.0, 1.0], name="jet")
+    gated = fbmm.PointActuator([robot.ee_frame], gate=roof, name="tool")
+    sim = fbmm.Simulator(robot, roof, None, actuators=[push, gated])
+    assert list(sim.setup.actuators)[-2:] == ["jet", "tool"]
+    assert sim.setup.sensed == [sim.setup.actuators["tool"]]
+    assert sim.setup.actuators["tool"].gate is sim.setup.surfaces[0] and gated.gate is roof  # the caller's untouched
+
+
+@pytest.mark.parametrize(("actuators", "match"), [
+    ("avee", r"parameter 'actuators'.*a sequence of fbmm\.Actuator"),
+    ([fbmm.PointActuator(["base"], direction=[0, 0, 1], name="avcb")], r"names other than the robot's"),
+    ([fbmm.PointActuator(["base"], gate=fbmm.PlaneContact([0, 0, 9], [0, 0, -1], 1.0, name="sky"), name="x")],
+     r"gated on one of this run's surfaces \['roof'\] \(it is gated on 'sky'\)"),
+])
+def test_bad_actuators_are_named(actuators, match):
+    robot = fbmm.load_robot("planar")
+    roof = fbmm.PlaneContact([0.0, 0.0, 2.0], [0.0, 0.0, -1.0], 1000.0, name="roof")
+    with pytest.raises(fbmm.ParameterError, match=match):
+        fbmm.Simulator(robot, roof, None, actuators=actuators)
+
+
+def test_a_result_records_the_actuators_its_robot_does_not_carry():
+    sc = sims.load_scenario("planar", "avee", duration=0.05)
+    res = sims.run(sc)
+    (added,) = res.added_actuators()
+    normal = sc.surface.normal.tolist()
+    assert added == {"name": "avee", "frames": [sc.robot.ee_frame], "direction": normal, "gate": sc.surface.name}
+    old = fbmm.Result(res.arrays, {k: v for k, v in res.meta.items() if k != "added_actuators"})
+    assert old.added_actuators() == [added]  # a result of 0.2 ran with the AVEE actuator on its first surface
+    bad = fbmm.Result(res.arrays, {**res.meta, "added_actuators": "avee"})
+    with pytest.raises(fbmm.ResultFileError, match=r"meta\['added_actuators'\] is not a list of actuators"):
+        bad.added_actuators()

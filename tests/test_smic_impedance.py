@@ -144,7 +144,7 @@ def test_contact_steady_state(rigid: fbmm.Robot, kind: str) -> None:
     z_d = h + 0.01
     roof = fbmm.PlaneContact([0.0, 0.0, h], [0.0, 0.0, -1.0], k_w, 0.0, 0.0, name="roof")
     ctrl = make(kind, Constant([p0[0], z_d]), ConstantForce([0.0, f_d]))
-    res = fbmm.simulate(rigid, Q0, None, 1.5, 1e-3, ctrl, roof, avee=False)
+    res = fbmm.simulate(rigid, Q0, None, 1.5, 1e-3, ctrl, roof)
     settled = res.t >= 1.0
     assert np.all(res.contact_normal_force[settled] > 0.0)
     e, e_f = res.arrays["info.e"][settled], res.arrays["info.e_f"][settled]

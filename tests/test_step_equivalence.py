@@ -10,7 +10,7 @@ import pinocchio as pin
 
 import fbmm
 import sims
-from fbmm.simulator import make_avee
+from controllers.avee import avee_actuator
 
 RF = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
@@ -20,7 +20,7 @@ def reference_run(scenario, n_steps):
     model = robot.model
     data = model.createData()
     surface.bind(robot)
-    avee = make_avee(surface, robot.ee_frame)
+    (avee,) = avee_actuator(robot, [surface])
     avee.bind(robot)
     actuators = {**robot.actuators, "avee": avee}
     sensors = scenario.sensors

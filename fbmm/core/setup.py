@@ -32,10 +32,12 @@ class Setup:
         robot, model: The robot and its Pinocchio model.
         passive: The passive elements (copies of the robot's: suspension, tyres).
         surfaces: The contact surfaces (copies, bound to the robot). ``elements`` = passive + surfaces.
-        actuators: The active actuators by name (copies of the robot's, plus ``"avee"`` on the first surface).
+        actuators: The active actuators by name: copies of the robot's, then those given to the simulator and those
+            its controller declares (:class:`fbmm.controller.ActuatedController`).
         sensed: The actuators that act at the EE force sensor's frame, between the sensor and the tool: the sensor
             reads their force (:meth:`~fbmm.forces.PointActuator.world_force`), as it reads the contact's. The
-            engines know only this list; the AVEE is the one fbmm adds (:attr:`avee`).
+            engines know only this list (a :class:`~fbmm.forces.PointActuator` at the EE frame gated on a surface,
+            e.g. the one :class:`controllers.AVEE` declares).
         sensors: The sensor configuration.
         alpha: Accelerometer filter gain.
         accel_ids: Accelerometer frames (EE first, then the suspension points).
@@ -74,12 +76,6 @@ class Setup:
     controller_name: str
     elements: list[ForceElement] = field(default_factory=list)
     native_controller: bool = True
-
-    @property
-    def avee(self) -> PointActuator | None:
-        """The AVEE actuator (``"avee"``, the paper's end-effector actuator) or None."""
-        act = self.actuators.get("avee")
-        return act if isinstance(act, PointActuator) and act in self.sensed else None
 
     def coordinate_name(self, iv: int) -> str:
         """Name of velocity coordinate ``iv``."""

@@ -31,7 +31,7 @@ import numpy as np
 import pinocchio as pin
 
 from fbmm.errors import ParameterError, SimulationError
-from fbmm.forces import PlaneContact
+from fbmm.forces import Actuator, PlaneContact
 from fbmm.robot import Robot
 from fbmm.simulator import Simulator
 from fbmm.step_jacobian import StepLinearisation
@@ -41,8 +41,9 @@ __all__ = ["Plant", "NodeDerivatives"]
 
 
 def _new_plant(robot: Robot, surfaces: list[PlaneContact], dt: float, n_steps: int, joints: list[int],
-               actuators: list[str], avee: bool, engine: str) -> Plant:
-    return Plant(robot, surfaces, dt, n_steps, joints=joints, actuators=actuators, avee=avee, engine=engine)
+               actuators: list[str], added_actuators: list[Actuator], engine: str) -> Plant:
+    return Plant(robot, surfaces, dt, n_steps, joints=joints, actuators=actuators, added_actuators=added_actuators,
+                 engine=engine)
 
 
 @dataclass
@@ -68,12 +69,13 @@ class Plant:
 
     Args:
         robot: The robot (its force elements and actuators).
-        surfaces: The contact surfaces (as :class:`fbmm.Simulator` takes them; the first carries the AVEE).
+        surfaces: The contact surfaces (as :class:`fbmm.Simulator` takes them).
         dt: The engine's step [s].
         n_steps: Engine steps per node (the planning interval is ``n_steps·dt``), an integer >= 1.
         joints: The velocity coordinates the planner commands (default: every actuated one, ``robot.actuated``).
         actuators: Names of the active actuators the planner commands (default none; ``"avcb"``, ``"avee"``).
-        avee: Whether the simulator has the AVEE actuator on the first surface (as :class:`fbmm.Simulator`).
+        added_actuators: Active actuators beside the robot's (``fbmm.Simulator(..., actuators=...)``; a scenario's
+            are ``sims.scenario.actuators(scenario)``, the paper's AVEE actuator).
         engine: The engine that steps (``"native"`` or ``"reference"``).
 
     Raises:
@@ -82,10 +84,10 @@ class Plant:
 
     def __init__(self, robot: Robot, surfaces: PlaneContact | Sequence[PlaneContact] | None = (), dt: float = 1e-3,
                  n_steps: int = 1, *, joints: Sequence[int] | None = None, actuators: Sequence[str] = (),
-                 avee: bool = True, engine: str = "native") -> None:
+                 added_actuators: Sequence[Actuator] = (), engine: str = "native") -> None:
         self.robot = robot
         self.n_steps = check_integer("n_steps", n_steps, 1)
-        self.sim = Simulator(robot, surfaces, None, dt=dt, engine=engine, avee=avee)
+        self.sim = Simulator(robot, surfaces, None, dt=dt, engine=engine, actuators=added_actuators)
         setup = self.sim.setup
         self.dt = setup.dt
         self.interval = self.n_steps * self.dt
@@ -122,13 +124,12 @@ class Plant:
         self._state = self.sim.reset()
         self._lin: StepLinearisation | None = None
         self._args = (robot, list(self.sim.setup.surfaces), dt, self.n_steps, list(self.joints), list(self.actuators),
-                      avee, engine)
+                      list(added_actuators), engine)
 
     def __reduce__(self) -> tuple[Any, tuple[Any, ...]]:
         # a copy (a simulator's per-state controller copy, a pickled State) is a new plant of the same arguments:
         # the engine it steps is not copied
-        robot, surfaces, dt, n_steps, joints, actuators, avee, engine = self._args
-        return _new_plant, (robot, surfaces, dt, n_steps, joints, actuators, avee, engine)
+        return _new_plant, self._args
 
     # -- the manifold ---------------------------------------------------------------------------------
     @property

@@ -56,9 +56,11 @@ def replay_from_result(result: Result, path: str | Path, *, fps: float = 30.0,
         if np.any(contact):
             arrows["contact"] = (ee, contact, 0x22AA22)
     act = result.series("active")
-    if "avee" in act and surfaces and np.any(act["avee"]):
-        avee = _series(result, "active.avee", (n, 1), flat=True)
-        arrows["avee"] = (ee, np.outer(avee[:, 0], surfaces[0][2]), 0xDD2222)
+    for added in result.added_actuators():  # a point actuator at the EE (the paper's AVEE): its force there
+        name = str(added.get("name"))
+        if name in act and list(added.get("frames") or []) == [robot.ee_frame] and np.any(act[name]):
+            force = _series(result, f"active.{name}", (n, 1), flat=True)
+            arrows[name] = (ee, np.outer(force[:, 0], _direction(added.get("direction"))), 0xDD2222)
     if "avcb" in act and robot.suspension_frames and np.any(act["avcb"]):
         pos = robot.frame_positions(q, list(robot.suspension_frames))
         forces = _series(result, "active.avcb", (n, len(robot.suspension_frames)), flat=True)
@@ -91,6 +93,18 @@ def _series(result: Result, name: str, shape: tuple[int | None, ...], *, flat: b
     if arr.dtype.kind not in "biuf" or not np.all(np.isfinite(arr)):
         raise ResultFileError(f"the result's series {name!r} holds values that are not finite numbers")
     return arr.astype(float, copy=False)
+
+
+def _direction(raw: Any) -> np.ndarray:
+    """An added actuator's recorded direction as 3 finite numbers, or a ResultFileError."""
+    try:
+        d = np.asarray(raw, dtype=float)
+    except (TypeError, ValueError):
+        d = np.zeros(0)
+    if d.shape != (3,) or not np.all(np.isfinite(d)):
+        raise ResultFileError("the result's meta['added_actuators'] gives an actuator a direction that is not 3 "
+                              "finite numbers")
+    return d
 
 
 def _surfaces(raw: Any) -> list[tuple[str, np.ndarray, np.ndarray]]:

@@ -30,11 +30,12 @@ import fbmm
 from fbmm.analysis import difference_steps
 from fbmm.core.state import State
 from fbmm.errors import ParameterError
-from fbmm.forces import PlaneContact
+from fbmm.forces import Actuator, PlaneContact
 from fbmm.result import Result
 from fbmm.robot import Robot
 from fbmm.sensors import Sensors
 from fbmm.step_jacobian import StepLinearisation
+from sims.scenario import actuators as scenario_actuators
 
 __all__ = ["ClosedLoop", "ClosedLoopStepMap", "coordinate_groups"]
 
@@ -53,7 +54,8 @@ class ClosedLoop:
         control_period: Controller period [s] (default ``dt``).
         q0: Initial configuration (default ``robot.q0``).
         v0: Initial velocity (default ``robot.v0``).
-        avee: Add the AVEE actuator on the surface (as ``sims.run`` does).
+        actuators: Active actuators beside the robot's and the controller's (:class:`fbmm.Simulator`'s option;
+            a scenario's are :func:`sims.scenario.actuators`).
         meta: Metadata passed to every result.
         max_penetration: Divergence bound of the runs [m].
         engine: The simulator's engine, ``"native"`` or ``"reference"`` (the same map to rounding).
@@ -63,12 +65,12 @@ class ClosedLoop:
 
     def __init__(self, robot: Robot, *, controller: Any = None, surface: PlaneContact | None = None,
                  sensors: Sensors | None = None, dt: float = 1e-3, control_period: float | None = None,
-                 q0: np.ndarray | None = None, v0: np.ndarray | None = None, avee: bool = True,
+                 q0: np.ndarray | None = None, v0: np.ndarray | None = None, actuators: Sequence[Actuator] = (),
                  meta: dict[str, Any] | None = None, max_penetration: float = 0.1, engine: str = "native",
                  native_controller: bool = True) -> None:
         self.robot = robot
         self.sim = fbmm.Simulator(robot, () if surface is None else surface, controller, sensors, dt, control_period,
-                                  avee=avee, meta=meta, max_penetration=max_penetration, engine=engine,
+                                  actuators=actuators, meta=meta, max_penetration=max_penetration, engine=engine,
                                   native_controller=native_controller)
         self.q0 = robot.q0.copy() if q0 is None else np.array(q0, dtype=float)
         self.v0 = robot.v0.copy() if v0 is None else np.array(v0, dtype=float)
@@ -93,8 +95,8 @@ class ClosedLoop:
         """The closed loop of a ``sims.scenario.Scenario`` (its controller is the template, never stepped)."""
         return cls(scenario.robot, controller=scenario.controller, surface=scenario.surface,
                    sensors=scenario.sensors, dt=scenario.dt, control_period=scenario.params["control_period"],
-                   q0=scenario.q0, v0=scenario.v0, avee=True, meta=scenario.meta(), engine=engine,
-                   native_controller=native_controller)
+                   q0=scenario.q0, v0=scenario.v0, actuators=scenario_actuators(scenario), meta=scenario.meta(),
+                   engine=engine, native_controller=native_controller)
 
     def initial(self) -> State:
         """The start of a run: ``(q0, v0)``, a fresh controller copy, no sensor history."""
