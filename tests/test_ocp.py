@@ -285,6 +285,17 @@ def test_planar_mpc_closes_the_loop_and_beats_smic_alone_on_base_vibration() -> 
     assert m["base_vibration_rms_after_contact_m"] < m0["base_vibration_rms_after_contact_m"]
 
 
+def _state_jacobians(plant: Plant, costs: Costs, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The costs' residual, their R_x, and R_x by central differences on the manifold (zero controls, t = 0)."""
+    u = np.zeros(plant.nu)
+    _, r, rx, _ = costs.evaluate(x, u, 0.0, derivatives=True)
+    h = 1e-7
+    num = np.column_stack([(costs.evaluate(plant.integrate(x, h * e), u, 0.0)[1]
+                            - costs.evaluate(plant.integrate(x, -h * e), u, 0.0)[1]) / (2 * h)
+                           for e in np.eye(plant.ndx)])
+    return r, rx, num
+
+
 @pytest.mark.parametrize("case", ["planar", "spatial"])
 def test_base_deflection_derivative_and_its_zero(case: str) -> None:
     """BaseDeflection: zero at Robot.static_equilibrium, the flexible offset itself on the planar robot's linear
@@ -293,11 +304,7 @@ def test_base_deflection_derivative_and_its_zero(case: str) -> None:
     plant = Plant(sc.robot, sc.surface, sc.dt, 1)
     costs = Costs(plant, [BaseDeflection(1.0)])
     x = plant.state(q, v)
-    _, r, rx, _ = costs.evaluate(x, np.zeros(plant.nu), 0.0, derivatives=True)
-    h = 1e-7
-    num = np.column_stack([(costs.evaluate(plant.integrate(x, h * e), np.zeros(plant.nu), 0.0)[1]
-                            - costs.evaluate(plant.integrate(x, -h * e), np.zeros(plant.nu), 0.0)[1]) / (2 * h)
-                           for e in np.eye(plant.ndx)])
+    r, rx, num = _state_jacobians(plant, costs, x)
     assert np.allclose(rx, num, rtol=1e-6, atol=1e-6 * np.abs(num).max())
     free = Costs(Plant(sc.robot, (), sc.dt, 1), [BaseDeflection(1.0)])  # no surface: the equilibrium of gravity
     q_eq = sc.robot.static_equilibrium(q)
@@ -315,10 +322,6 @@ def test_posture_on_the_free_flyer_against_central_differences() -> None:
     plant = Plant(sc.robot, sc.surface, sc.dt, 1)
     costs = Costs(plant, [Posture(list(sc.robot.base), sc.q0, 2.0)])
     x = plant.state(q, v)
-    _, r, rx, _ = costs.evaluate(x, np.zeros(plant.nu), 0.0, derivatives=True)
-    h = 1e-7
-    num = np.column_stack([(costs.evaluate(plant.integrate(x, h * e), np.zeros(plant.nu), 0.0)[1]
-                            - costs.evaluate(plant.integrate(x, -h * e), np.zeros(plant.nu), 0.0)[1]) / (2 * h)
-                           for e in np.eye(plant.ndx)])
+    r, rx, num = _state_jacobians(plant, costs, x)
     assert np.allclose(rx, num, atol=1e-7)
     assert np.allclose(r, 2.0 * pin.difference(sc.robot.model, sc.q0, q)[sc.robot.base])

@@ -91,7 +91,23 @@ class Cost:
         raise NotImplementedError
 
 
-class EEPosition(Cost):
+def _at(reference: Any, t: float) -> Any:
+    """A reference at ``t``: ``reference(t)`` for a callable, else the reference itself."""
+    return reference(t) if callable(reference) else reference
+
+
+class _RowsTerm(Cost):
+    """A term over some rows, about a reference (a value or ``t -> value``)."""
+
+    def __init__(self, rows: Sequence[int], reference: Any, weight: Any = 1.0, start: float = -np.inf,
+                 stop: float = np.inf) -> None:
+        self.rows = [int(r) for r in rows]
+        self.size = len(self.rows)
+        super().__init__(weight, start, stop)
+        self.reference = reference
+
+
+class EEPosition(_RowsTerm):
     """The EE frame's world position about ``target(t)`` (a :class:`fbmm.trajectory.Trajectory` of the rows).
 
     Args:
@@ -102,9 +118,7 @@ class EEPosition(Cost):
 
     def __init__(self, target: Callable[[float], Any], rows: Sequence[int] = (0, 1, 2), weight: Any = 1.0,
                  start: float = -np.inf, stop: float = np.inf) -> None:
-        self.rows = [int(r) for r in rows]
-        self.size = len(self.rows)
-        super().__init__(weight, start, stop)
+        super().__init__(rows, target, weight, start, stop)
         self.target = target
 
     def residual(self, plant: Plant, kin: Kinematics, u: np.ndarray, t: float
@@ -232,7 +246,7 @@ class BaseDeflection(_FlexibleTerm):
         return -self._k_inv @ tau[self.flexible], rx, np.zeros((self.size, plant.nu))
 
 
-class Posture(Cost):
+class Posture(_RowsTerm):
     """Velocity-coordinate rows of ``q ⊖ q_ref(t)`` (Pinocchio's ``difference``), e.g. the drive's excursion.
 
     Args:
@@ -241,18 +255,11 @@ class Posture(Cost):
         weight: Per row [1/m or 1/rad].
     """
 
-    def __init__(self, rows: Sequence[int], reference: Any, weight: Any = 1.0, start: float = -np.inf,
-                 stop: float = np.inf) -> None:
-        self.rows = [int(r) for r in rows]
-        self.size = len(self.rows)
-        super().__init__(weight, start, stop)
-        self.reference = reference
-
     def residual(self, plant: Plant, kin: Kinematics, u: np.ndarray, t: float
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """See :meth:`Cost.residual`."""
         model = plant.robot.model
-        ref = np.asarray(self.reference(t) if callable(self.reference) else self.reference, dtype=float)
+        ref = np.asarray(_at(self.reference, t), dtype=float)
         rx = np.zeros((self.size, plant.ndx))
         rx[:, :plant.nv] = pin.dDifference(model, ref, kin.q, pin.ArgumentPosition.ARG1)[self.rows]
         return pin.difference(model, ref, kin.q)[self.rows], rx, np.zeros((self.size, plant.nu))
@@ -276,7 +283,7 @@ class Effort(Cost):
     def residual(self, plant: Plant, kin: Kinematics, u: np.ndarray, t: float
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """See :meth:`Cost.residual`."""
-        ref = self.reference(t) if callable(self.reference) else self.reference
+        ref = _at(self.reference, t)
         r = np.asarray(u, dtype=float) - (0.0 if ref is None else np.asarray(ref, dtype=float))
         return r, np.zeros((self.size, plant.ndx)), np.eye(self.size, plant.nu)
 
