@@ -24,6 +24,7 @@ from fbmm.errors import (  # noqa: E402
 )
 from fbmm.forces import (  # noqa: E402
     Actuator,
+    ElementWithMemory,
     ForceElement,
     JointActuator,
     LinearSuspension,
@@ -52,6 +53,7 @@ __all__ = [
     "ConcurrentUseError",
     "Controller",
     "ControllerError",
+    "ElementWithMemory",
     "FbmmError",
     "ForceElement",
     "JointActuator",

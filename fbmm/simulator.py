@@ -27,7 +27,15 @@ from fbmm.core.compiled import NativeEngine, divergence_error
 from fbmm.core.recorder import Recorder, record_rows
 from fbmm.core.reference import ReferenceEngine
 from fbmm.core.setup import Setup, describe_controller, short_repr
-from fbmm.core.state import State, StateLayout, _copy_controller, _load_controller, _PendingCore, check_core
+from fbmm.core.state import (
+    State,
+    StateLayout,
+    _copy_controller,
+    _load_controller,
+    _PendingCore,
+    check_core,
+    memory_layout,
+)
 from fbmm.errors import (
     ConcurrentUseError,
     ControllerError,
@@ -193,7 +201,8 @@ class Simulator:
         if not isinstance(sensors, Sensors):
             raise ParameterError("sensors", sensors, "a fbmm.Sensors")
         layout = StateLayout(robot.nq, robot.nv, len(accel_ids), len(own),
-                             tuple((name, act.size) for name, act in run_actuators.items()), dt, ctrl_every)
+                             tuple((name, act.size) for name, act in run_actuators.items()), dt, ctrl_every,
+                             memory_layout(passive))
         self.setup = Setup(robot=robot, model=robot.model, passive=passive, surfaces=own, actuators=run_actuators,
                            sensed=_sensed(robot, run_actuators), sensors=sensors,
                            alpha=sensors.filter_gain(dt), accel_ids=accel_ids,

@@ -35,6 +35,10 @@ force). What each part comes from:
 At a switch of a piecewise law (a tyre lifting off, a contact opening, stick against slip) the derivative is
 that of the branch the step takes; the discrete facts of the step (which contacts are made, which actuators are
 gated on) are those of the point of linearisation.
+
+Not yet here: force elements with memory (:class:`fbmm.ElementWithMemory`, ``State.element_memory``), whose
+memory would be a block of ``z`` of its own; a setup with one is refused (:class:`fbmm.errors.SimulationError`
+naming the element) rather than linearised as if the memory were held.
 """
 
 from __future__ import annotations
@@ -47,7 +51,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pinocchio as pin
 
-from fbmm.errors import ParameterError
+from fbmm.errors import ParameterError, SimulationError
 from fbmm.forces import Actuator, ForceElement, PlaneContact
 from fbmm.forces.base import point_jacobian, point_jacobians
 from fbmm.forces.friction import solve_friction
@@ -215,12 +219,18 @@ class StepLinearisation:
 
     Raises:
         ParameterError: another ``friction``.
+        SimulationError: the setup has a force element with memory (not supported yet, see the module docstring).
     """
 
     def __init__(self, setup: Setup, eps: float = 1e-6, friction: str = "analytic") -> None:
         if friction not in ("analytic", "fd"):
             raise ParameterError("friction", friction, "'analytic' (implicit-function derivative of the solve) or "
                                  "'fd' (central differences of the solve)")
+        with_memory = [el.name for el in setup.passive if el.memory_size > 0]
+        if with_memory:
+            raise SimulationError(f"the step's linearisation does not support force elements with memory yet "
+                                  f"({', '.join(repr(n) for n in with_memory)} keep(s) State.element_memory; "
+                                  "docs/design.md §4): linearise a setup without them")
         self.setup = setup
         self.eps = float(eps)
         self.friction = friction

@@ -8,6 +8,8 @@ from the C++ loop at its rate — only that part runs at Python speed:
 
 * a :class:`~fbmm.forces.ForceElement` of another type (or a subclass of a built-in one) is called every step
   with kinematics computed on its own ``pinocchio.Data``; its ``values`` are recorded as in the reference engine;
+  one with memory is given the memory of the step from the State and returns the next one
+  (:meth:`~fbmm.forces.ForceElement.memory_callback`), which the engine commits with ``q`` and ``v``;
 * a controller written in Python is called at every controller tick with the native engine's measurement.
 
 The model crosses to C++ as Pinocchio's own serialization (``Model.saveToString()``) and is checked at setup:
@@ -103,10 +105,13 @@ class NativeEngine:
         for el in setup.passive:
             twin = el.to_native(model.nv)
             if twin is not None:
+                if twin.memory_size != el.memory_size:
+                    raise SimulationError(f"the native twin of force element {el.name!r} keeps {twin.memory_size} "
+                                          f"number(s) of memory, its Python class {el.memory_size}: they must agree")
                 eng.add_element(twin)
                 self._native_passive.append(el)
             else:
-                eng.add_python_element(el.name, self._element_callback(el))
+                self._add_python_element(eng, el)
         for srf in setup.surfaces:
             if type(srf) is not PlaneContact:
                 raise SimulationError(f"surface {srf.name!r} is a {type(srf).__name__}, a PlaneContact subclass the "
@@ -239,10 +244,14 @@ class NativeEngine:
         recorder.put_info(row, state.info, self.setup.controller_name)
 
     # -- Python callbacks (the slow path) ---------------------------------------------------------------
-    def _element_callback(self, el: Any) -> Callable[[float, np.ndarray, np.ndarray], np.ndarray]:
+    def _add_python_element(self, eng: Any, el: Any) -> None:
         data = self.setup.model.createData()
         self._py_elements.append((el, data))
-        return el.callback(self.setup.model, data)
+        if el.memory_size > 0:
+            eng.add_python_element(el.name, el.memory_callback(self.setup.model, data, self.setup.dt),
+                                   np.asarray(el.initial_memory(), dtype=float))
+        else:
+            eng.add_python_element(el.name, el.callback(self.setup.model, data))
 
     def controller_state(self, state: State) -> dict[str, np.ndarray]:
         """The controller's continuous states (see :class:`fbmm.controller.StatefulController`)."""
@@ -432,6 +441,10 @@ def divergence_error(setup: Setup, state: State, status: tuple[int, int, float, 
         return SimulationDiverged(f"kinetic energy {value:.3g} J exceeds max_kinetic_energy = "
                                   f"{setup.max_kinetic_energy:g} J at t = {time:.6g} s (step {step}); fastest "
                                   f"coordinate {name!r}", time=time, step=step, coordinate=name)
+    if code == 7:
+        name = setup.memory_name(index)
+        return SimulationDiverged(f"state became non-finite at t = {time:.6g} s (step {step}) in the memory {name!r}",
+                                  time=time, step=step, coordinate=name)
     if code == 5:
         name = setup.robot.ee_frame if index < 0 else setup.model.names[index]
         what = f"the EE frame {name!r}" if index < 0 else f"the origin of joint {name!r}"

@@ -10,7 +10,8 @@ same stages under the same names; docs/design.md §4, "The step"):
    ``(q_k, v_k)`` (one pass; everything below reads ``data``), then the divergence checks of the state (kinetic
    energy, speeds, penetration of every surface);
 2. ``forces``: the passive force elements (suspension, tyres, ...) and the surfaces' normal penalty forces into
-   ``τ_p``;
+   ``τ_p``; an element with memory reads its memory of step k from the State and writes that of step k + 1 aside
+   (the State is unchanged until ``integrate``);
 3. ``sensors``: the true velocities of the EE and the suspension points feed the accelerometer filter;
 4. ``controller``: every ``ctrl_every`` steps the controller gets a :class:`~fbmm.controller.Measurement` (the EE
    force sensor reads the normal forces of step k plus each surface's friction and the force of the actuators
@@ -20,8 +21,8 @@ same stages under the same names; docs/design.md §4, "The step"):
 6. ``dynamics``: ``a_free = ABA(q, v, τ_p + τ)``; Coulomb friction of all active contacts, solved jointly with
    ``M⁻¹`` (:func:`fbmm.forces.friction.solve_friction`), ``a = a_free + M⁻¹ Σ Jᵢᵀ fᵢ``;
 7. ``record``: the sample, when step k is on the record grid;
-8. ``integrate``: ``v_{k+1} = v_k + dt·a``, ``q_{k+1} = pin.integrate(q_k, v_{k+1}·dt)``; a non-finite state is
-   a divergence.
+8. ``integrate``: ``v_{k+1} = v_k + dt·a``, ``q_{k+1} = pin.integrate(q_k, v_{k+1}·dt)``, the elements' memory
+   of step k + 1 committed with them; a non-finite state is a divergence.
 
 The operations are those of fbmm 0.1's loop in the same order, so its results are reproduced bit for bit.
 """
@@ -35,7 +36,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import pinocchio as pin
 
-from fbmm.core.state import ReferenceCore, State, check_core
+from fbmm.core.state import ReferenceCore, State, _readonly, check_core, initial_memory
 from fbmm.errors import ConcurrentUseError, SimulationDiverged
 from fbmm.forces.friction import solve_friction
 from fbmm.robot import symmetric
@@ -68,6 +69,10 @@ class ReferenceEngine:
         self._lock = threading.Lock()
         self._owner: int | None = None
         self._point_vel = np.zeros((len(setup.accel_ids), 3))
+        # per passive element: its slice of State.element_memory, None without memory (StateLayout.memory)
+        slices = setup.layout.memory_slices()
+        self._memory = [slices.get(el.name) if el.memory_size > 0 else None for el in setup.passive]
+        self._memory_next = np.zeros(setup.layout.n_memory)  # the memory of step k + 1 (stage forces -> integrate)
 
     @property
     def controller_in_python(self) -> bool:
@@ -76,7 +81,9 @@ class ReferenceEngine:
 
     def new_core(self, q: np.ndarray, v: np.ndarray) -> ReferenceCore:
         """The core of a fresh state at ``(q, v)``."""
-        return ReferenceCore(self.setup.layout, q, v, self.setup.sensors.seed)
+        core = ReferenceCore(self.setup.layout, q, v, self.setup.sensors.seed)
+        core.element_memory = initial_memory(self.setup.passive)
+        return core
 
     def core_from_dict(self, d: dict[str, Any]) -> ReferenceCore:
         """A core from engine-neutral numbers (:meth:`fbmm.State.to_dict`)."""
@@ -186,11 +193,15 @@ class ReferenceEngine:
         self._check_state(state, k, t)
 
     def _forces(self, core: ReferenceCore, t: float) -> np.ndarray:
-        """The passive elements' and the surfaces' normal forces, ``τ_p`` (nv,)."""
+        """The passive elements' and the surfaces' normal forces, ``τ_p`` (nv,); the elements' next memory, aside."""
         s = self.setup
         tau_p = np.zeros(s.model.nv)
-        for el in s.elements:
-            el.compute(s.model, self.data, core.q, core.v, t, tau_p)
+        for el, part in zip(s.elements, self._memory + [None] * len(s.surfaces), strict=True):
+            if part is None:
+                el.compute(s.model, self.data, core.q, core.v, t, tau_p)
+            else:
+                el.compute_with_memory(s.model, self.data, core.q, core.v, t, s.dt, tau_p,
+                                       _readonly(core.element_memory[part]), self._memory_next[part])
         return tau_p
 
     def _sensors(self, core: ReferenceCore) -> SensorState:
@@ -237,6 +248,12 @@ class ReferenceEngine:
         v_next = core.v + s.dt * a
         q_next = pin.integrate(s.model, core.q, v_next * s.dt)
         core.q, core.v, core.k = q_next, v_next, k + 1
+        core.element_memory = self._memory_next.copy()
+        bad_memory = np.flatnonzero(~np.isfinite(core.element_memory))
+        if bad_memory.size and np.all(np.isfinite(v_next)) and np.all(np.isfinite(q_next)):
+            name = s.memory_name(int(bad_memory[0]))
+            raise SimulationDiverged(f"state became non-finite at t = {t + s.dt:.6g} s (step {k + 1}) in the memory "
+                                     f"{name!r}", time=t + s.dt, step=k + 1, coordinate=name)
         if not (np.all(np.isfinite(v_next)) and np.all(np.isfinite(q_next))):
             bad_v = np.flatnonzero(~np.isfinite(v_next))
             name = s.coordinate_name(int(bad_v[0])) if bad_v.size else \

@@ -77,6 +77,11 @@ class Setup:
     elements: list[ForceElement] = field(default_factory=list)
     native_controller: bool = True
 
+    def memory_name(self, i: int) -> str:
+        """Name of entry ``i`` of ``State.element_memory``: ``<element>.<memory name>``."""
+        names = [f"{el}.{n}" for el, memory in self.layout.memory for n in memory]
+        return names[i] if 0 <= i < len(names) else f"element_memory index {i}"
+
     def coordinate_name(self, iv: int) -> str:
         """Name of velocity coordinate ``iv``."""
         names = self.robot.q_names

@@ -8,6 +8,8 @@ A :class:`State` is the closed loop *between* two steps: before step ``k`` is pr
   noise generator (:class:`fbmm.noise.NoiseGenerator`);
 * the one-step-latency forces the EE force sensor reads at step ``k``: each surface's friction and the force of
   the actuators at the sensor's frame (the AVEE) applied over step ``k − 1``;
+* the memory of the force elements that keep one (``element_memory``: a Maxwell damper's extension, flat in
+  element order, :attr:`StateLayout.memory`);
 * ``sensed``: whether step ``k``'s sensor update and controller call are already done (a state that
   :meth:`fbmm.Simulator.run` left at its last recorded sample): the next step does not repeat them;
 * the controller: this state's own instance (``copy.deepcopy`` of the simulator's, the robot shared) and
@@ -28,7 +30,7 @@ import copy
 import io
 import operator
 import pickle
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -40,7 +42,8 @@ from fbmm.noise import NoiseGenerator
 from fbmm.robot import QUATERNION_TOLERANCE, Robot  # one tolerance for every configuration fbmm is given
 from fbmm.validation import check_array
 
-__all__ = ["State", "StateLayout", "ReferenceCore", "check_core", "Field", "STATE_FIELDS"]
+__all__ = ["State", "StateLayout", "ReferenceCore", "check_core", "Field", "STATE_FIELDS", "memory_layout",
+           "initial_memory"]
 
 #: The largest step index a state may hold: t = k·dt stays exact, and k never overflows (the C++ kMaxStepIndex).
 MAX_STEP_INDEX = 2**53
@@ -58,6 +61,9 @@ class StateLayout:
         actuators: Active actuators ``(name, size)`` in command order.
         dt: Integration step [s].
         ctrl_every: Controller period in steps.
+        memory: The force elements with memory ``(name, memory names)`` in element order: each one's slice of
+            ``State.element_memory`` follows the one before (:meth:`memory_slices`). Empty for a layout pickled
+            before elements had memory.
     """
 
     nq: int
@@ -67,11 +73,25 @@ class StateLayout:
     actuators: tuple[tuple[str, int], ...]
     dt: float
     ctrl_every: int
+    memory: tuple[tuple[str, tuple[str, ...]], ...] = ()
 
     @property
     def n_active(self) -> int:
         """Total number of active-actuator command values."""
         return sum(size for _, size in self.actuators)
+
+    @property
+    def n_memory(self) -> int:
+        """The size of ``State.element_memory``: every element's memory, in element order."""
+        return sum(len(names) for _, names in self.memory)
+
+    def memory_slices(self) -> dict[str, slice]:
+        """Each element with memory's slice of ``State.element_memory``, by element name."""
+        out, offset = {}, 0
+        for name, names in self.memory:
+            out[name] = slice(offset, offset + len(names))
+            offset += len(names)
+        return out
 
 
 @dataclass(frozen=True)
@@ -124,12 +144,34 @@ STATE_FIELDS: tuple[Field, ...] = (
           "AVEE) applied over the previous step [N], (3,)", lambda lay: (3,), public=True),
     Field("ctrl", "dynamic", "a native controller kernel's run state", optional=True),
     Field("ctrl_info", "dynamic", "a native controller kernel's held logged signals", optional=True),
+    Field("element_memory", "vector", "the memory of the force elements that keep one (a damper's extension, ...), "
+          "flat in element order (StateLayout.memory)", lambda lay: (lay.n_memory,), optional=True, public=True),
 )
 _BY_NAME = {f.name: f for f in STATE_FIELDS}
 _ARRAYS = tuple(f.name for f in STATE_FIELDS if f.is_array)
 _REQUIRED = tuple(f.name for f in STATE_FIELDS if not f.optional)
 #: Fields renamed since an earlier release: a pickled state's old name is read as the new one.
 RENAMED = {"avee_prev": "actuator_force_prev"}
+
+
+def memory_layout(elements: Sequence[Any]) -> tuple[tuple[str, tuple[str, ...]], ...]:
+    """:attr:`fbmm.state.StateLayout.memory` of these elements: ``(name, memory names)`` of each one with memory."""
+    out = []
+    for el in elements:
+        names = tuple(str(n) for n in el.memory_names())
+        if names:
+            initial = np.asarray(el.initial_memory(), dtype=float)
+            if initial.shape != (len(names),) or not np.isfinite(initial).all():
+                raise ParameterError(f"{el.name}.initial_memory()", initial, f"{len(names)} finite numbers, one per "
+                                     f"name of its memory {list(names)}")
+            out.append((el.name, names))
+    return tuple(out)
+
+
+def initial_memory(elements: Sequence[Any]) -> np.ndarray:
+    """``State.element_memory`` of a fresh state: each element's :meth:`~fbmm.ForceElement.initial_memory`."""
+    parts = [np.asarray(el.initial_memory(), dtype=float) for el in elements if el.memory_size > 0]
+    return np.concatenate(parts) if parts else np.zeros(0)
 
 
 def upgrade(d: dict[str, Any]) -> dict[str, Any]:
@@ -197,6 +239,7 @@ class ReferenceCore:
     actuator_force_prev: np.ndarray
     ctrl: np.ndarray
     ctrl_info: np.ndarray
+    element_memory: np.ndarray
 
     def __init__(self, layout: StateLayout, q: np.ndarray, v: np.ndarray, seed: int) -> None:
         for f in STATE_FIELDS:
@@ -311,7 +354,7 @@ class State:
     """
 
     if TYPE_CHECKING:  # the public fields of STATE_FIELDS, properties made from it below (_public_field)
-        sensor_prev = sensor_acc = friction_prev = actuator_force_prev = property(
+        sensor_prev = sensor_acc = friction_prev = actuator_force_prev = element_memory = property(
             lambda self: np.zeros(0), lambda self, value: None)
 
     __slots__ = ("_core", "_robot", "layout", "_controller", "_controller_blob", "info", "engine", "_attached",
@@ -393,10 +436,18 @@ class State:
 
         One key per field of :data:`STATE_FIELDS`: ``k``, ``q``, ``v``, ``tau_cmd``, ``active_cmd``,
         ``ctrl_ready``, ``sensed``, the sensor states ``sensor_prev``, ``sensor_acc``, ``sensor_has_prev``, the
-        noise generator ``rng``, the latency forces ``friction_prev``, ``actuator_force_prev``, and a native
-        kernel's ``ctrl``, ``ctrl_info``.
+        noise generator ``rng``, the latency forces ``friction_prev``, ``actuator_force_prev``, a native
+        kernel's ``ctrl``, ``ctrl_info``, and the force elements' ``element_memory``.
         """
         return self._core.to_dict()
+
+    def memory(self) -> dict[str, dict[str, float]]:
+        """The memory of each force element that keeps one, by element name and memory name (copies)."""
+        flat = np.asarray(self._core.element_memory)
+        out = {}
+        for (name, names), part in zip(self.layout.memory, self.layout.memory_slices().values(), strict=True):
+            out[name] = {key: float(x) for key, x in zip(names, flat[part], strict=True)}
+        return out
 
     def active_command(self) -> dict[str, np.ndarray]:
         """The held active-actuator commands by name [N]."""

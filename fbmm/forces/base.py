@@ -4,7 +4,9 @@ An element declares what the rest of fbmm needs from it, so that no module check
 (docs/design.md §4, "Force elements"): its native twin (:attr:`ForceElement.native_class`,
 :meth:`ForceElement.native_args`), the stiff directions the stability estimate bounds the step by
 (:meth:`ForceElement.stiff_directions`), the coordinates it makes flexible
-(:meth:`ForceElement.flexible_coordinates`), and the URDF tag it is made from (:func:`urdf_tag`). An element may
+(:meth:`ForceElement.flexible_coordinates`), its memory if it keeps one (:meth:`ForceElement.memory_names`,
+:meth:`ForceElement.initial_memory`, :meth:`ForceElement.compute_with_memory`; :class:`ElementWithMemory`), and the
+URDF tag it is made from (:func:`urdf_tag`). An element may
 also give the derivatives of the force it adds (:meth:`ForceElement.tau_derivatives`), which the exact
 linearisation of a step uses (:mod:`fbmm.step_jacobian`); :func:`point_jacobians` gives the kinematic
 quantities the built-in point elements need for them.
@@ -26,8 +28,8 @@ from fbmm.core.extension import engine  # the loader: the compiled module is loa
 if TYPE_CHECKING:
     from fbmm.robot import Robot
 
-__all__ = ["ForceElement", "point_jacobian", "point_jacobians", "DERIVATIVE_KINEMATICS", "urdf_tag", "TAGS",
-           "TagSpec"]
+__all__ = ["ForceElement", "ElementWithMemory", "point_jacobian", "point_jacobians", "DERIVATIVE_KINEMATICS",
+           "urdf_tag", "TAGS", "TagSpec"]
 
 RF = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
@@ -115,7 +117,8 @@ class ForceElement(ABC):
     What the engine asks of an element (all optional; the defaults are those of an element written only in
     Python): :attr:`native_class` and :meth:`native_args` (its compiled twin, else the native engine calls
     :meth:`compute` back, taking the GIL), :meth:`stiff_directions` (its part in :func:`fbmm.stability_estimate`),
-    :meth:`flexible_coordinates` (the coordinates it makes flexible, :attr:`fbmm.Robot.flexible`).
+    :meth:`flexible_coordinates` (the coordinates it makes flexible, :attr:`fbmm.Robot.flexible`), its memory
+    (:meth:`memory_names`: none by default; see :class:`ElementWithMemory`).
     """
 
     #: Unique name of the element (used as the log channel prefix).
@@ -139,6 +142,37 @@ class ForceElement(ABC):
     def compute(self, model: pin.Model, data: pin.Data, q: np.ndarray, v: np.ndarray, t: float,
                 tau: np.ndarray) -> None:
         """Add this element's generalised force at (q, v, t) into ``tau`` (shape (nv,))."""
+
+    # -- memory (docs/design.md §4, "Force elements": an element's memory lives in the State) --------------------
+    def memory_names(self) -> tuple[str, ...]:
+        """The names of the numbers the element keeps from one step to the next, in order; () (the default): none.
+
+        The simulator gives an element with memory a slice of ``State.element_memory`` (its offset fixed by the
+        setup, :attr:`fbmm.state.StateLayout.memory`), so that every state of a simulator has its own, copied,
+        pickled and restored with the rest of the State; the element object itself keeps nothing from step to step.
+        """
+        return ()
+
+    @property
+    def memory_size(self) -> int:
+        """How many numbers :meth:`memory_names` names."""
+        return len(self.memory_names())
+
+    def initial_memory(self) -> np.ndarray:
+        """The memory of a fresh State (:meth:`fbmm.Simulator.reset`), shape (memory_size,); default zeros."""
+        return np.zeros(self.memory_size)
+
+    def compute_with_memory(self, model: pin.Model, data: pin.Data, q: np.ndarray, v: np.ndarray, t: float,
+                            dt: float, tau: np.ndarray, memory: np.ndarray, memory_next: np.ndarray) -> None:
+        """The step's call of an element with memory: :meth:`compute` with the memory of step ``k``.
+
+        Adds the force at ``(q, v, t)`` with ``memory`` (read only, the State's, shape (memory_size,)) into ``tau``
+        and writes the memory of step ``k + 1`` into ``memory_next`` (``dt`` is the step). The engines call it in
+        the ``forces`` stage and commit ``memory_next`` with ``q`` and ``v`` in the ``integrate`` stage, so the
+        State is never half-stepped. The default (no memory): :meth:`compute`, the memory kept.
+        """
+        self.compute(model, data, q, v, t, tau)
+        memory_next[:] = memory
 
     def tau_derivatives(self, model: pin.Model, data: pin.Data, q: np.ndarray, v: np.ndarray,
                         t: float) -> tuple[np.ndarray, np.ndarray] | None:
@@ -184,7 +218,7 @@ class ForceElement(ABC):
         if cls.native_class is None:
             return None
         owner = next(c for c in cls.__mro__ if "native_class" in vars(c))
-        if cls.compute is not getattr(owner, "compute", None):
+        if any(getattr(cls, m) is not getattr(owner, m, None) for m in ("compute", "compute_with_memory")):
             return None
         return getattr(engine(), cls.native_class)(*self.native_args(nv))
 
@@ -199,6 +233,23 @@ class ForceElement(ABC):
         if twin is not None:
             return twin
         return engine().PythonElement(self.name, copy.deepcopy(self).callback(model, model.createData()))
+
+    def memory_callback(self, model: pin.Model, data: pin.Data, dt: float
+                        ) -> Callable[[float, np.ndarray, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]:
+        """:meth:`compute_with_memory` as the native engine calls an element with memory back.
+
+        ``(t, q, v, memory) → (τ (nv,), memory of the next step)``, with the kinematics computed as in :meth:`callback`.
+        """
+        def compute(t: float, q: np.ndarray, v: np.ndarray, memory: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            pin.forwardKinematics(model, data, q, v)
+            pin.updateFramePlacements(model, data)
+            pin.computeJointJacobians(model, data)
+            tau = np.zeros(model.nv)
+            memory_next = np.empty(self.memory_size)
+            self.compute_with_memory(model, data, q, v, t, dt, tau, np.asarray(memory), memory_next)
+            return tau, memory_next
+
+        return compute
 
     def callback(self, model: pin.Model, data: pin.Data) -> Callable[[float, np.ndarray, np.ndarray], np.ndarray]:
         """``compute`` as the native engine calls a Python element: ``(t, q, v) → τ`` (nv,).
@@ -242,3 +293,28 @@ class ForceElement(ABC):
     def describe(self) -> str:
         """One line for ``fbmm info``."""
         return f"{type(self).__name__} {self.name!r}"
+
+
+class ElementWithMemory(ForceElement):
+    """A force element that keeps numbers from one step to the next in the State (docs/design.md §4).
+
+    A subclass names its memory (:meth:`memory_names`, at least one), may give its initial value
+    (:meth:`initial_memory`, default zeros), and writes its law once, in :meth:`compute_with_memory`. Its
+    :meth:`compute`, which the callers outside a step use (a controller's model of the robot, the static
+    equilibria, :meth:`fbmm.Robot.passive_forces`, the native kernels' model), acts with the initial memory.
+    """
+
+    @abstractmethod
+    def memory_names(self) -> tuple[str, ...]:
+        """The names of the element's memory, in order (see :meth:`ForceElement.memory_names`)."""
+
+    @abstractmethod
+    def compute_with_memory(self, model: pin.Model, data: pin.Data, q: np.ndarray, v: np.ndarray, t: float,
+                            dt: float, tau: np.ndarray, memory: np.ndarray, memory_next: np.ndarray) -> None:
+        """Add the force with ``memory`` into ``tau``, the next memory into ``memory_next`` (see the base class)."""
+
+    def compute(self, model: pin.Model, data: pin.Data, q: np.ndarray, v: np.ndarray, t: float,
+                tau: np.ndarray) -> None:
+        """The force outside a step: with :meth:`initial_memory` (the next memory is discarded)."""
+        memory = self.initial_memory()
+        self.compute_with_memory(model, data, q, v, t, 0.0, tau, memory, np.empty_like(memory))

@@ -3,6 +3,7 @@
 // Python force elements and Python controllers are ForceElement / ControllerKernel implementations that call
 // back into Python (the documented slow path); the loop itself runs with the GIL released and each callback
 // takes it back.
+#include <algorithm>
 #include <cstdint>
 #include <memory>
 #include <mutex>
@@ -42,24 +43,48 @@ using fbmm::Vec3;
 using F64 = nb::ndarray<double, nb::c_contig, nb::device::cpu>;
 using Bool = nb::ndarray<bool, nb::c_contig, nb::device::cpu>;
 
-/// A force element written in Python: callback(t, q, v) -> generalised force (nv,).
+/// A force element written in Python: callback(t, q, v) -> generalised force (nv,); with memory (memory0 not
+/// empty: its initial memory), callback(t, q, v, memory) -> (generalised force (nv,), next memory).
 class PyForceElement final : public fbmm::ForceElement {
  public:
-  PyForceElement(std::string name, nb::callable callback) : ForceElement(std::move(name)), cb_(std::move(callback)) {}
+  PyForceElement(std::string name, nb::callable callback, Vec memory0 = Vec())
+      : ForceElement(std::move(name)), cb_(std::move(callback)), memory0_(std::move(memory0)),
+        scratch_(memory0_.size()) {}
   void compute(const fbmm::StepContext& ctx, Vec& tau) override {
+    if (memory0_.size() > 0) {  // outside a step: with the initial memory
+      compute_with_memory(ctx, memory0_.data(), scratch_.data(), tau);
+      return;
+    }
     nb::gil_scoped_acquire gil;
-    const Vec f = nb::cast<Vec>(cb_(ctx.t, ctx.q, ctx.v));
-    if (f.size() != tau.size())
-      throw std::length_error("Python force element '" + name() + "' returned " + std::to_string(f.size()) +
-                              " values, expected nv = " + std::to_string(tau.size()));
-    tau += f;
+    add(nb::cast<Vec>(cb_(ctx.t, ctx.q, ctx.v)), tau);
+  }
+  int memory_size() const override { return static_cast<int>(memory0_.size()); }
+  void initial_memory(double* out) const override { std::copy(memory0_.data(), memory0_.data() + memory0_.size(), out); }
+  void compute_with_memory(const fbmm::StepContext& ctx, const double* memory, double* memory_next,
+                           Vec& tau) override {
+    nb::gil_scoped_acquire gil;
+    const Vec now = Eigen::Map<const Vec>(memory, memory0_.size());  // the callback gets its own copy
+    auto out = nb::cast<std::pair<Vec, Vec>>(cb_(ctx.t, ctx.q, ctx.v, now));
+    if (out.second.size() != memory0_.size())
+      throw std::length_error("Python force element '" + name() + "' returned a memory of " +
+                              std::to_string(out.second.size()) + " values, expected its memory_size " +
+                              std::to_string(memory0_.size()));
+    add(out.first, tau);
+    std::copy(out.second.data(), out.second.data() + out.second.size(), memory_next);
   }
   std::vector<fbmm::Channel> channels() const override { return {}; }  // recorded by the Python hook
   const double* values() const override { return nullptr; }
   bool calls_python() const override { return true; }
 
  private:
+  void add(const Vec& f, Vec& tau) const {
+    if (f.size() != tau.size())
+      throw std::length_error("Python force element '" + name() + "' returned " + std::to_string(f.size()) +
+                              " values, expected nv = " + std::to_string(tau.size()));
+    tau += f;
+  }
   nb::callable cb_;
+  Vec memory0_, scratch_;
 };
 
 /// A controller written in Python: callback(owner, first, t, q, v, ee_force, in_contact, accel, surface_forces,
@@ -280,7 +305,16 @@ void bind_registered_elements(nb::module_& m) {
 
 void fbmm_bind_elements(nb::module_& m) {
   nb::class_<fbmm::ForceElement>(m, "ForceElement", "A native force element (the twin of an fbmm.ForceElement).")
-      .def_prop_ro("name", &fbmm::ForceElement::name);
+      .def_prop_ro("name", &fbmm::ForceElement::name)
+      .def_prop_ro("memory_size", &fbmm::ForceElement::memory_size)
+      .def_prop_ro(
+          "initial_memory",
+          [](const fbmm::ForceElement& el) {
+            Vec out = Vec::Zero(el.memory_size());
+            el.initial_memory(out.data());
+            return out;
+          },
+          "The element's memory in a fresh State (memory_size values).");
   nb::class_<PyForceElement, fbmm::ForceElement>(
       m, "PythonElement",
       "A force element written in Python, as the native kernels and the equilibrium solver take it: "
@@ -755,10 +789,12 @@ void fbmm_bind_engine(nb::module_& m) {
       .def("add_element", &fbmm::Engine::add_element, "element"_a, "A native passive element (engine order).")
       .def(
           "add_python_element",
-          [](fbmm::Engine& e, const std::string& name, nb::callable cb) {
-            e.add_element(std::make_shared<PyForceElement>(name, std::move(cb)));
+          [](fbmm::Engine& e, const std::string& name, nb::callable cb, const Vec& memory0) {
+            e.add_element(std::make_shared<PyForceElement>(name, std::move(cb), memory0));
           },
-          "name"_a, "callback"_a, "A Python force element: callback(t, q, v) -> generalised force (nv,).")
+          "name"_a, "callback"_a, "memory0"_a = Vec(),
+          "A Python force element: callback(t, q, v) -> generalised force (nv,); with memory (memory0, its initial "
+          "value, not empty) callback(t, q, v, memory) -> (generalised force (nv,), next memory).")
       .def(
           "add_contact",
           [](fbmm::Engine& e, const std::string& name, int frame_id, const Vec3& point, const Vec3& normal,
@@ -827,6 +863,7 @@ void fbmm_bind_engine(nb::module_& m) {
           "q"_a, "v"_a, "t"_a,
           "The passive elements' and contacts' generalised force at (q, v, t) and each element's values (tests).")
       .def_prop_ro("n_active", &fbmm::Engine::n_actuator_values)
+      .def_prop_ro("n_memory", &fbmm::Engine::n_memory, "The size of State.element_memory.")
       .def(
           "step",
           [](fbmm::Engine& e, fbmm::State& state, std::int64_t n, nb::handle owner) {

@@ -57,12 +57,22 @@ Engine::Engine(Model model, double dt, int ctrl_every)
 
 void Engine::add_element(std::shared_ptr<ForceElement> element) {
   python_elements_ = python_elements_ || element->calls_python();
+  const int size = element->memory_size();
+  if (size < 0) throw std::invalid_argument("element '" + element->name() + "': a negative memory size");
+  memory_offset_.push_back(size > 0 ? static_cast<int>(memory0_.size()) : -1);
+  if (size > 0) {  // the memory of a fresh State, element after element
+    const Eigen::Index offset = memory0_.size();
+    memory0_.conservativeResize(offset + size);
+    element->initial_memory(memory0_.data() + offset);
+    memory_next_ = memory0_;
+  }
   elements_.push_back(std::move(element));
 }
 
 PlaneContact* Engine::add_contact(std::shared_ptr<PlaneContact> contact) {
   PlaneContact* raw = contact.get();
   contacts_.push_back(raw);
+  memory_offset_.push_back(-1);
   elements_.push_back(std::move(contact));
   return raw;
 }
@@ -122,6 +132,7 @@ State Engine::new_state(const Vec& q, const Vec& v, std::uint64_t seed) const {
   s.sensor_acc = Points::Zero(n_points(), 3);
   s.rng = NoiseGenerator(seed);
   s.friction_prev = Points::Zero(n_contacts(), 3);
+  s.element_memory = memory0_;
   return s;
 }
 
@@ -179,6 +190,7 @@ void Engine::check_fits(const State& s) const {
   points("sensor_acc", s.sensor_acc, n_points(), "accelerometer point", true);
   points("friction_prev", s.friction_prev, n_contacts(), "surface", true);
   if (!all_finite(s.actuator_force_prev)) throw StateError("state.actuator_force_prev is not finite");
+  vector("element_memory", s.element_memory, memory0_.size(), true);
   const auto w = s.rng.words();
   if (w[0] == 0 && w[1] == 0 && w[2] == 0 && w[3] == 0)
     throw StateError("state.rng has all four generator words zero (xoshiro256++ would return zeros forever); valid: "
@@ -327,7 +339,7 @@ Status Engine::process_step(State& state, Recorder* rec, std::int64_t row, bool 
   Status st = stage_kinematics(state, k, t);
   if (st.code != Status::kOk) return st;
   const StepContext ctx{model_, data_, state.q, state.v, t, dt_, drift_};
-  stage_forces(ctx);
+  stage_forces(ctx, state);
   if (!state.sensed) {
     stage_sensors(state);
     if (controller_ && k % ctrl_every_ == 0) stage_controller(state, t);
@@ -357,9 +369,18 @@ Status Engine::stage_kinematics(const State& state, std::int64_t k, double t) {
   return check_state(state, k, t);
 }
 
-void Engine::stage_forces(const StepContext& ctx) {
+void Engine::stage_forces(const StepContext& ctx, const State& state) {
+  // An element with memory reads that of step k from the State and writes that of step k + 1 into memory_next_:
+  // the State is left as it was until stage_integrate commits it with q and v.
   tau_p_.setZero();
-  for (auto& el : elements_) el->compute(ctx, tau_p_);
+  for (std::size_t i = 0; i < elements_.size(); ++i) {
+    const int offset = memory_offset_[i];
+    if (offset < 0)
+      elements_[i]->compute(ctx, tau_p_);
+    else
+      elements_[i]->compute_with_memory(ctx, state.element_memory.data() + offset, memory_next_.data() + offset,
+                                        tau_p_);
+  }
 }
 
 void Engine::stage_sensors(State& state) {
@@ -401,11 +422,15 @@ Status Engine::stage_integrate(State& state, std::int64_t k, double t) {
   // Copied, not swapped: a State's buffers never move, so the views Python holds of them stay valid.
   state.q = q_next_;
   state.v = v_next_;
+  state.element_memory = memory_next_;  // same size: a copy into the State's own buffer
   state.k = k + 1;
   for (Eigen::Index i = 0; i < state.v.size(); ++i)
     if (!std::isfinite(state.v[i])) return Status{Status::kNonFiniteV, k + 1, t + dt_, static_cast<int>(i), 0.0};
   for (Eigen::Index i = 0; i < state.q.size(); ++i)
     if (!std::isfinite(state.q[i])) return Status{Status::kNonFiniteQ, k + 1, t + dt_, static_cast<int>(i), 0.0};
+  for (Eigen::Index i = 0; i < state.element_memory.size(); ++i)
+    if (!std::isfinite(state.element_memory[i]))
+      return Status{Status::kNonFiniteMemory, k + 1, t + dt_, static_cast<int>(i), 0.0};
   return Status{};
 }
 

@@ -95,11 +95,28 @@ struct Channel {
 
 /// A force the rigid-body dynamics does not have. compute() adds its generalised force into tau [v order] and
 /// leaves what it reports in values() (the layout channels() describes).
+///
+/// An element with memory (memory_size() > 0: a Maxwell damper's extension, a tyre's relaxation) keeps it in the
+/// State (State::element_memory, its memory_size() doubles at the offset the engine gives it, in element order),
+/// never in itself: the step calls compute_with_memory() with the memory of step k and the element writes the
+/// value of step k + 1, which the engine keeps apart and commits with q and v in stage_integrate (docs/design.md
+/// §4, "Force elements"). compute() alone, outside a step (the controller kernels' model, the equilibrium solver,
+/// passive_forces), acts with the element's initial memory.
 class ForceElement {
  public:
   explicit ForceElement(std::string name) : name_(std::move(name)) {}
   virtual ~ForceElement() = default;
   virtual void compute(const StepContext& ctx, Vec& tau) = 0;
+  /// How many doubles the element keeps from step to step (0: none).
+  virtual int memory_size() const { return 0; }
+  /// Its memory in a fresh State (memory_size() doubles into out).
+  virtual void initial_memory(double* out) const { (void)out; }
+  /// The step's call: add the force at (q, v, t) with `memory` (of step k) into tau and write the memory of step
+  /// k + 1 into `memory_next` (memory_size() doubles each; they do not alias). Default: compute(), memory kept.
+  virtual void compute_with_memory(const StepContext& ctx, const double* memory, double* memory_next, Vec& tau) {
+    compute(ctx, tau);
+    for (int i = 0; i < memory_size(); ++i) memory_next[i] = memory[i];
+  }
   virtual std::vector<Channel> channels() const = 0;
   virtual const double* values() const = 0;
   /// Whether compute() calls back into Python (its exceptions can stop a step half-way; see Engine::advance).
@@ -321,11 +338,13 @@ struct Generator {  ///< the noise generator (xoshiro256++ and its spare normal)
   X(Points, friction_prev)    \
   X(Vector3, actuator_force_prev) \
   X(Dynamic, ctrl)            \
-  X(Dynamic, ctrl_info)
+  X(Dynamic, ctrl_info)       \
+  X(Vector, element_memory)
 
 /// The fields of fbmm.State's core (FBMM_STATE_FIELDS). ctrl is a native controller kernel's run state and
 /// ctrl_info its logged signals (held between controller calls); actuator_force_prev the world force of the
-/// actuators the EE force sensor reads, applied over the previous step (Engine::add_actuator).
+/// actuators the EE force sensor reads, applied over the previous step (Engine::add_actuator); element_memory the
+/// memory of the force elements that keep one (ForceElement::memory_size), flat in element order.
 struct State {
 #define FBMM_STATE_MEMBER(kind, name) state_kind::kind::type name = state_kind::kind::zero();
   FBMM_STATE_FIELDS(FBMM_STATE_MEMBER)
@@ -367,6 +386,7 @@ struct Status {
     kSpeed = 5,        ///< a joint frame's origin or the EE faster than Limits::max_speed (index: the joint, -1
                        ///< the EE; value: the speed [m/s])
     kInterrupted = 6,  ///< Hooks::interrupted said stop (between two steps; the state is consistent)
+    kNonFiniteMemory = 7,  ///< an element's next memory is not finite (index: its place in element_memory)
   };
   int code = kOk;
   std::int64_t step = 0;
@@ -416,6 +436,8 @@ class Engine {
   int n_actuator_values() const { return n_active_; }
   int n_points() const { return static_cast<int>(accel_frames_.size()); }
   int n_contacts() const { return static_cast<int>(contacts_.size()); }
+  /// The size of State::element_memory: the memory of every element that keeps one, in element order.
+  int n_memory() const { return static_cast<int>(memory0_.size()); }
   const std::vector<std::shared_ptr<ForceElement>>& elements() const { return elements_; }
   const std::vector<std::shared_ptr<Actuator>>& actuators() const { return actuators_; }
   const std::vector<PlaneContact*>& contacts() const { return contacts_; }
@@ -458,7 +480,7 @@ class Engine {
   Status advance_locked(State& state, std::int64_t n, Recorder* rec, bool final_record, const Hooks& hooks);
   // The stages of process_step, in order (fbmm/reference.py has the same ones under the same names).
   Status stage_kinematics(const State& state, std::int64_t k, double t);  ///< one pass, then check_state
-  void stage_forces(const StepContext& ctx);                              ///< passive elements and contacts: tau_p
+  void stage_forces(const StepContext& ctx, const State& state);          ///< elements and contacts: tau_p, memory_next_
   void stage_sensors(State& state);                                       ///< the accelerometers' filter
   void stage_controller(State& state, double t);                          ///< measure, call, hold the command
   void stage_actuation(const StepContext& ctx, const State& state);       ///< held command + actuators: tau_total
@@ -487,6 +509,9 @@ class Engine {
   Limits limits_;
   std::shared_ptr<ControllerKernel> controller_;
   bool python_elements_ = false;  ///< some element calls back into Python
+  std::vector<int> memory_offset_;  ///< per element: its offset in State::element_memory, -1 without memory
+  Vec memory0_;                     ///< State::element_memory of a fresh State (each element's initial_memory)
+  Vec memory_next_;                 ///< the memory of step k + 1, written by stage_forces, committed by stage_integrate
   int ctrl_size_ = 0, ctrl_info_size_ = 0;  ///< the controller's State::ctrl and State::ctrl_info sizes
 
   std::mutex mutex_;  ///< held by advance and passive_forces: the workspace below is one per engine
