@@ -24,12 +24,13 @@ import numpy as np
 import pinocchio as pin
 
 from fbmm.core.extension import engine  # the loader: the compiled module is loaded only when a twin is asked for
+from fbmm.validation import check_finite_vector
 
 if TYPE_CHECKING:
     from fbmm.robot import Robot
 
-__all__ = ["ForceElement", "ElementWithMemory", "point_jacobian", "point_jacobians", "DERIVATIVE_KINEMATICS",
-           "urdf_tag", "TAGS", "TagSpec"]
+__all__ = ["ForceElement", "ElementWithMemory", "point_jacobian", "point_jacobians", "line_between", "two_points",
+           "tag_points", "TAG_POINTS", "DERIVATIVE_KINEMATICS", "urdf_tag", "TAGS", "TagSpec"]
 
 RF = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
@@ -70,6 +71,35 @@ def point_jacobians(model: pin.Model, data: pin.Data, frame_id: int) -> tuple[np
     raw = np.asarray(pin.getFrameKinematicHessian(model, data, frame_id, RF))
     hess = raw.ravel(order="K").reshape((6, nv, nv), order="F")[:3]
     return jac, hess
+
+
+def line_between(model: pin.Model, data: pin.Data, frame_a: int, frame_b: int) -> tuple[np.ndarray, np.ndarray, float]:
+    """The line from frame a's origin to frame b's, for an element that acts along it (``SpringDamper``, ``Maxwell``).
+
+    Returns:
+        ``D = J_b − J_a`` (3, nv), the translational Jacobians' difference (the rate of ``p_b − p_a`` is ``D v``),
+        ``u = (p_b − p_a)/L`` (zero at ``L = 0``) and the distance ``L``, at the kinematics in ``data``.
+    """
+    jac = point_jacobian(model, data, frame_b) - point_jacobian(model, data, frame_a)
+    d = data.oMf[frame_b].translation - data.oMf[frame_a].translation
+    length = float(np.linalg.norm(d))
+    return jac, (d / length if length > 0.0 else np.zeros(3)), length
+
+
+def two_points(link_a: str, point_a: Any, link_b: str, point_b: Any) -> tuple[str, np.ndarray, str, np.ndarray]:
+    """A two-point element's ``(link_a, point_a, link_b, point_b)``, checked (points: 3 finite numbers [m])."""
+    return (str(link_a), check_finite_vector("point_a", point_a, 3, "m"), str(link_b),
+            check_finite_vector("point_b", point_b, 3, "m"))
+
+
+#: The number attributes of a two-point element's URDF tag that place its points (``tag_points``).
+TAG_POINTS = ("xa", "ya", "za", "xb", "yb", "zb")
+
+
+def tag_points(tag: Mapping[str, str]) -> tuple[str, list[float], str, list[float]]:
+    """``(link_a, point_a, link_b, point_b)`` of a two-point element's tag (``link_a=``, ``xa=`` ... ``zb=``)."""
+    return (tag["link_a"], [float(tag[a]) for a in TAG_POINTS[:3]], tag["link_b"],
+            [float(tag[b]) for b in TAG_POINTS[3:]])
 
 
 Factory = Callable[[Mapping[str, str]], "ForceElement"]

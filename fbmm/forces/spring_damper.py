@@ -15,8 +15,16 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
-from fbmm.forces.base import ForceElement, point_jacobian, point_jacobians, urdf_tag
-from fbmm.validation import check_finite_vector, check_nonnegative, check_positive
+from fbmm.forces.base import (
+    TAG_POINTS,
+    ForceElement,
+    line_between,
+    point_jacobians,
+    tag_points,
+    two_points,
+    urdf_tag,
+)
+from fbmm.validation import check_nonnegative, check_positive
 
 if TYPE_CHECKING:
     from fbmm.robot import Robot
@@ -47,9 +55,7 @@ class SpringDamper(ForceElement):
     def __init__(self, link_a: str, point_a: npt.ArrayLike, link_b: str, point_b: npt.ArrayLike, k: float,
                  c: float = 0.0, rest: float = 0.0, name: str = "spring") -> None:
         super().__init__(name)
-        self.link_a, self.link_b = str(link_a), str(link_b)
-        self.point_a = check_finite_vector("point_a", point_a, 3, "m")
-        self.point_b = check_finite_vector("point_b", point_b, 3, "m")
+        self.link_a, self.point_a, self.link_b, self.point_b = two_points(link_a, point_a, link_b, point_b)
         self.k = check_positive("k", k, "N/m")
         self.c = check_nonnegative("c", c, "N·s/m")
         self.rest = check_nonnegative("rest", rest, "m")
@@ -63,10 +69,7 @@ class SpringDamper(ForceElement):
 
     def _geometry(self, model: pin.Model, data: pin.Data) -> tuple[np.ndarray, np.ndarray, float]:
         """``D = J_b − J_a`` (3, nv), ``u`` and ``L`` at the kinematics in ``data`` (``u = 0`` at ``L = 0``)."""
-        jac = point_jacobian(model, data, self.frame_b) - point_jacobian(model, data, self.frame_a)
-        d = data.oMf[self.frame_b].translation - data.oMf[self.frame_a].translation
-        length = float(np.linalg.norm(d))
-        return jac, (d / length if length > 0.0 else np.zeros(3)), length
+        return line_between(model, data, self.frame_a, self.frame_b)
 
     def compute(self, model: pin.Model, data: pin.Data, q: np.ndarray, v: np.ndarray, t: float,
                 tau: np.ndarray) -> None:
@@ -126,9 +129,8 @@ class SpringDamper(ForceElement):
                 f"c = {self.c:g} N·s/m, rest = {self.rest:g} m")
 
 
-@urdf_tag("spring", numbers=("xa", "ya", "za", "xb", "yb", "zb", "k", "c", "rest"))
+@urdf_tag("spring", numbers=(*TAG_POINTS, "k", "c", "rest"))
 def _from_tag(tag: Mapping[str, str]) -> SpringDamper:
     """``<fbmm_spring name= link_a= xa= ya= za= link_b= xb= yb= zb= k= [c=] [rest=]/>``."""
-    return SpringDamper(tag["link_a"], [float(tag[a]) for a in ("xa", "ya", "za")], tag["link_b"],
-                        [float(tag[b]) for b in ("xb", "yb", "zb")], float(tag["k"]), float(tag.get("c", "0")),
-                        float(tag.get("rest", "0")), name=tag.get("name", "spring"))
+    return SpringDamper(*tag_points(tag), float(tag["k"]), float(tag.get("c", "0")), float(tag.get("rest", "0")),
+                        name=tag.get("name", "spring"))
