@@ -121,6 +121,15 @@ def _step_edited_blob(blob: bytes) -> None:
     sim.step(state, 1)
 
 
+def _linearised_maxwell() -> None:
+    """The step's linearisation of a planar simulator with a force element with memory."""
+    from fbmm.step_jacobian import StepLinearisation
+
+    robot = fbmm.load_robot("planar")
+    robot.add_force_element(fbmm.Maxwell("universe", [0.0, 0.0, 0.0], robot.ee_frame, [0.0, 0.0, 0.0], 1e3, 10.0))
+    StepLinearisation(fbmm.Simulator(robot).setup)
+
+
 def _core_written(**fields: object) -> None:
     """Step a native State after writing ``fields`` through ``state.core``."""
     sim = _roofed()
@@ -240,6 +249,7 @@ def test_row(row, tmp_path, monkeypatch, capsys):
         "nan_controller": _NaNController(), "huge_controller": _HugeController(), "cli": cli,
         "returns": _Returns, "Path": Path, "planar_result": _planar_result, "forged_npz": _forged_npz,
         "step_edited": _step_edited, "core_written": _core_written, "step_edited_blob": _step_edited_blob,
+        "linearised_maxwell": _linearised_maxwell,
         "two_threads": _two_threads,
         "reentrant": _reentrant, "logs": _Logs, "late_element": _late_element, "vector_env": _vector_env,
     }
