@@ -155,7 +155,7 @@ RENAMED = {"avee_prev": "actuator_force_prev"}
 
 
 def memory_layout(elements: Sequence[Any]) -> tuple[tuple[str, tuple[str, ...]], ...]:
-    """:attr:`fbmm.state.StateLayout.memory` of these elements: ``(name, memory names)`` of each one with memory."""
+    """:attr:`StateLayout.memory` of these elements: ``(name, memory names)`` of each one with memory."""
     out = []
     for el in elements:
         names = tuple(str(n) for n in el.memory_names())

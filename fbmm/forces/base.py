@@ -178,7 +178,7 @@ class ForceElement(ABC):
         """The names of the numbers the element keeps from one step to the next, in order; () (the default): none.
 
         The simulator gives an element with memory a slice of ``State.element_memory`` (its offset fixed by the
-        setup, :attr:`fbmm.state.StateLayout.memory`), so that every state of a simulator has its own, copied,
+        setup, :attr:`fbmm.core.state.StateLayout.memory`), so that every state of a simulator has its own, copied,
         pickled and restored with the rest of the State; the element object itself keeps nothing from step to step.
         """
         return ()
