@@ -271,3 +271,18 @@ def test_the_linearisation_refuses_an_element_with_memory() -> None:
     robot.add_force_element(fbmm.Maxwell("universe", [-1.0, 0.0, 0.0], "cart", [0.0, 0.0, 0.0], 800.0, 20.0, 0.9))
     with pytest.raises(SimulationError, match="does not support force elements with memory yet .'maxwell'"):
         StepLinearisation(fbmm.Simulator(robot).setup)
+
+
+def test_a_batch_on_threads_steps_each_memory_as_alone() -> None:
+    """fbmm.rollout gives each thread its own engine; every member's memory is its State's, as stepped alone."""
+    robot = fbmm.load_robot("spatial")
+    robot.add_force_element(strut())
+    sim = fbmm.Simulator(robot)
+    starts = [np.linspace(-0.2, 0.3, robot.nv) * s for s in (0.5, 1.0, -0.7)]
+    batch = [sim.reset(robot.q0, v0) for v0 in starts]
+    fbmm.rollout(sim, batch, 200, threads=2)
+    for state, v0 in zip(batch, starts, strict=True):
+        alone = sim.reset(robot.q0, v0)
+        sim.step(alone, 200)
+        np.testing.assert_array_equal(state.element_memory, alone.element_memory)
+        np.testing.assert_array_equal(state.q, alone.q)
