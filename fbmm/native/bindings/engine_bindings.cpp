@@ -523,7 +523,7 @@ void fbmm_bind_vector_env(nb::module_& m) {
 }
 
 void fbmm_bind_engine(nb::module_& m) {
-  // The engine's boundary errors are fbmm's own exception types: fbmm.native (the loader) hands them over with
+  // The engine's boundary errors are fbmm's own exception types: fbmm.core.extension (the loader) hands them over with
   // set_error_types once the module is loaded (the module itself imports nothing of fbmm's, so that it loads on its
   // own); until then they are ValueError and RuntimeError.
   m.def(

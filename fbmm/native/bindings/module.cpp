@@ -1,4 +1,4 @@
-// fbmm._engine: the native engine's Python module. Import it through fbmm.native, which imports pinocchio
+// fbmm._engine: the native engine's Python module. Import it through fbmm.core.extension, which imports pinocchio
 // first and checks that the runtime pin is the release this module was compiled against.
 #include <string>
 #include <utility>
@@ -72,7 +72,7 @@ nb::dict model_summary(const std::string& text) { return fbmm_summary_dict(fbmm:
 void fbmm_bind_engine(nb::module_& m);  // engine_bindings.cpp: the engine, its state, elements and trajectories
 
 NB_MODULE(_engine, m) {
-  m.doc() = "fbmm's native engine (C++17 on Pinocchio's C++ API). Import it through fbmm.native.";
+  m.doc() = "fbmm's native engine (C++17 on Pinocchio's C++ API). Import it through fbmm.core.extension.";
   fbmm_bind_engine(m);
   m.def("build_info", &build_info,
         "What this module was compiled with: pinocchio, Eigen, Boost and nanobind versions, compiler, build type "

@@ -1,4 +1,4 @@
-// The step of the native engine; fbmm/reference.py states the same physics in Python, in the same order.
+// The step of the native engine; fbmm/core/reference.py states the same physics in Python, in the same order.
 #include "fbmm/engine.hpp"
 
 #include <Eigen/Eigenvalues>
@@ -331,7 +331,7 @@ Status Engine::check_state(const State& state, std::int64_t k, double t) {
   return Status{};
 }
 
-// One step, stage by stage: the stages of fbmm/reference.py (ReferenceEngine._kinematics ... _integrate) under the
+// One step, stage by stage: the stages of fbmm/core/reference.py (ReferenceEngine._kinematics ... _integrate) under the
 // same names, in the same order (docs/design.md §4, "The step").
 Status Engine::process_step(State& state, Recorder* rec, std::int64_t row, bool integrate, const Hooks& hooks) {
   const std::int64_t k = state.k;

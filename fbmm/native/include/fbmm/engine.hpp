@@ -1,6 +1,6 @@
 // The native engine: one closed-loop step of fbmm in C++ on Pinocchio (docs/design.md §8).
 //
-// The engine is the fast path of the Python toolkit; fbmm/reference.py is its plain-Python statement and the
+// The engine is the fast path of the Python toolkit; fbmm/core/reference.py is its plain-Python statement and the
 // oracle it is tested against, and this file follows it step for step. Layers point down: this header knows
 // force elements and the *interface* of a controller (ControllerKernel); controller code (controllers/native/)
 // implements that interface and is never included here. Python force elements and Python controllers are
@@ -288,7 +288,7 @@ class ControllerKernel {
 };
 
 /// The kinds of a State's fields: each one's C++ type and its value in a fresh State. Their names, lower-cased,
-/// are the kinds of fbmm.state.STATE_FIELDS.
+/// are the kinds of fbmm.core.state.STATE_FIELDS.
 namespace state_kind {
 struct Index {  ///< the step index
   using type = std::int64_t;
@@ -321,7 +321,7 @@ struct Generator {  ///< the noise generator (xoshiro256++ and its spare normal)
 }  // namespace state_kind
 
 /// Everything a step reads that an earlier step wrote, declared once: X(kind, name) for each field, in the order
-/// of fbmm.state.STATE_FIELDS (which documents each; tests/test_state_schema.py holds the two lists equal). The
+/// of fbmm.core.state.STATE_FIELDS (which documents each; tests/test_state_schema.py holds the two lists equal). The
 /// struct below, the Python binding's properties and state_fields() all expand this list.
 #define FBMM_STATE_FIELDS(X)  \
   X(Index, k)                 \
@@ -472,13 +472,13 @@ class Engine {
   /// The kinematics pass and every element's compute at (q, v, t): their summed generalised force.
   Vec passive_forces(const Vec& q, const Vec& v, double t);
 
-  /// One step (see fbmm/reference.py); row < 0: not recorded.
+  /// One step (see fbmm/core/reference.py); row < 0: not recorded.
   Status process_step(State& state, Recorder* rec, std::int64_t row, bool integrate, const Hooks& hooks);
 
  private:
   Status check_state(const State& state, std::int64_t k, double t);
   Status advance_locked(State& state, std::int64_t n, Recorder* rec, bool final_record, const Hooks& hooks);
-  // The stages of process_step, in order (fbmm/reference.py has the same ones under the same names).
+  // The stages of process_step, in order (fbmm/core/reference.py has the same ones under the same names).
   Status stage_kinematics(const State& state, std::int64_t k, double t);  ///< one pass, then check_state
   void stage_forces(const StepContext& ctx, const State& state);          ///< elements and contacts: tau_p, memory_next_
   void stage_sensors(State& state);                                       ///< the accelerometers' filter
