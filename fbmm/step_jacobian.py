@@ -52,7 +52,7 @@ import numpy as np
 import pinocchio as pin
 
 from fbmm.errors import ParameterError, SimulationError
-from fbmm.forces import Actuator, ForceElement, PlaneContact
+from fbmm.forces import Actuator, ForceElement, PlaneContact, PointActuator
 from fbmm.forces.base import point_jacobian, point_jacobians
 from fbmm.forces.friction import solve_friction
 from fbmm.linalg import pinv_symmetric
@@ -247,7 +247,7 @@ class StepLinearisation:
         # one deep copy, so that each actuator's gate is this copy's surface
         self.passive, self.surfaces, self.actuators = copy.deepcopy((setup.passive, setup.surfaces, setup.actuators))
         # the actuators the EE force sensor reads (one frame each: one command column, a force along its direction)
-        self.sensed = [self.actuators[act.name] for act in setup.sensed]
+        self.sensed = [act for act in (self.actuators[a.name] for a in setup.sensed) if isinstance(act, PointActuator)]
         nv, n_pts = self.model.nv, len(setup.accel_ids)
         self.nz = 2 * nv + 6 * n_pts
         self.nu = nv + setup.layout.n_active
