@@ -63,7 +63,7 @@ from fbmm.step_jacobian import StepLinearisation, StepParameter
 
 __all__ = ["Recording", "Fit", "FitParameter", "identify", "recording_from_result", "resolve_parameters",
            "predict", "CHANNELS", "CSV_UNITS", "write_template", "load_recording", "NOT_IDENTIFIABLE_REL_SE",
-           "SINGULAR_REL", "parameter_names", "COVARIANCES", "validate", "Validation"]
+           "SINGULAR_REL", "parameter_names", "COVARIANCES", "validate", "Validation", "MISFIT_VARIANCE"]
 
 #: The measured channels a recording may hold.
 CHANNELS = ("encoders", "base_acceleration", "ee_force")
@@ -74,6 +74,11 @@ NOT_IDENTIFIABLE_REL_SE = 0.25
 #: A direction of the (scaled) reduced Fisher matrix whose singular value is below this fraction of the largest is
 #: unidentifiable; the parameters it mostly moves are reported.
 SINGULAR_REL = 1e-8
+#: A fit whose residual variance per degree of freedom exceeds this is a *misfit* (:attr:`Fit.fits_noise` False). The
+#: residuals are weighted by the channels' noise, so a model that reproduces the recording leaves a variance of 1
+#: (within ±sqrt(2/N)); well above it the optimum is a local one, or the model cannot reproduce the recording, and
+#: the standard errors describe the neighbourhood of that wrong optimum (docs/design.md §12).
+MISFIT_VARIANCE = 2.0
 #: The error models of the standard errors: Newey–West (HAC) from the residuals sample by sample, or iid residuals.
 COVARIANCES = ("hac", "iid")
 #: Accelerometer samples left out at the start of each segment (the filter starts from zero there).
@@ -790,7 +795,8 @@ class Fit:
         notes: Why a parameter is not identifiable, per name.
         singular_values: Of the scaled reduced Fisher matrix (largest first).
         residual_rms: Per channel, RMS of the residual per column (unweighted units); noise: the noise levels used.
-        converged: Whether least_squares met its tolerances; message: its message.
+        converged: Whether least_squares met its tolerances; message: its message. A converged fit may still be a
+            misfit (:attr:`fits_noise`, :meth:`verdict`).
         cost: Final cost (half the weighted sum of squares); sigma2: residual variance per degree of freedom.
         steps: Simulated steps (plain and sensitivity passes); n_fun, n_jac: evaluations; wall: seconds.
         jacobian: ``"analytic"`` or ``"fd"``.
@@ -828,6 +834,19 @@ class Fit:
     stderr_iid: np.ndarray | None = None
     covariance: str = "iid"
 
+    @property
+    def fits_noise(self) -> bool:
+        """Whether the residuals are at the noise level (:data:`MISFIT_VARIANCE`): False at a local minimum."""
+        return bool(self.sigma2 <= MISFIT_VARIANCE)
+
+    def verdict(self) -> str:
+        """One line: whether the fit reached the noise, and what to do when it did not."""
+        if self.fits_noise:
+            return f"the residuals are at the noise level (variance {self.sigma2:.3g})"
+        return (f"MISFIT: the residual variance is {self.sigma2:.3g} times the noise's (above {MISFIT_VARIANCE:g}): a "
+                "local minimum or a model that cannot reproduce the recording; the standard errors do not hold; "
+                "start from other values (--start)")
+
     def table(self) -> str:
         """The estimates ± standard error beside the start (and the truth when known), one line each."""
         lines = [f"{'parameter':<16} {'start':>12} {'estimate':>12} {'± SE':>10} {'truth':>12}  identifiable"]
@@ -836,6 +855,8 @@ class Fit:
             flag = "yes" if self.identifiable[i] else f"NO: {self.notes.get(name, '')}"
             lines.append(f"{name:<16} {self.start[i]:12.5g} {self.estimate[i]:12.5g} {self.stderr[i]:10.3g} "
                          f"{truth:>12}  {flag}")
+        if not self.fits_noise:
+            lines.append(self.verdict())
         return "\n".join(lines)
 
     def to_dict(self) -> dict[str, Any]:
@@ -849,6 +870,7 @@ class Fit:
                 "residual_rms": {k: v.tolist() for k, v in self.residual_rms.items()},
                 "noise": {k: v.tolist() for k, v in self.noise.items()},
                 "converged": self.converged, "message": self.message, "cost": self.cost, "sigma2": self.sigma2,
+                "fits_noise": self.fits_noise, "verdict": self.verdict(),
                 "simulated_steps": self.steps, "n_fun": self.n_fun, "n_jac": self.n_jac, "wall_s": self.wall,
                 "jacobian": self.jacobian, "segments": self.segments, "covariance": self.covariance,
                 "stderr_iid": None if self.stderr_iid is None else

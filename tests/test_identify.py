@@ -201,6 +201,7 @@ def test_standard_errors_cover_the_truth(free_fits):
         assert fit.covariance.startswith("hac")
         inside += int(np.all(np.abs(fit.estimate - [2000.0, 100.0]) <= 2 * fit.stderr))
         assert 0.5 < fit.sigma2 < 2.0  # the weights are the noise levels: unit residual variance
+        assert fit.fits_noise and "MISFIT" not in fit.table()
     assert inside >= 2
 
 
@@ -245,6 +246,9 @@ def test_a_fit_stopped_early_says_so_and_keeps_its_best(planar_free):
     seen = [(float(ln.split("cost ")[1].split()[0]), float(ln.split("k=")[1].split(")")[0])) for ln in last]
     assert len(seen) >= 2
     assert fit.estimate[0] == pytest.approx(min(seen)[1], rel=1e-5)
+    # still far from the truth (k = 2000): the residuals are far above the noise, and the report says so
+    assert fit.sigma2 > ident.MISFIT_VARIANCE and not fit.fits_noise
+    assert "MISFIT" in fit.table() and fit.to_dict()["fits_noise"] is False
 
 
 def test_bad_input_is_a_named_error(planar_free, tmp_path):

@@ -89,7 +89,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
                                                       modes=not args.no_modes)
     print(fit.table())
     print(f"{'converged' if fit.converged else 'NOT converged'}: {fit.message}; {fit.steps} simulated steps, "
-          f"{fit.wall:.1f} s; residual variance {fit.sigma2:.3g}")
+          f"{fit.wall:.1f} s; {fit.verdict()}")
     if "modes_table" in report:
         print(report["modes_table"])
     if held_out is not None:
@@ -101,7 +101,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
                                                          "error_over_noise": val.error_over_noise,
                                                          "segments": val.segments, "steps": val.steps}, indent=2))
     print(f"wrote {out / 'fit.json'}")
-    return 0 if fit.converged else 1
+    return 0 if fit.converged and fit.fits_noise else 1
 
 
 def register(sub: Any) -> None:
