@@ -722,26 +722,72 @@ class _Problem:
                               f"({time.perf_counter() - t0:.1f} s)")
         return sparse.vstack(blocks).tocsr()
 
-    def fit_states(self, x: np.ndarray, max_nfev: int, skip: Sequence[int] = ()) -> np.ndarray:
+    def fit_states(self, x: np.ndarray, max_nfev: int, skip: Sequence[int] = (),
+                   before: Mapping[int, tuple[_Segment, np.ndarray]] | None = None) -> np.ndarray:
         """Each segment's start state fitted alone with the parameters held (segments ``skip`` kept as they are).
 
         On a growing horizon (:data:`HORIZONS` of the segment, each fit from the last's state): over a
         short horizon the open-loop response is close to linear in the start state, which a guess far off (the
         base's unmeasured roll rate) needs; the whole segment's fit then starts near its optimum.
+
+        Two starts are fitted where the segment before has a fitted state (the one before it in this problem, or
+        ``before[j]``: a segment of another stage and its state): the guess from the encoders, and the state that
+        the segment before reaches at this one's start (:meth:`carried`), which knows the unmeasured base rates
+        the encoders do not give; the fit with the lower cost is kept. At a contact onset the guess alone can
+        end in a wrong basin (planar seed 1006, 50 % off: cost 9.1e6 where the noise gives about 1,700) that
+        then pulls the stage's parameters to a wrong optimum.
         """
         p, xis = self.split(x)
         self.set_params(p)
         out = x.copy()
+        fitted: dict[int, np.ndarray] = {}
         for j, (whole, xi) in enumerate(zip(self.segments, xis, strict=True)):
             if j in skip:
+                fitted[j] = xi
                 continue
-            for frac in (*HORIZONS, 1.0):
-                xi = self._fit_state(whole.truncated(frac), xi, p, max_nfev)
-            out[self.n_p + 2 * self.nv * j:self.n_p + 2 * self.nv * (j + 1)] = xi
+            starts = [xi]
+            prev = dict(before or {}).get(j)
+            if j - 1 in fitted and self.segments[j - 1].stop == whole.start:
+                prev = (self.segments[j - 1], fitted[j - 1])
+            if prev is not None:
+                carried = self.carried(prev[0], prev[1], whole)
+                if carried is not None:
+                    starts.append(carried)
+            best, best_cost = xi, math.inf
+            for z in starts:
+                for frac in (*HORIZONS, 1.0):
+                    z = self._fit_state(whole.truncated(frac), z, p, max_nfev)
+                if self._state_cost < best_cost:
+                    best, best_cost = z, self._state_cost
+            fitted[j] = best
+            out[self.n_p + 2 * self.nv * j:self.n_p + 2 * self.nv * (j + 1)] = best
             if self.progress is not None:
-                self.progress(f"  start state of segment {j + 1}/{len(self.segments)}: cost {self._state_cost:.6g} "
-                              f"[{self.steps} steps]")
+                self.progress(f"  start state of segment {j + 1}/{len(self.segments)}: cost {best_cost:.6g} "
+                              f"(of {len(starts)} start{'s' if len(starts) > 1 else ''}) [{self.steps} steps]")
         return out
+
+    def carried(self, prev: _Segment, xi: np.ndarray, seg: _Segment) -> np.ndarray | None:
+        """The start state of ``seg`` that the segment ``prev`` (ending where it starts) reaches from ``xi``.
+
+        Relative to ``seg``'s guess (``q_ref``, ``v_ref``); None if the simulation fails.
+        """
+        if prev.stop != seg.start:
+            raise ValueError("carried: the segments are not consecutive")
+        rec = self.rec
+        robot, surfaces = self._native_sim()
+        ctrl = _Replay(rec.tau[prev.start:seg.start + 1],
+                       {n: rec.active[n][prev.start:seg.start + 1] for n in rec.active if n in self.act_names},
+                       rec.dt, 0.0)
+        sim = Simulator(robot, surfaces, ctrl, dt=rec.dt, actuators=self.added)
+        try:
+            res = sim.run(sim.reset(*self._state(prev, xi)), (seg.start - prev.start) * rec.dt)
+        except (SimulationError, ParameterError):
+            return None
+        self.steps += seg.start - prev.start
+        q_end, v_end = np.asarray(res.q)[-1], np.asarray(res.v)[-1]
+        if not (np.all(np.isfinite(q_end)) and np.all(np.isfinite(v_end))):
+            return None
+        return np.concatenate([pin.difference(self.robot.model, seg.q_ref, q_end), v_end - seg.v_ref])
 
     def _fit_state(self, seg: _Segment, xi: np.ndarray, p: np.ndarray, max_nfev: int) -> np.ndarray:
         """One segment's start state by least squares over the segment ``seg`` (parameters ``p`` held)."""
@@ -981,7 +1027,9 @@ def identify(recording: Recording, fit: Sequence[str], *, start: Mapping[str, fl
                 x[prob.n_p + 2 * prob.nv * j:prob.n_p + 2 * prob.nv * (j + 1)] = states[idx]
         ok, msg = False, "interrupted"
         try:
-            x = prob.fit_states(x, state_nfev, skip=[j for j, idx in enumerate(keep) if idx in states])
+            before = {j: (full.segments[idx - 1], states[idx - 1]) for j, idx in enumerate(keep)
+                      if idx - 1 in states and idx - 1 not in keep}
+            x = prob.fit_states(x, state_nfev, skip=[j for j, idx in enumerate(keep) if idx in states], before=before)
             for frac in HORIZONS:  # the parameters and states on a growing horizon, then on the whole segments
                 short = _Problem.sub(full, names, keep)
                 short.start_values = prob.start_values  # x holds log(p / the stage's start values)

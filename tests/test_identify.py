@@ -160,6 +160,26 @@ def test_sensitivity_pass_equals_native_and_central_differences():
             np.testing.assert_allclose(ders[c][:, :, j], fd, atol=1e-5 * np.max(np.abs(fd)) + floor)
 
 
+def test_carried_start_is_the_state_one_simulation_reaches(planar_free):
+    """The second start of a segment's state fit: the segment before, simulated from the true state, reaches the
+    recorded state at this one's start (the recording is one continuous run, so it is a reference)."""
+    res = planar_free
+    rec = ident.recording_from_result(res, noise=0.0)
+    robot = res.robot()
+    surfaces = ident._surfaces(robot, rec.surfaces)
+    params = ident.resolve_parameters(robot, surfaces, ["k", "c"])
+    prob = ident._Problem(rec, robot, surfaces, params, ident.CHANNELS, 0.2, None)
+    first, second = prob.segments[0], prob.segments[1]
+    truth = np.concatenate([pin.difference(robot.model, first.q_ref, res.q[first.start]),
+                            res.v[first.start] - first.v_ref])
+    xi = prob.carried(first, truth, second)
+    q, v = prob._state(second, xi)
+    np.testing.assert_allclose(q, res.q[second.start], atol=1e-10)
+    np.testing.assert_allclose(v, res.v[second.start], atol=1e-9)
+    with pytest.raises(ValueError, match="consecutive"):
+        prob.carried(first, truth, prob.segments[2])
+
+
 def test_recovers_known_parameters_noise_free(planar_free):
     rec = ident.recording_from_result(planar_free, noise=0.0, truth={"k": 2000.0, "c": 100.0})
     fit = ident.identify(rec, ["k", "c"], start={"k": 3000.0, "c": 50.0})
