@@ -6,7 +6,8 @@ Channels (rows = recorded samples):
   ``ee_velocity`` (3, world);
 * per surface ``contact.<name>.normal_force`` [N], ``.penetration`` [m], ``.friction`` (3) [N], ``.force``
   (3, normal + friction on the robot) [N], ``.sticking`` (0/1), ``.in_contact`` (bool);
-  ``ee_force_sensor`` (3): the first surface's force plus the AVEE force at this step (noise-free);
+  ``ee_force_sensor`` (3): the first surface's force plus the force of the actuators that act at the sensor
+  frame (the *sensed* ones: the AVEE of :mod:`controllers.avee` is one) at this step (noise-free);
 * ``force.<element>.<channel>`` for every passive element (suspension, tyres);
 * ``active.<actuator>`` (the actuator's point forces) [N];
 * ``info.<key>``: the controller's signals (added when a key first appears; earlier rows zero).
