@@ -26,7 +26,9 @@ Usage::
 
 JSON keys: ``benchmark, robot, duration_s, noise, offset, truth, start, fits, per_step, coverage, versions,
 machine, source``; ``fits[analytic|fd]`` has ``steps, wall_s, n_fun, n_jac, converged, message, estimate,
-stderr, stderr_iid, rel_error, sigma2, covariance``; ``coverage`` has ``seeds, covered, covered_iid, per_seed``.
+stderr, stderr_iid, rel_error, sigma2, fits_noise, covariance``; ``coverage`` has ``seeds, finished, covered,
+covered_iid, fits_noise, per_seed`` (with ``--json`` the file is rewritten as each seed finishes, so a run cut off
+keeps the seeds it finished, ``finished`` of ``seeds``).
 """
 
 from __future__ import annotations
@@ -35,7 +37,7 @@ import argparse
 import json
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
@@ -66,7 +68,8 @@ def _fit(rec: ident.Recording, names: list[str], start: dict[str, float], kind: 
             "within_2sigma_iid": dict(zip(names, (np.abs(fit.estimate - truth)
                                                   <= 2 * np.asarray(fit.stderr_iid)).tolist(), strict=True)),
             "covariance": fit.covariance,
-            "identifiable": dict(zip(names, fit.identifiable, strict=True)), "sigma2": fit.sigma2}
+            "identifiable": dict(zip(names, fit.identifiable, strict=True)), "sigma2": fit.sigma2,
+            "fits_noise": fit.fits_noise}
 
 
 def per_step(rec: ident.Recording, names: list[str], segment: float) -> dict[str, Any]:
@@ -97,8 +100,11 @@ def _coverage_fit(robot: str, overrides: dict[str, Any], noise: float, seed: int
 
 def run(robot: str = "planar", duration: float | None = None, noise: float = 0.01, offset: float = 0.5,
         seed: int = 0, seeds: int = 0, fd: bool = True, segment: float = 0.5, verbose: bool = False,
-        jobs: int = 1) -> dict[str, Any]:
-    """Measure; returns the JSON-ready report (``jobs`` processes fit the coverage seeds)."""
+        jobs: int = 1, checkpoint: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
+    """Measure; returns the JSON-ready report (``jobs`` processes fit the coverage seeds).
+
+    ``checkpoint`` is called with the report so far after each coverage seed (the JSON a run cut off keeps).
+    """
     overrides = {} if duration is None else {"duration": duration}
     scenario = experiment.excitation(robot, **overrides)
     names = experiment.FIT_DEFAULTS[robot]
@@ -110,9 +116,16 @@ def run(robot: str = "planar", duration: float | None = None, noise: float = 0.0
         fits["fd"] = _fit(rec, names, start, "fd", segment, verbose)
         fits["fd_over_analytic_steps"] = fits["fd"]["steps"] / fits["analytic"]["steps"]
         fits["fd_over_analytic_wall"] = fits["fd"]["wall_s"] / fits["analytic"]["wall_s"]
+
+    def report(coverage: dict[str, Any] | None) -> dict[str, Any]:
+        return {"benchmark": "bench_identify", "robot": robot, "duration_s": scenario.duration, "noise": noise,
+                "offset": offset, "segment_s": segment, "truth": truth, "start": start, "fits": fits,
+                "per_step": steps, "coverage": coverage, "versions": bs.versions(), "machine": bs.machine(),
+                "source": bs.source()}
+
+    steps = per_step(rec, names, segment)
     coverage = None
     if seeds:
-        counts, counts_iid, per_seed = dict.fromkeys(names, 0), dict.fromkeys(names, 0), []
         outs: dict[int, dict[str, Any]] = {}
         with ProcessPoolExecutor(max_workers=jobs) as pool:
             futures = {pool.submit(_coverage_fit, robot, overrides, noise, 1000 + s, names, start, segment): 1000 + s
@@ -122,19 +135,27 @@ def run(robot: str = "planar", duration: float | None = None, noise: float = 0.0
                 print(f"seed {futures[fut]}: " + ", ".join(f"{n} {100 * out['rel_error'][n]:+.3f} % "
                                                           f"({'in' if out['within_2sigma'][n] else 'OUT'})"
                                                           for n in names)
-                      + f"; sigma2 {out['sigma2']:.3f}, {out['wall_s']:.0f} s", file=sys.stderr, flush=True)
-        for key in sorted(outs):
-            out = outs[key]
-            for n in names:
-                counts[n] += int(out["within_2sigma"][n])
-                counts_iid[n] += int(out["within_2sigma_iid"][n])
-            per_seed.append({"seed": key, **{k: out[k] for k in ("converged", "rel_error", "stderr", "stderr_iid",
-                                                                  "sigma2", "steps", "wall_s", "covariance")}})
-        coverage = {"seeds": seeds, "covered": counts, "covered_iid": counts_iid, "per_seed": per_seed}
-    return {"benchmark": "bench_identify", "robot": robot, "duration_s": scenario.duration, "noise": noise,
-            "offset": offset, "segment_s": segment, "truth": truth, "start": start, "fits": fits,
-            "per_step": per_step(rec, names, segment), "coverage": coverage, "versions": bs.versions(),
-            "machine": bs.machine(), "source": bs.source()}
+                      + f"; sigma2 {out['sigma2']:.3f}{'' if out['fits_noise'] else ' (misfit)'}, "
+                        f"{out['wall_s']:.0f} s", file=sys.stderr, flush=True)
+                if checkpoint is not None:  # a run cut off keeps the seeds it finished
+                    checkpoint(report(_coverage(names, seeds, outs)))
+        coverage = _coverage(names, seeds, outs)
+    return report(coverage)
+
+
+def _coverage(names: list[str], seeds: int, outs: dict[int, dict[str, Any]]) -> dict[str, Any]:
+    """The coverage counts over the seeds in ``outs`` (``finished`` of ``seeds``)."""
+    counts, counts_iid, per_seed = dict.fromkeys(names, 0), dict.fromkeys(names, 0), []
+    for key in sorted(outs):
+        out = outs[key]
+        for n in names:
+            counts[n] += int(out["within_2sigma"][n])
+            counts_iid[n] += int(out["within_2sigma_iid"][n])
+        per_seed.append({"seed": key, **{k: out[k] for k in ("converged", "fits_noise", "rel_error", "stderr",
+                                                              "stderr_iid", "sigma2", "steps", "wall_s",
+                                                              "covariance")}})
+    return {"seeds": seeds, "finished": len(outs), "covered": counts, "covered_iid": counts_iid,
+            "fits_noise": sum(int(out["fits_noise"]) for out in outs.values()), "per_seed": per_seed}
 
 
 def format_table(report: dict[str, Any]) -> str:
@@ -161,6 +182,8 @@ def format_table(report: dict[str, Any]) -> str:
                                                                           for n, k in c["covered"].items()))
         lines.append(f"coverage over {c['seeds']} seeds (iid): " + ", ".join(f"{n} {k}/{c['seeds']}"
                                                                           for n, k in c["covered_iid"].items()))
+        lines.append(f"fits to the noise (residual variance <= {ident.MISFIT_VARIANCE:g}): {c['fits_noise']}/"
+                     f"{c['seeds']}")
     return "\n".join(lines)
 
 
@@ -181,11 +204,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.jobs < 1:
         ap.error(f"--jobs must be at least 1 (got {args.jobs})")
+    def write(report: dict[str, Any]) -> None:
+        if args.json is not None:
+            args.json.write_text(json.dumps(report, indent=2, default=str))
+
     report = run(args.robot, args.duration, args.noise, args.offset, args.seed, args.seeds, not args.no_fd,
-                 args.segment, args.verbose, args.jobs)
+                 args.segment, args.verbose, args.jobs, checkpoint=write)
     print(format_table(report))
-    if args.json is not None:
-        args.json.write_text(json.dumps(report, indent=2, default=str))
+    write(report)
     return 0
 
 
