@@ -325,3 +325,15 @@ def test_posture_on_the_free_flyer_against_central_differences() -> None:
     r, rx, num = _state_jacobians(plant, costs, x)
     assert np.allclose(rx, num, atol=1e-7)
     assert np.allclose(r, 2.0 * pin.difference(sc.robot.model, sc.q0, q)[sc.robot.base])
+
+
+def test_mpc_runs_the_same_on_both_engines() -> None:
+    """``controllers.MPC`` in fbmm.Simulator on the reference engine: the run equals the native engine's (the two
+    engines agree per step to rounding, and the plans, re-made from the measured state each 50 ms, follow)."""
+    runs = {engine: sims.run(sims.load_scenario("planar", controller="mpc", duration=0.12), engine=engine)
+            for engine in ("native", "reference")}
+    nat, ref = runs["native"], runs["reference"]
+    assert nat.meta["engine"] == "native" and ref.meta["engine"] == "reference"
+    np.testing.assert_array_equal(getattr(nat, "info.mpc_status"), getattr(ref, "info.mpc_status"))
+    np.testing.assert_allclose(ref.q, nat.q, rtol=0.0, atol=1e-12)  # measured 6e-18 m
+    np.testing.assert_allclose(ref.tau, nat.tau, rtol=0.0, atol=1e-9)  # measured 1.9e-13 N·m of 4.9
