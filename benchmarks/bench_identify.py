@@ -105,6 +105,7 @@ def run(robot: str = "planar", duration: float | None = None, noise: float = 0.0
 
     ``checkpoint`` is called with the report so far after each coverage seed (the JSON a run cut off keeps).
     """
+    measured = {"versions": bs.versions(), "machine": bs.machine(), "source": bs.source()}  # the code loaded now
     overrides = {} if duration is None else {"duration": duration}
     scenario = experiment.excitation(robot, **overrides)
     names = experiment.FIT_DEFAULTS[robot]
@@ -120,8 +121,7 @@ def run(robot: str = "planar", duration: float | None = None, noise: float = 0.0
     def report(coverage: dict[str, Any] | None) -> dict[str, Any]:
         return {"benchmark": "bench_identify", "robot": robot, "duration_s": scenario.duration, "noise": noise,
                 "offset": offset, "segment_s": segment, "truth": truth, "start": start, "fits": fits,
-                "per_step": steps, "coverage": coverage, "versions": bs.versions(), "machine": bs.machine(),
-                "source": bs.source()}
+                "per_step": steps, "coverage": coverage, **measured}
 
     steps = per_step(rec, names, segment)
     coverage = None
