@@ -209,12 +209,13 @@ def planned(duration: float) -> dict[str, Any]:
 
 def run(quick: bool = False, repeats: int | None = None) -> dict[str, Any]:
     """Measure; returns the JSON-ready report."""
+    measured = {"versions": bs.versions(), "machine": bs.machine(), "source": bs.source()}  # the code loaded now
     repeats = repeats or (2 if quick else 5)
     nodes = {name: node(name, repeats) for name in ("planar", "spatial")}
     duration = 2.0 if quick else float(sims.load_scenario("planar").duration)
     return {"benchmark": "bench_mpc", "quick": quick, "repeats": repeats, "node": nodes, "mpc": mpc(duration),
             "planned": None if quick else planned(duration), "robustness": None if quick else robustness(duration),
-            "versions": bs.versions(), "machine": bs.machine(), "source": bs.source()}
+            **measured}
 
 
 def format_table(report: dict[str, Any]) -> str:
