@@ -13,7 +13,8 @@ mpc
     re-plan the solve's wall time (median, max), its iterations and the statuses (``info.mpc_status``).
 spatial (``--spatial``)
     ``fbmm run spatial --controller mpc`` planning with the nominal model, on the nominal plant and with the tyre
-    stiffness (K1, K2), the tyre damping or the wall stiffness 20 % off; SMIC alone on the same plant beside each.
+    stiffness (K1, K2), the tyre damping or the wall stiffness 20 % off, and with the robustness case's encoder
+    noise (planned with the plant's own model); SMIC alone on the same plant beside each.
 planned
     ``fbmm run planar --controller planned``: a trajectory optimisation of the whole run (400 nodes, 30 BoxFDDP
     iterations from the SMIC run held at the plan's interval), then followed in the simulator; the solve's wall
@@ -26,7 +27,8 @@ robustness
 
 Usage::
 
-    python benchmarks/bench_mpc.py [--quick] [--spatial] [--json PATH] [--repeats N]
+    python benchmarks/bench_mpc.py [--quick] [--spatial [--spatial-cases nominal,noise,...]] [--json PATH]
+        [--repeats N]
 
 JSON keys: ``benchmark, quick, repeats, node, mpc, planned, robustness, spatial, versions, machine, source``;
 ``node[scenario]`` has ``n_steps, nx, ndx, nu, friction, calc_us, calc_diff_us, calc_us_per_step,
@@ -149,11 +151,11 @@ def robustness(duration: float) -> dict[str, Any]:
 
 
 #: The spatial plant's deviations from the model (``--spatial``): tyre stiffness (K1 and K2 together), tyre damping,
-#: wall stiffness, each 20 % off.
+#: wall stiffness, each 20 % off; and the planar case's encoder noise, planned with the plant's own model.
 SPATIAL_ROBUSTNESS: dict[str, dict[str, Any]] = {
     "tyre+20%": {"robot_K1": 1200.0, "robot_K2": 12000.0}, "tyre-20%": {"robot_K1": 800.0, "robot_K2": 8000.0},
     "c_t+20%": {"robot_c_t": 240.0}, "c_t-20%": {"robot_c_t": 160.0}, "wall+20%": {"wall_stiffness": 1200.0},
-    "wall-20%": {"wall_stiffness": 800.0}}
+    "wall-20%": {"wall_stiffness": 800.0}, "noise": ROBUSTNESS["noise"]}
 #: The spatial metrics of the issue's targets (docs/design.md §7).
 SPATIAL_METRICS = ("contact_onset_s", "ee_path_rms_error_m", "ee_path_max_error_m", "ee_tangential_rms_error_m",
                    "base_vibration_rms_after_contact_m", "base_vibration_max_after_contact_m",
@@ -168,7 +170,8 @@ def spatial(cases: Sequence[str] = ("nominal", *SPATIAL_ROBUSTNESS)) -> dict[str
         overrides = {} if name == "nominal" else SPATIAL_ROBUSTNESS[name]
         plant = sims.load_scenario("spatial", **overrides)
         ref = _run_or_diverged(plant)
-        mpc = build_mpc(plant, model=nominal.robot, surface=nominal.surface)
+        noise = "noise_q" in overrides  # the noise case plans with the plant's own (exact) model
+        mpc = build_mpc(plant, model=None if noise else nominal.robot, surface=None if noise else nominal.surface)
         t0 = time.perf_counter()
         res = _run_or_diverged(dataclasses.replace(plant, controller=mpc))
         wall = time.perf_counter() - t0
@@ -255,10 +258,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Command-line entry point; returns the exit code."""
     ap = bs.parser(__doc__, "a 2 s MPC run and 2 repeats (a smoke test)", "best of N (default 5, quick 2)")
     ap.add_argument("--spatial", action="store_true", help="also the spatial circle: MPC on the nominal plant and "
-                    "the six 20 %% deviations (about 5 min each on 2 cores)")
+                    "the six 20 %% deviations and encoder noise (about 5 min each on 2 cores)")
+    ap.add_argument("--spatial-cases", metavar="NAMES", default=",".join(("nominal", *SPATIAL_ROBUSTNESS)),
+                    help="with --spatial: which cases, comma-separated (default all: %(default)s)")
     args = bs.parse(ap, argv, "repeats")
+    cases = [c for c in args.spatial_cases.split(",") if c]
+    unknown = [c for c in cases if c != "nominal" and c not in SPATIAL_ROBUSTNESS]
+    if unknown or not cases:
+        ap.error(f"--spatial-cases: {', '.join(unknown) or 'none given'} not among "
+                 f"{', '.join(('nominal', *SPATIAL_ROBUSTNESS))}")
     report = run(quick=args.quick, repeats=args.repeats)
-    report["spatial"] = spatial() if args.spatial else None
+    report["spatial"] = spatial(cases) if args.spatial else None
     return bs.publish(report, format_table, args.json)
 
 
