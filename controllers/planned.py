@@ -93,8 +93,14 @@ class Planned:
         reference: ``t -> (p, v, a)``, the task's desired EE position, logged as ``info.x_d`` (the world metrics of
             docs/design.md §7 compare the EE with it), or None.
 
+    Each command logs the plan it follows: ``info.plan_node``, ``info.plan_status`` (the :data:`MPC_STATUS` code
+    of its solve: 0 converged, 1 stopped at the iteration limit with its gaps closed), ``info.plan_iterations``
+    and ``info.plan_solve_s``, so a run's result says how its plan was solved.
+
     Raises:
         ParameterError: neither a plant and a plan nor a planner.
+        SimulationError: at :meth:`reset`, a plan that is not usable (:attr:`fbmm.ocp.solver.Plan.usable`: the
+            solve failed, or stopped with its gaps open); it is never followed.
     """
 
     def __init__(self, plant: Plant | None = None, plan: Plan | None = None,
@@ -113,6 +119,9 @@ class Planned:
         """Solve the plan if it was left to the planner (the plan is fixed afterwards)."""
         if self.plan is None and self.planner is not None:
             self.plant, self.plan = self.planner(robot)
+        if self.plan is not None and not self.plan.usable:
+            raise SimulationError(f"Planned: the plan is not usable (status {self.plan.status!r}, gap "
+                                  f"{self.plan.gap:.3g}: {self.plan.message or 'no message'}); it is not followed")
 
     def __call__(self, t: float, measurement: Measurement) -> Command:
         """The plan's command at ``t`` from the measured ``(q, v)``."""
@@ -120,7 +129,9 @@ class Planned:
             raise SimulationError("Planned was called before reset (its plan is solved there)")
         x = self.plant.state(measurement.q, measurement.v)
         u, k = plan_control(self.plant, self.plan, t, x)
-        return _command(self.plant, u, _reference_info(self.reference, t, {"plan_node": float(k)}))
+        return _command(self.plant, u, _reference_info(self.reference, t, {
+            "plan_node": float(k), "plan_status": MPC_STATUS.get(self.plan.status, -1.0),
+            "plan_iterations": float(self.plan.iterations), "plan_solve_s": float(self.plan.seconds)}))
 
 
 class MPC:

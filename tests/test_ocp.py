@@ -3,6 +3,8 @@ answer is the discrete Riccati equation's, and MPC's options and non-convergence
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -207,6 +209,7 @@ def test_planned_follows_its_plan_in_the_simulator() -> None:
     """controllers.Planned at the plan's interval in fbmm.Simulator retraces the plan's nodes: the engine steps
     what the planner stepped, and the feedback term is zero on the plan."""
     from controllers import Planned
+    from controllers.planned import MPC_STATUS
     from sims.planning import hold_torques
 
     plant, running, terminal, x0, sc = _short_plan()
@@ -224,6 +227,16 @@ def test_planned_follows_its_plan_in_the_simulator() -> None:
     for k in range(10):
         assert np.allclose(plant.state(state.q, state.v), plan.xs[k], rtol=0.0, atol=1e-12)
         sim.step(state, plant.n_steps)
+    # the run's result says how its plan was solved; a plan that is not usable is refused, never followed
+    res = fbmm.simulate(sc.robot, q0, v0, 0.05, sc.dt, Planned(plant, plan), sc.surface,
+                        control_period=plant.interval)
+    assert np.all(getattr(res, "info.plan_status") == MPC_STATUS[plan.status])
+    assert np.all(getattr(res, "info.plan_iterations") == plan.iterations)
+    for bad in (dataclasses.replace(plan, status="failed", message="a node raised"),
+                dataclasses.replace(plan, status="max_iterations", gap=1e-3)):
+        with pytest.raises(fbmm.SimulationError, match="not usable"):
+            fbmm.simulate(sc.robot, q0, v0, 0.05, sc.dt, Planned(plant, bad), sc.surface,
+                          control_period=plant.interval)
 
 
 @pytest.mark.parametrize("options, name", [
