@@ -230,6 +230,20 @@ def _late_element() -> None:
     fbmm.simulate(robot, duration=0.01)
 
 
+def _planned_unusable() -> None:
+    """controllers.Planned given a plan whose solve failed, run for 20 ms (extra ``ocp``)."""
+    from controllers.planned import Planned
+    from fbmm.ocp import Plant
+    from fbmm.ocp.solver import Plan
+
+    sc = sims.load_scenario("planar")
+    plant = Plant(sc.robot, sc.surface, sc.dt, n_steps=10)
+    x0 = plant.state(sc.q0, sc.v0)
+    plan = Plan(0.0, plant.interval, np.array([x0, x0]), np.zeros((1, plant.nu)), np.zeros((1, plant.nu, plant.ndx)),
+                "failed", 0, float("nan"), float("inf"), 0.0, "FloatingPointError: a cost that cannot be evaluated")
+    fbmm.simulate(sc.robot, sc.q0, sc.v0, 0.02, sc.dt, Planned(plant, plan), sc.surface, control_period=plant.interval)
+
+
 @pytest.mark.parametrize("row", _rows(), ids=lambda r: f"{r[0]}-{r[1]}")
 def test_row(row, tmp_path, monkeypatch, capsys):
     _, _, code, exc_name, text = row
@@ -252,6 +266,7 @@ def test_row(row, tmp_path, monkeypatch, capsys):
         "linearised_maxwell": _linearised_maxwell,
         "two_threads": _two_threads,
         "reentrant": _reentrant, "logs": _Logs, "late_element": _late_element, "vector_env": _vector_env,
+        "planned_unusable": _planned_unusable,
     }
     expected = CliError if exc_name == "CliError" else getattr(fbmm, exc_name)
     with pytest.raises(expected) as info:
