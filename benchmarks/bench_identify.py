@@ -13,8 +13,9 @@ fits
     and sensitivity passes; a sensitivity step costs more than a plain one), wall time, residual evaluations,
     Jacobians, the estimates, their standard errors and relative errors against the truth, and whether it
     converged. ``--seeds N`` adds the coverage count of the analytic fit over N noise seeds: for each parameter,
-    in how many the ±2σ interval covers the truth, with the fit's standard errors (the HAC sandwich) and with the
-    iid formula's (``covered_iid``), one line per seed on stderr.
+    in how many the ±2σ interval covers the truth (a parameter the fit reports not identifiable never counts),
+    with the fit's standard errors (the HAC sandwich) and with the iid formula's (``covered_iid``), one line per
+    seed on stderr.
 per step
     the cost of one plain step (native engine, the recorded commands replayed by a Python controller, with the
     channels computed) and one sensitivity step (the Python step's Jacobian with the parameters, in contact with
@@ -133,7 +134,8 @@ def run(robot: str = "planar", duration: float | None = None, noise: float = 0.0
             for fut in as_completed(futures):  # a line per seed as it finishes
                 out = outs[futures[fut]] = fut.result()
                 print(f"seed {futures[fut]}: " + ", ".join(f"{n} {100 * out['rel_error'][n]:+.3f} % "
-                                                          f"({'in' if out['within_2sigma'][n] else 'OUT'})"
+                                                          f"({'in' if out['within_2sigma'][n] else 'OUT'}"
+                                                          f"{'' if out['identifiable'][n] else ', not identifiable'})"
                                                           for n in names)
                       + f"; sigma2 {out['sigma2']:.3f}{'' if out['fits_noise'] else ' (misfit)'}, "
                         f"{out['wall_s']:.0f} s", file=sys.stderr, flush=True)
@@ -149,8 +151,9 @@ def _coverage(names: list[str], seeds: int, outs: dict[int, dict[str, Any]]) -> 
     for key in sorted(outs):
         out = outs[key]
         for n in names:
-            counts[n] += int(out["within_2sigma"][n])
-            counts_iid[n] += int(out["within_2sigma_iid"][n])
+            # a parameter reported not identifiable has an interval of no use (often infinite): never a cover
+            counts[n] += int(out["within_2sigma"][n] and out["identifiable"][n])
+            counts_iid[n] += int(out["within_2sigma_iid"][n] and out["identifiable"][n])
         per_seed.append({"seed": key, **{k: out[k] for k in ("converged", "fits_noise", "rel_error", "stderr",
                                                               "stderr_iid", "sigma2", "steps", "wall_s",
                                                               "covariance")}})
