@@ -29,6 +29,7 @@ import numpy as np
 
 from fbmm.controller import Command, Measurement
 from fbmm.errors import ParameterError, SimulationError
+from fbmm.ocp.costs import ContactForce
 from fbmm.ocp.plant import Plant
 from fbmm.ocp.solver import SOLVERS, Plan, solve
 from fbmm.robot import Robot
@@ -155,15 +156,23 @@ class MPC:
         build: Instead of ``plant``, ``running``, ``terminal`` (None): ``robot -> (plant, running, terminal,
             guess)``, called at :meth:`reset` (which hands the controller its robot); the plant's interval is then
             checked there.
+        force_integral: Integral action on the contact force [1/s], 0 (the default) for none. The costs'
+            :class:`fbmm.ocp.ContactForce` terms then plan for ``F_d + I``, ``dI/dt = force_integral · (F_d − f)``
+            with ``f`` the normal force the measurement's sensor reads on the term's surface, integrated at every
+            call while that surface reads contact and held otherwise; ``|I| <= F_d`` (anti-windup). A plan trades
+            the force against the EE position on the same row, so without it the force settles off by that
+            balance (docs/STUDIES.md §8); ``info.mpc_force_offset`` logs ``I``.
 
     Raises:
-        ParameterError: a horizon < 1, a period that is not a multiple of the control period, an unknown solver.
+        ParameterError: a horizon < 1, a period that is not a multiple of the control period, an unknown solver,
+            a negative or non-finite ``force_integral``.
     """
 
     def __init__(self, plant: Plant | None, running: Any, terminal: Any, horizon: int, control_period: float,
                  replan_period: float, *, max_iterations: int = 2, solver: str = "boxfddp",
                  warm_start: Plan | None = None, fallback: Any = None, guess: Any = None,
-                 build: Callable[[Robot], tuple[Plant, Any, Any, Any]] | None = None, reference: Any = None) -> None:
+                 build: Callable[[Robot], tuple[Plant, Any, Any, Any]] | None = None, reference: Any = None,
+                 force_integral: float = 0.0) -> None:
         if plant is None and build is None:
             raise ParameterError("plant", plant, "a fbmm.ocp.Plant, or build=robot -> (plant, running, terminal, "
                                  "guess)")
@@ -180,6 +189,11 @@ class MPC:
         if solver not in SOLVERS:
             raise ParameterError("solver", solver, f"one of {list(SOLVERS)}")
         self.solver = solver
+        if isinstance(force_integral, bool) or not (isinstance(force_integral, int | float)
+                                                    and math.isfinite(force_integral) and force_integral >= 0.0):
+            raise ParameterError("force_integral", force_integral, "a finite gain >= 0 [1/s] (0: none)")
+        self.force_integral = float(force_integral)
+        self.force_offset = 0.0
         self.warm_start = warm_start
         self.fallback = fallback
         self.plant: Plant = None  # type: ignore[assignment]  # set by _bind (here, or at reset with build)
@@ -194,6 +208,8 @@ class MPC:
         _multiple("plant.interval", plant.interval, self.control_period, "the control period")
         self.plant, self.running, self.terminal = plant, running, terminal
         self.guess = np.zeros(plant.nu) if guess is None else np.asarray(guess, dtype=float).reshape(plant.nu)
+        self._force_terms = [(c, c.desired) for costs in (running, terminal) for c in getattr(costs, "terms", ())
+                             if isinstance(c, ContactForce)]
 
     def __repr__(self) -> str:
         if self.plant is None:
@@ -207,6 +223,7 @@ class MPC:
         if self.build is not None:
             self._bind(*self.build(robot))
         self.plan, self.calls, self.log, self._status = None, 0, [], MPC_STATUS["held"]
+        self._integrate_force(None)  # the offset back to zero, the terms to their own F_d
         if self.fallback is not None:
             self.fallback.reset(robot, measurement)
 
@@ -229,6 +246,20 @@ class MPC:
             us.append(u)
         return xs, us
 
+    def _integrate_force(self, measurement: Measurement | None) -> None:
+        """One control period of the force's integral action (``force_integral``); None resets it."""
+        if measurement is None:
+            self.force_offset = 0.0
+        elif self.force_integral > 0.0 and self._force_terms:
+            term, desired = self._force_terms[0]
+            f = term.measured(measurement)
+            if f is not None:
+                bound = abs(desired)
+                self.force_offset = min(max(self.force_offset + self.force_integral * self.control_period
+                                            * (desired - f), -bound), bound)
+        for term, desired in self._force_terms:
+            term.desired = desired + self.force_offset
+
     def _replan(self, t: float, x: np.ndarray) -> Plan:
         xs, us = self._guess(t, x)
         return solve(self.plant, x, self.running, self.terminal, self.horizon, t, xs=xs, us=us,
@@ -240,6 +271,8 @@ class MPC:
         x = plant.state(measurement.q, measurement.v)
         fallback_cmd = self.fallback(t, measurement) if self.fallback is not None else None
         info: dict[str, Any] = {}
+        if self.force_integral > 0.0:
+            self._integrate_force(measurement)
         if self.calls % self.replan_every == 0:
             new = self._replan(t, x)
             status = MPC_STATUS["converged"] if new.status == "converged" else MPC_STATUS["max_iterations"]
@@ -264,5 +297,7 @@ class MPC:
             return Command(fallback_cmd.tau, fallback_cmd.active, _reference_info(
                 self.reference, t, {**info, "mpc_status": MPC_STATUS["fallback"], "plan_node": -1.0}))
         u, k = plan_control(plant, plan, t, x)
+        if self.force_integral > 0.0:
+            info["mpc_force_offset"] = self.force_offset
         return _command(plant, u, _reference_info(self.reference, t, {**info, "mpc_status": self._status,
                                                                       "plan_node": float(k)}))

@@ -40,8 +40,9 @@ __all__ = ["Task", "task_of", "WEIGHTS", "MPC_SETTINGS", "PLAN_SETTINGS", "plant
 #: measures what it costs to leave it off and one run with it (``build_mpc(sc, weights={"drive": 1e2})``).
 WEIGHTS = {"position": 1e3, "force": 1.0, "vibration": 1e2, "effort": 1e-1, "drive": 0.0}
 #: MPC: engine steps per node (10 ms at dt = 1 ms), nodes per plan (0.3 s, about one period of the planar base
-#: mode), time between re-plans, solver iterations per re-plan.
-MPC_SETTINGS = {"n_steps": 10, "horizon": 30, "replan_period": 0.05, "max_iterations": 2}
+#: mode), time between re-plans, solver iterations per re-plan, the force's integral action [1/s] (none: the
+#: published runs; STUDIES §8 measures 2 /s).
+MPC_SETTINGS = {"n_steps": 10, "horizon": 30, "replan_period": 0.05, "max_iterations": 2, "force_integral": 0.0}
 #: Trajectory optimisation: engine steps per node and solver iterations.
 PLAN_SETTINGS = {"n_steps": 10, "max_iterations": 30}
 
@@ -167,7 +168,8 @@ def build_mpc(scenario: Any, *, warm_start: Plan | None = None, model: fbmm.Robo
     s = {**MPC_SETTINGS, **settings}
     task = task_of(scenario)
     return MPC(None, None, None, s["horizon"], scenario.params["control_period"], s["replan_period"],
-               max_iterations=s["max_iterations"], warm_start=warm_start, fallback=task.controller,
+               max_iterations=s["max_iterations"], force_integral=s["force_integral"], warm_start=warm_start,
+               fallback=task.controller,
                build=functools.partial(_mpc_parts, task, s["n_steps"], model, surface, weights),
                reference=task.trajectory)
 

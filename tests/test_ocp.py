@@ -246,6 +246,8 @@ def test_planned_follows_its_plan_in_the_simulator() -> None:
     ({"control_period": 0.003, "replan_period": 0.03}, "'plant.interval'"),
     ({"max_iterations": 0}, "'max_iterations'"),
     ({"solver": "ipopt"}, "'solver'"),
+    ({"force_integral": -1.0}, "'force_integral'"),
+    ({"force_integral": float("nan")}, "'force_integral'"),
 ])
 def test_mpc_bad_options_are_named_errors(options: dict[str, object], name: str) -> None:
     """A horizon < 1, a re-plan period that is not a multiple of the control period, a plan interval that is not
@@ -254,10 +256,39 @@ def test_mpc_bad_options_are_named_errors(options: dict[str, object], name: str)
 
     plant, running, terminal, _, _ = _short_plan()
     args: dict[str, object] = {"horizon": 5, "control_period": 1e-3, "replan_period": 0.01, **options}
-    kwargs = {k: v for k, v in args.items() if k in ("max_iterations", "solver")}
+    kwargs = {k: v for k, v in args.items() if k in ("max_iterations", "solver", "force_integral")}
     with pytest.raises(fbmm.ParameterError, match=name):
         MPC(plant, running, terminal, args["horizon"], args["control_period"], args["replan_period"],  # type: ignore[arg-type]
             **kwargs)  # type: ignore[arg-type]
+
+
+def test_mpc_force_integral_integrates_the_measured_force_error() -> None:
+    """MPC(force_integral=k): the ContactForce terms plan for F_d + I with dI/dt = k (F_d - f) from the sensor's
+    normal force on the surface while it reads contact, held out of contact, |I| <= F_d, zero again at reset."""
+    from controllers import MPC
+
+    plant, running, terminal, x0, sc = _short_plan()
+    mpc = MPC(plant, running, terminal, 5, sc.dt, plant.interval, force_integral=2.0)
+    terms = [c for costs in (running, terminal) for c in costs.terms if isinstance(c, ContactForce)]
+    f_d = terms[0].desired
+    normal = sc.surface.normal
+
+    def reading(f: float, contact: bool = True) -> fbmm.Measurement:
+        return fbmm.Measurement(0.0, sc.q0, sc.v0, f * normal, contact, np.zeros(3), np.zeros((0, 3)),
+                                surface_forces=(f * normal)[None, :], surface_contacts=np.array([contact]))
+
+    for _ in range(10):  # 10 ms at 1 N below F_d
+        mpc._integrate_force(reading(f_d - 1.0))
+    assert mpc.force_offset == pytest.approx(10 * 2.0 * sc.dt * 1.0, rel=1e-12)
+    assert all(c.desired == pytest.approx(f_d + mpc.force_offset, rel=1e-12) for c in terms)
+    held = mpc.force_offset
+    mpc._integrate_force(reading(0.0, contact=False))  # no contact: held
+    assert mpc.force_offset == held
+    for _ in range(100_000):  # far below for long: bounded by F_d
+        mpc._integrate_force(reading(-100.0))
+    assert mpc.force_offset == pytest.approx(f_d, rel=1e-12)
+    mpc.reset(sc.robot, reading(0.0))
+    assert mpc.force_offset == 0.0 and all(c.desired == f_d for c in terms)
 
 
 def test_mpc_without_a_usable_plan_reports_it() -> None:

@@ -149,6 +149,7 @@ class ContactForce(Cost):
         self.desired = float(desired)
         self.surface_name = surface
         self._surface: Any = None
+        self.index = 0
 
     def bind(self, plant: Plant) -> None:
         """See :meth:`Cost.bind`."""
@@ -158,6 +159,15 @@ class ContactForce(Cost):
             raise ParameterError("surface", self.surface_name, f"a surface of the plant: {names}")
         index = 0 if self.surface_name is None else names.index(self.surface_name)
         self._surface = copy.deepcopy(surfaces[index])
+        self.index = index  # the surface's row in Measurement.surface_forces
+
+    def measured(self, measurement: Any) -> float | None:
+        """The normal force the measurement's sensor reads on this term's surface [N], or None out of contact."""
+        forces = np.asarray(measurement.surface_forces)
+        contacts = np.asarray(measurement.surface_contacts)
+        if self._surface is None or forces.shape[0] <= self.index or not bool(contacts[self.index]):
+            return None
+        return float(forces[self.index] @ self._surface.normal)
 
     def residual(self, plant: Plant, kin: Kinematics, u: np.ndarray, t: float
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
