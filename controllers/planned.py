@@ -33,7 +33,7 @@ from fbmm.ocp.costs import ContactForce
 from fbmm.ocp.plant import Plant
 from fbmm.ocp.solver import SOLVERS, Plan, solve
 from fbmm.robot import Robot
-from fbmm.validation import check_integer
+from fbmm.validation import check_integer, check_real
 
 __all__ = ["Planned", "MPC", "MPC_STATUS"]
 
@@ -178,21 +178,15 @@ class MPC:
                                  "guess)")
         self.build, self.reference = build, reference
         self.horizon = check_integer("horizon", horizon, 1, "an integer >= 1 (nodes)")
-        try:
-            self.control_period = float(control_period)
-        except (TypeError, ValueError):
-            self.control_period = math.nan
-        if not (math.isfinite(self.control_period) and self.control_period > 0.0):
-            raise ParameterError("control_period", control_period, "a positive number of seconds")
+        self.control_period = check_real("control_period", control_period, "a positive number of seconds",
+                                         lambda x: x > 0.0)
         self.replan_every = _multiple("replan_period", replan_period, self.control_period, "the control period")
         self.max_iterations = check_integer("max_iterations", max_iterations, 1)
         if solver not in SOLVERS:
             raise ParameterError("solver", solver, f"one of {list(SOLVERS)}")
         self.solver = solver
-        if isinstance(force_integral, bool) or not (isinstance(force_integral, int | float)
-                                                    and math.isfinite(force_integral) and force_integral >= 0.0):
-            raise ParameterError("force_integral", force_integral, "a finite gain >= 0 [1/s] (0: none)")
-        self.force_integral = float(force_integral)
+        self.force_integral = check_real("force_integral", force_integral, "a finite gain >= 0 [1/s] (0: none)",
+                                         lambda x: x >= 0.0)
         self.force_offset = 0.0
         self.warm_start = warm_start
         self.fallback = fallback
@@ -270,7 +264,6 @@ class MPC:
         plant = self.plant
         x = plant.state(measurement.q, measurement.v)
         fallback_cmd = self.fallback(t, measurement) if self.fallback is not None else None
-        info: dict[str, Any] = {}
         if self.force_integral > 0.0:
             self._integrate_force(measurement)
         if self.calls % self.replan_every == 0:
@@ -283,13 +276,12 @@ class MPC:
             self.log.append({"t": t, "status": status, "iterations": float(new.iterations),
                              "seconds": new.seconds, "cost": new.cost})
             self._status = status
-            info = {"mpc_iterations": float(new.iterations), "mpc_solve_s": new.seconds}
+            info: dict[str, Any] = {"mpc_iterations": float(new.iterations), "mpc_solve_s": new.seconds}
         else:
             info = {"mpc_iterations": 0.0, "mpc_solve_s": 0.0}
         self.calls += 1
         plan = self.plan
-        end = None if plan is None else plan.t0 + len(plan.us) * plan.interval
-        if plan is None or (end is not None and t >= end):
+        if plan is None or t >= plan.t0 + len(plan.us) * plan.interval:
             if fallback_cmd is None:
                 raise SimulationError(f"MPC has no usable plan at t = {t:g} s (the last solve: status "
                                       f"{self.log[-1]['status'] if self.log else 'none'}) and no fallback "
