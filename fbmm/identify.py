@@ -237,13 +237,9 @@ def recording_from_result(result: Result, noise: float = 0.01, seed: int = 0,
     added = result.added_actuators()
     sim = Simulator(robot, surfaces, None, dt=float(meta["dt"]), engine="reference",
                     actuators=_actuators(surfaces, added))
-    names = [c.name for c in surfaces]
     series = result.arrays
-    active = {k.removeprefix("active."): np.asarray(v).reshape(len(result), -1)
-              for k, v in series.items() if k.startswith("active.")}
-    clean = _channels_from_states(sim, np.asarray(series["q"]), np.asarray(series["v"]),
-                                  {n: np.asarray(series[f"contact.{n}.normal_force"]) for n in names},
-                                  {n: np.asarray(series[f"contact.{n}.friction"]) for n in names}, active)
+    active = _active_of(result)
+    clean = _channels_of(sim, result, active)
     rng = np.random.default_rng(seed)
     channels, sigma = {}, {}
     for name, arr in clean.items():
@@ -254,6 +250,21 @@ def recording_from_result(result: Result, noise: float = 0.01, seed: int = 0,
                      np.asarray(series["tau"]), active, robot.name, dict(meta.get("robot_params") or {}),
                      list(meta.get("surfaces") or []), sigma,
                      dict(truth) if truth is not None else None, added)
+
+
+def _active_of(result: Result) -> dict[str, np.ndarray]:
+    """A run's active actuators' recorded forces by name, one row per sample."""
+    return {k.removeprefix("active."): np.asarray(v).reshape(len(result), -1)
+            for k, v in result.arrays.items() if k.startswith("active.")}
+
+
+def _channels_of(sim: Simulator, result: Result, active: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The sensor channels of a run of ``sim`` (:func:`_channels_from_states` on its recorded states and forces)."""
+    series = result.arrays
+    names = [c.name for c in sim.setup.surfaces]
+    return _channels_from_states(sim, np.asarray(series["q"]), np.asarray(series["v"]),
+                                 {m: np.asarray(series[f"contact.{m}.normal_force"]) for m in names},
+                                 {m: np.asarray(series[f"contact.{m}.friction"]) for m in names}, active)
 
 
 def _actuators(surfaces: Sequence[PlaneContact], described: Sequence[Mapping[str, Any]]) -> list[PointActuator]:
@@ -539,22 +550,21 @@ class _Problem:
                 setattr(by_name[name], par.ref.attr, getattr(self.elements[name], par.ref.attr))
         return robot, surfaces
 
-    def simulate(self, seg: _Segment, xi: np.ndarray) -> dict[str, np.ndarray]:
-        """The predicted channels of one segment (native engine, the recorded commands replayed)."""
+    def _replay(self, a: int, b: int, q0: np.ndarray, v0: np.ndarray) -> tuple[Simulator, Result]:
+        """The native engine from ``(q0, v0)`` at sample ``a`` to sample ``b - 1``, the recorded commands replayed."""
         rec = self.rec
         robot, surfaces = self._native_sim()
-        a, b = seg.start, seg.stop
         ctrl = _Replay(rec.tau[a:b], {n: rec.active[n][a:b] for n in rec.active if n in self.act_names},
                        rec.dt, 0.0)
         sim = Simulator(robot, surfaces, ctrl, dt=rec.dt, actuators=self.added)
-        q0, v0 = self._state(seg, xi)
         res = sim.run(sim.reset(q0, v0), (b - a - 1) * rec.dt)
         self.steps += b - a - 1
-        names = [c.name for c in sim.setup.surfaces]
-        active = {k.removeprefix("active."): np.asarray(v) for k, v in res.arrays.items() if k.startswith("active.")}
-        return _channels_from_states(sim, np.asarray(res.q), np.asarray(res.v),
-                                     {n: np.asarray(res.arrays[f"contact.{n}.normal_force"]) for n in names},
-                                     {n: np.asarray(res.arrays[f"contact.{n}.friction"]) for n in names}, active)
+        return sim, res
+
+    def simulate(self, seg: _Segment, xi: np.ndarray) -> dict[str, np.ndarray]:
+        """The predicted channels of one segment (native engine, the recorded commands replayed)."""
+        sim, res = self._replay(seg.start, seg.stop, *self._state(seg, xi))
+        return _channels_of(sim, res, _active_of(res))
 
     def residual_segment(self, seg: _Segment, pred: dict[str, np.ndarray]) -> np.ndarray:
         rows = self._rows(seg)
@@ -746,7 +756,7 @@ class _Problem:
                 fitted[j] = xi
                 continue
             starts = [xi]
-            prev = dict(before or {}).get(j)
+            prev = (before or {}).get(j)
             if j - 1 in fitted and self.segments[j - 1].stop == whole.start:
                 prev = (self.segments[j - 1], fitted[j - 1])
             if prev is not None:
@@ -773,17 +783,10 @@ class _Problem:
         """
         if prev.stop != seg.start:
             raise ValueError("carried: the segments are not consecutive")
-        rec = self.rec
-        robot, surfaces = self._native_sim()
-        ctrl = _Replay(rec.tau[prev.start:seg.start + 1],
-                       {n: rec.active[n][prev.start:seg.start + 1] for n in rec.active if n in self.act_names},
-                       rec.dt, 0.0)
-        sim = Simulator(robot, surfaces, ctrl, dt=rec.dt, actuators=self.added)
         try:
-            res = sim.run(sim.reset(*self._state(prev, xi)), (seg.start - prev.start) * rec.dt)
+            _, res = self._replay(prev.start, seg.start + 1, *self._state(prev, xi))
         except (SimulationError, ParameterError):
             return None
-        self.steps += seg.start - prev.start
         q_end, v_end = np.asarray(res.q)[-1], np.asarray(res.v)[-1]
         if not (np.all(np.isfinite(q_end)) and np.all(np.isfinite(v_end))):
             return None
