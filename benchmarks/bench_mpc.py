@@ -133,6 +133,12 @@ def _statuses(res: Any) -> dict[str, int]:
     return {names[float(s)]: int(np.sum(status[replans] == s)) for s in np.unique(status[replans])}
 
 
+def _mpc_on(plant: Any, nominal: Any, overrides: dict[str, Any]) -> Any:
+    """The scenario MPC for ``plant``: planned with ``nominal``'s model, or the plant's own in the noise case."""
+    noise = "noise_q" in overrides  # the noise case plans with the plant's own (exact) model
+    return build_mpc(plant, model=None if noise else nominal.robot, surface=None if noise else nominal.surface)
+
+
 def robustness(duration: float) -> dict[str, Any]:
     """The planar MPC with the nominal model on perturbed plants (module docstring)."""
     nominal = sims.load_scenario("planar", duration=duration)
@@ -141,8 +147,7 @@ def robustness(duration: float) -> dict[str, Any]:
         plant = sims.load_scenario("planar", duration=duration, **overrides)
         force = float(plant.params["F_d"])
         ref = sims.run(plant)
-        noise = "noise_q" in overrides  # the noise case plans with the plant's own (exact) model
-        mpc = build_mpc(plant, model=None if noise else nominal.robot, surface=None if noise else nominal.surface)
+        mpc = _mpc_on(plant, nominal, overrides)
         t0 = time.perf_counter()
         res = sims.run(dataclasses.replace(plant, controller=mpc))
         out[name] = {"overrides": overrides, "wall_s": time.perf_counter() - t0, "statuses": _statuses(res),
@@ -170,8 +175,7 @@ def spatial(cases: Sequence[str] = ("nominal", *SPATIAL_ROBUSTNESS)) -> dict[str
         overrides = {} if name == "nominal" else SPATIAL_ROBUSTNESS[name]
         plant = sims.load_scenario("spatial", **overrides)
         ref = _run_or_diverged(plant)
-        noise = "noise_q" in overrides  # the noise case plans with the plant's own (exact) model
-        mpc = build_mpc(plant, model=None if noise else nominal.robot, surface=None if noise else nominal.surface)
+        mpc = _mpc_on(plant, nominal, overrides)
         t0 = time.perf_counter()
         res = _run_or_diverged(dataclasses.replace(plant, controller=mpc))
         wall = time.perf_counter() - t0

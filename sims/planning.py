@@ -79,7 +79,8 @@ def task_of(scenario: Any) -> Task:
 
 def plant_of(scenario: Any, n_steps: int, robot: fbmm.Robot, surface: fbmm.PlaneContact | None = None) -> Plant:
     """The plant of ``robot`` on the scenario's surface (or the model ``surface`` a study plans with)."""
-    return Plant(robot, surface or task_of(scenario).surface, task_of(scenario).dt, n_steps)
+    task = task_of(scenario)
+    return Plant(robot, surface or task.surface, task.dt, n_steps)
 
 
 def hold_torques(scenario: Any, plant: Plant) -> np.ndarray:
