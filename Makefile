@@ -80,7 +80,8 @@ SAN_VENV := .venv-sanitize
 SAN_BIN := $(SAN_VENV)/bin
 SAN_STAMP := $(SAN_VENV)/.installed-$(SANITIZE)
 SAN_TESTS ?= tests/test_native_build.py tests/test_native_engine.py tests/test_native_controllers.py \
-	tests/test_step_equivalence.py tests/test_spring_damper.py tests/test_maxwell.py tests/test_fuzz_boundary.py
+	tests/test_step_equivalence.py tests/test_spring_damper.py tests/test_maxwell.py tests/test_fuzz_boundary.py \
+	tests/test_native_linearise.py
 SAN_PRELOAD := $(foreach lib,$(if $(findstring address,$(SANITIZE)),asan) $(if $(findstring undefined,$(SANITIZE)),ubsan),\
 	$(shell $(CXX) -print-file-name=lib$(lib).so))
 

@@ -44,13 +44,15 @@ naming the element) rather than linearised as if the memory were held.
 from __future__ import annotations
 
 import copy
+import dataclasses
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pinocchio as pin
 
+from fbmm.core.compiled import NativeEngine
 from fbmm.errors import ParameterError, SimulationError
 from fbmm.forces import Actuator, ForceElement, PlaneContact, PointActuator
 from fbmm.forces.base import point_jacobian, point_jacobians
@@ -210,22 +212,39 @@ def _central(fn: Callable[[np.ndarray], np.ndarray], x0: np.ndarray, steps: np.n
 class StepLinearisation:
     """Linearises single steps of one simulator setup (its own copies of the elements and its own data).
 
+    Two implementations of the same derivatives: the **native** twin (``Engine.linearise`` of the C++ engine,
+    ``fbmm/native/src/linearise.cpp``: the same z, u, parameters and latency forces, the step itself by the native
+    engine's own stages) and this class's Python code. ``engine="auto"`` takes the native one when the setup has
+    it: the extension is built, every passive element, surface and actuator has a native twin with its derivative
+    (the built-in suspension, tyres, plane contacts, joint and point actuators; a Python element or a subclass has
+    none) and the friction is differentiated analytically. ``tests/test_native_linearise.py`` holds the two equal.
+    The native twin is built from this object's element copies and rebuilt when one of their
+    :attr:`~fbmm.forces.ForceElement.PARAMETERS` changes (what :mod:`fbmm.identify` sets); any other attribute
+    changed afterwards needs a new StepLinearisation. After :meth:`jacobian`, :attr:`data` holds
+    :data:`~fbmm.forces.base.DERIVATIVE_KINEMATICS` of the step's ``(q, v)`` on both paths; the element copies'
+    ``values`` and contact states are those of the step on the Python path only.
+
     Args:
         setup: The simulator's setup (:attr:`fbmm.Simulator.setup`).
         eps: Relative step of the finite differences that remain (elements without a derivative; friction with
             ``friction="fd"``).
         friction: How the friction solve is differentiated: ``"analytic"`` (the implicit-function theorem at the
             solve's fixed point, :meth:`_friction_analytic`) or ``"fd"`` (central differences of the solve).
+        engine: ``"auto"``, ``"native"`` (an error when the setup has no native linearisation) or ``"python"``.
 
     Raises:
-        ParameterError: another ``friction``.
-        SimulationError: the setup has a force element with memory (not supported yet, see the module docstring).
+        ParameterError: another ``friction`` or ``engine``.
+        SimulationError: the setup has a force element with memory (not supported yet, see the module docstring);
+            ``engine="native"`` for a setup without a native linearisation (the message says why).
     """
 
-    def __init__(self, setup: Setup, eps: float = 1e-6, friction: str = "analytic") -> None:
+    def __init__(self, setup: Setup, eps: float = 1e-6, friction: str = "analytic", engine: str = "auto") -> None:
         if friction not in ("analytic", "fd"):
             raise ParameterError("friction", friction, "'analytic' (implicit-function derivative of the solve) or "
                                  "'fd' (central differences of the solve)")
+        if engine not in ("auto", "native", "python"):
+            raise ParameterError("engine", engine, "'auto' (the native linearisation when the setup has one), "
+                                 "'native' or 'python'")
         with_memory = [el.name for el in setup.passive if el.memory_size > 0]
         if with_memory:
             raise SimulationError(f"the step's linearisation does not support force elements with memory yet "
@@ -252,6 +271,96 @@ class StepLinearisation:
         self.nz = 2 * nv + 6 * n_pts
         self.nu = nv + setup.layout.n_active
         self.n_latency = 3 * len(self.surfaces) + 3
+        self._native: Any = None
+        self._native_params: tuple[float, ...] = ()
+        self.engine = "python"
+        if engine != "python":
+            why = self._build_native() if friction == "analytic" else "friction='fd' is the Python path's"
+            if why is None:
+                self.engine = "native"
+            elif engine == "native":
+                raise SimulationError(f"this setup has no native linearisation: {why}")
+
+    # -- the native twin --------------------------------------------------------------------------------
+    def _parameters(self) -> tuple[float, ...]:
+        return tuple(float(getattr(el, a)) for el in (*self.passive, *self.surfaces) for a in el.PARAMETERS)
+
+    def _build_native(self) -> str | None:
+        """Build the native twin from this object's copies; None, or why there is none."""
+        setup = self.setup
+        twin_setup = dataclasses.replace(
+            setup, passive=self.passive, surfaces=self.surfaces, actuators=self.actuators,
+            sensed=list(self.sensed), elements=[*self.passive, *self.surfaces],
+            controller=None)
+        try:
+            eng = NativeEngine(twin_setup)._eng
+        except (ImportError, SimulationError) as exc:
+            return str(exc)
+        missing = list(eng.without_derivatives())
+        if missing:
+            return f"no native derivative of {', '.join(repr(m) for m in missing)}"
+        self._native = eng
+        self._native_params = self._parameters()
+        return None
+
+    def _native_engine(self) -> Any:
+        """The native twin, rebuilt if a parameter of an element changed since it was built."""
+        if self._parameters() != self._native_params:
+            self._build_native()
+        return self._native
+
+    def _element_indices(self, params: Sequence[StepParameter]) -> list[tuple[list[int], str]]:
+        order = {el.name: i for i, el in enumerate([*self.passive, *self.surfaces])}
+        out = []
+        for par in params:
+            unknown = [n for n in par.elements if n not in order]
+            if unknown:
+                raise ParameterError("params", par.elements, f"names of passive elements or surfaces among "
+                                     f"{sorted(order)}")
+            out.append(([order[n] for n in par.elements], par.attr))
+        return out
+
+    def _jacobian_native(self, q: np.ndarray, v: np.ndarray, tau_cmd: np.ndarray, active_cmd: np.ndarray, t: float,
+                         has_prev: bool, params: Sequence[StepParameter]) -> StepJacobian:
+        eng = self._native_engine()
+        d = eng.linearise(np.asarray(q, dtype=float), np.asarray(v, dtype=float), np.asarray(tau_cmd, dtype=float),
+                          np.asarray(active_cmd, dtype=float), float(t), bool(has_prev), self._element_indices(params))
+        model, data = self.model, self.data
+        pin.forwardKinematics(model, data, q, v)
+        pin.updateFramePlacements(model, data)
+        pin.computeJointJacobians(model, data)
+        pin.computeJointKinematicHessians(model, data)
+        n_par = len(params)
+        return StepJacobian(np.array(q), np.array(v), d["q_next"], d["v_next"], d["A"], d["B"], d["latency_z"],
+                            d["latency_u"], bool(d["friction"]), d["P"] if n_par else None,
+                            d["latency_p"] if n_par else None, d["latency"])
+
+    def node(self, q: np.ndarray, v: np.ndarray, tau_cmd: np.ndarray, active_cmd: np.ndarray, t: float,
+             n_steps: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool]:
+        """``n_steps`` steps with the command held and the chained derivatives of ``(δq, v)``.
+
+        Returns ``(q_next, v_next, F_x, F_u, friction)`` with ``F_x = A_n ⋯ A_1`` (2nv, 2nv) and
+        ``F_u = Σ_i A_n ⋯ A_{i+1} B_i`` (2nv, nu) of the ``(δq, v)`` blocks (the accelerometer blocks do not enter
+        the dynamics); one native call on the native path.
+        """
+        if self.engine == "native":
+            qn, vn, fx, fu, fr = self._native_engine().linearise_node(
+                np.asarray(q, dtype=float), np.asarray(v, dtype=float), np.asarray(tau_cmd, dtype=float),
+                np.asarray(active_cmd, dtype=float), float(t), int(n_steps))
+            return qn, vn, fx, fu, bool(fr)
+        nv = self.model.nv
+        fx, fu = np.eye(2 * nv), np.zeros((2 * nv, self.nu))
+        friction = False
+        for i in range(int(n_steps)):
+            jac = self.jacobian(q, v, tau_cmd, active_cmd, t + i * self.setup.dt)
+            a_i = jac.A[:2 * nv, :2 * nv]
+            fx = a_i @ fx
+            fu = a_i @ fu + jac.B[:2 * nv]
+            q, v = jac.q_next, jac.v_next
+            friction = friction or jac.friction_fd
+            if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
+                raise SimulationError(f"the planning step became non-finite at step {i}")
+        return q, v, fx, fu, friction
 
     # -- the blocks of z --------------------------------------------------------------------------------
     @property
@@ -505,6 +614,8 @@ class StepLinearisation:
                 has none) through ABA, the friction solve (central differences, as for the state; ``μ`` by
                 central differences of the solve) and the integrator.
         """
+        if self.engine == "native":
+            return self._jacobian_native(q, v, tau_cmd, active_cmd, t, has_prev, params)
         s = self.setup
         model, data, dyn = self.model, self.data, self._dyn
         nv, dt = model.nv, s.dt

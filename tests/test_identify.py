@@ -7,6 +7,7 @@ import copy
 import numpy as np
 import pinocchio as pin
 import pytest
+from contact_cases import two_contacts
 
 import fbmm
 from fbmm import identify as ident
@@ -92,21 +93,13 @@ def test_step_parameter_derivative_against_central_differences():
 def test_analytic_friction_derivative_equals_central_differences_of_the_solve(mus):
     """Two contacts with friction at once (the EE on a roof, link3 on a wall), sliding or sticking: the step's
     derivatives with the friction solve differentiated analytically equal those with its central differences."""
-    robot = fbmm.load_robot("spatial")
-    model, data = robot.model, robot.model.createData()
-    rng = np.random.default_rng(5)
-    q = pin.integrate(model, robot.static_equilibrium(robot.q0), 0.02 * rng.standard_normal(model.nv))
-    v = 0.2 * rng.standard_normal(model.nv)
-    pin.framesForwardKinematics(model, data, q)
-    surfaces = []
-    for name, frame, normal, mu in (("w", "ee", [0, 0, -1.0], mus[0]), ("s", "link3", [1.0, 0, 0], mus[1])):
-        pos = data.oMf[model.getFrameId(frame)].translation
-        surfaces.append(PlaneContact(pos + 0.002 * np.array(normal), normal, 2000.0, 5.0, mu, frame=frame, name=name))
+    robot, q, v, surfaces = two_contacts(mus)
+    model = robot.model
     sim = fbmm.Simulator(robot, surfaces, None, dt=1e-3, engine="reference")
     refs = [StepParameter(("w",), "mu"), StepParameter(("s",), "mu"), StepParameter(("w", "s"), "stiffness")]
     out = {}
     for mode in ("analytic", "fd"):
-        lin = StepLinearisation(sim.setup, friction=mode)
+        lin = StepLinearisation(sim.setup, friction=mode, engine="python")
         out[mode] = lin.jacobian(q, v, np.zeros(model.nv), np.zeros(lin.nu - model.nv), 0.0, params=refs)
         assert all(c.in_contact for c in lin.surfaces)
     for name in ("A", "P", "latency_z", "latency_p"):

@@ -15,10 +15,11 @@ the actuators, semi-implicit Euler). Nothing of the dynamics is written again he
 
 Its derivatives ``F_x = ∂dx_{k+1}/∂dx_k`` and ``F_u = ∂dx_{k+1}/∂u_k`` chain the ``n_steps`` single-step
 Jacobians of :class:`fbmm.step_jacobian.StepLinearisation` (Pinocchio's ABA derivatives, the elements' own
-Jacobians, central differences of the friction solve alone), each taken at the intermediate state the
-linearisation itself steps to: ``F_x = A_n ⋯ A_1`` and ``F_u = Σ_i A_n ⋯ A_{i+1} B_i`` (the command is held over
-the node). The accelerometer and latency blocks of that Jacobian do not enter: nothing of the dynamics depends on
-them (the sensors feed only a controller, and a plan has none).
+Jacobians, the friction solve's implicit-function derivative; the native engine's twin of them, one C++ call a
+node, when the setup has one), each taken at the intermediate state the linearisation itself steps to:
+``F_x = A_n ⋯ A_1`` and ``F_u = Σ_i A_n ⋯ A_{i+1} B_i`` (the command is held over the node). The
+accelerometer and latency blocks of that Jacobian do not enter: nothing of the dynamics depends on them (the
+sensors feed only a controller, and a plan has none).
 """
 
 from __future__ import annotations
@@ -175,6 +176,17 @@ class Plant:
         upper = np.where(np.isfinite(upper) & (upper < 1e300), upper, np.inf)
         return -upper, upper
 
+    @property
+    def linearisation(self) -> StepLinearisation:
+        """The step's linearisation the derivatives chain (built at first use; native when the setup has one)."""
+        if self._lin is None:
+            self._lin = StepLinearisation(self.sim.setup)
+        return self._lin
+
+    @linearisation.setter
+    def linearisation(self, lin: StepLinearisation) -> None:
+        self._lin = lin
+
     # -- the node -------------------------------------------------------------------------------------
     def step(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         """``f(x, u)``: ``n_steps`` steps of the engine from ``x`` with ``u`` held.
@@ -195,26 +207,12 @@ class Plant:
     def derivatives(self, x: np.ndarray, u: np.ndarray) -> NodeDerivatives:
         """``f(x, u)`` and ``F_x``, ``F_u`` chained from the single-step Jacobians (module docstring).
 
-        The step here is :class:`~fbmm.step_jacobian.StepLinearisation`'s, which repeats the engine's physics;
-        ``x_next`` equals :meth:`step` to rounding (tested).
+        By :meth:`fbmm.step_jacobian.StepLinearisation.node`: on the native engine's linearisation (one C++ call a
+        node) when the setup has one, else the Python one; ``x_next`` equals :meth:`step` to rounding (tested).
         """
-        if self._lin is None:
-            self._lin = StepLinearisation(self.sim.setup)
-        lin = self._lin
         q, v = self.split(x)
         tau, active = self.command(u)
-        nv = self.nv
-        fx = np.eye(2 * nv)
-        fu = np.zeros((2 * nv, self.nu))
-        b_u = np.vstack([self.S_tau, self.S_act])
-        friction = False
-        for _ in range(self.n_steps):
-            jac = lin.jacobian(q, v, tau, active, 0.0)
-            a_i = jac.A[:2 * nv, :2 * nv]
-            fx = a_i @ fx
-            fu = a_i @ fu + jac.B[:2 * nv] @ b_u
-            q, v = jac.q_next, jac.v_next
-            friction = friction or jac.friction_fd
-            if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
-                raise SimulationError("the planning step became non-finite")
-        return NodeDerivatives(self.state(q, v), fx, fu, friction)
+        q, v, fx, fu, friction = self.linearisation.node(q, v, tau, active, 0.0, self.n_steps)
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
+            raise SimulationError("the planning step became non-finite")
+        return NodeDerivatives(self.state(q, v), fx, fu @ np.vstack([self.S_tau, self.S_act]), friction)

@@ -862,6 +862,49 @@ void fbmm_bind_engine(nb::module_& m) {
           },
           "q"_a, "v"_a, "t"_a,
           "The passive elements' and contacts' generalised force at (q, v, t) and each element's values (tests).")
+      .def("without_derivatives", &fbmm::Engine::without_derivatives,
+           "The elements and actuators linearise cannot differentiate (empty: it can).")
+      .def(
+          "linearise",
+          [](fbmm::Engine& e, const Vec& q, const Vec& v, const Vec& tau_cmd, const Vec& active_cmd, double t,
+             bool has_prev, const std::vector<std::pair<std::vector<int>, std::string>>& params) {
+            std::vector<fbmm::StepParam> ps;
+            for (const auto& p : params) ps.push_back(fbmm::StepParam{p.first, p.second});
+            fbmm::StepDerivatives d;
+            {
+              nb::gil_scoped_release release;
+              d = e.linearise(q, v, tau_cmd, active_cmd, t, has_prev, ps);
+            }
+            nb::dict out;
+            out["q_next"] = d.q_next;
+            out["v_next"] = d.v_next;
+            out["A"] = d.A;
+            out["B"] = d.B;
+            out["P"] = d.P;
+            out["latency_z"] = d.latency_z;
+            out["latency_u"] = d.latency_u;
+            out["latency_p"] = d.latency_p;
+            out["latency"] = d.latency;
+            out["friction"] = d.friction;
+            return out;
+          },
+          "q"_a, "v"_a, "tau_cmd"_a, "active_cmd"_a, "t"_a, "has_prev"_a, "params"_a,
+          "The derivatives of one step (fbmm/native/include/fbmm/linearise.hpp): a dict of q_next, v_next, A, B, P, "
+          "latency_z, latency_u, latency_p, latency, friction; params: (element indices, attribute) pairs.")
+      .def(
+          "linearise_node",
+          [](fbmm::Engine& e, const Vec& q, const Vec& v, const Vec& tau_cmd, const Vec& active_cmd, double t,
+             int n_steps) {
+            fbmm::NodeDerivatives d;
+            {
+              nb::gil_scoped_release release;
+              d = e.linearise_node(q, v, tau_cmd, active_cmd, t, n_steps);
+            }
+            return nb::make_tuple(d.q_next, d.v_next, d.Fx, d.Fu, d.friction);
+          },
+          "q"_a, "v"_a, "tau_cmd"_a, "active_cmd"_a, "t"_a, "n_steps"_a,
+          "n_steps steps with the command held and the chained derivatives of (dq, v): (q_next, v_next, Fx, Fu "
+          "(2 nv, nv + n_active), friction).")
       .def_prop_ro("n_active", &fbmm::Engine::n_actuator_values)
       .def_prop_ro("n_memory", &fbmm::Engine::n_memory, "The size of State.element_memory.")
       .def(

@@ -3,6 +3,7 @@
 
 #include <pinocchio/algorithm/frames.hpp>
 #include <pinocchio/algorithm/jacobian.hpp>
+#include <pinocchio/algorithm/kinematics-derivatives.hpp>
 
 #include "fbmm/engine.hpp"
 
@@ -13,6 +14,33 @@ constexpr auto kLWA = pinocchio::LOCAL_WORLD_ALIGNED;
 
 }  // namespace
 
+PointJacobians point_jacobians(const Model& model, Data& data, int frame_id) {
+  const Eigen::Index nv = model.nv;
+  PointJacobians out;
+  Jacobian jac = Jacobian::Zero(6, nv);
+  pinocchio::getFrameJacobian(model, data, static_cast<pinocchio::FrameIndex>(frame_id), kLWA, jac);
+  out.J = jac.topRows<3>();
+  pinocchio::Tensor<double, 3> hess(6, nv, nv);
+  hess.setZero();
+  pinocchio::getFrameKinematicHessian(model, data, static_cast<pinocchio::FrameIndex>(frame_id), kLWA, hess);
+  for (int a = 0; a < 3; ++a) {
+    out.H[static_cast<std::size_t>(a)].resize(nv, nv);
+    for (Eigen::Index k = 0; k < nv; ++k)
+      for (Eigen::Index i = 0; i < nv; ++i) out.H[static_cast<std::size_t>(a)](i, k) = hess(a, i, k);
+  }
+  return out;
+}
+
+Eigen::Matrix<double, 3, Eigen::Dynamic> contract_velocity(const PointJacobians& pj, const Vec& x) {
+  Eigen::Matrix<double, 3, Eigen::Dynamic> out(3, pj.J.cols());
+  for (int a = 0; a < 3; ++a) out.row(a) = x.transpose() * pj.H[static_cast<std::size_t>(a)];
+  return out;
+}
+
+Mat contract_force(const PointJacobians& pj, const Vec3& w) {
+  return w[0] * pj.H[0] + w[1] * pj.H[1] + w[2] * pj.H[2];
+}
+
 LinearSuspension::LinearSuspension(std::string name, int iq, int iv, double k, double c, double rest)
     : ForceElement(std::move(name)), iq_(iq), iv_(iv), k_(k), c_(c), rest_(rest) {}
 
@@ -22,6 +50,29 @@ void LinearSuspension::compute(const StepContext& ctx, Vec& tau) {
   tau[iv_] += f;
   values_[0] = f;
   values_[1] = d;
+}
+
+bool LinearSuspension::has_derivatives(const Model& model) const {
+  // the tangent perturbation moves q_j one for one only on a one-coordinate joint (as the Python twin)
+  for (pinocchio::JointIndex j = 1; j < static_cast<pinocchio::JointIndex>(model.njoints); ++j)
+    if (model.idx_vs[j] == iv_) return model.nqs[j] == 1 && model.idx_qs[j] == iq_;
+  return false;
+}
+
+void LinearSuspension::add_derivatives(const StepContext&, Mat& kq, Mat& kv) const {
+  kq(iv_, iv_) -= k_;
+  kv(iv_, iv_) -= c_;
+}
+
+bool LinearSuspension::add_param_derivative(const StepContext& ctx, const std::string& attr, Vec& out) const {
+  if (attr == "k") {
+    out[iv_] -= ctx.q[iq_] - rest_;
+  } else if (attr == "c") {
+    out[iv_] -= ctx.v[iv_];
+  } else {
+    return false;
+  }
+  return true;
 }
 
 Tyre::Tyre(std::string name, int frame_id, double K1, double K2, double c, double z0, bool unilateral, int nv)
@@ -44,6 +95,33 @@ void Tyre::compute(const StepContext& ctx, Vec& tau) {
   tau += jac_.row(2).transpose() * f;
   values_[0] = f;
   values_[1] = delta;
+}
+
+void Tyre::add_derivatives(const StepContext& ctx, Mat& kq, Mat& kv) const {
+  // τ = J_zᵀ f(δ, δ̇): ∂δ/∂q = −J_z, ∂δ̇/∂q = −vᵀH_z, ∂δ̇/∂v = −J_z (Tyre.tau_derivatives)
+  const PointJacobians pj = point_jacobians(ctx.model, ctx.data, frame_id_);
+  const Vec jz = pj.J.row(2).transpose();
+  const double delta = z0_ - ctx.data.oMf[frame_id_].translation()[2];
+  const double delta_dot = -jz.dot(ctx.v);
+  if (unilateral_ && (delta < 0.0 || (K1_ * delta + K2_) * delta + c_ * delta_dot < 0.0)) return;
+  const double f = force_law(delta, delta_dot);
+  const double df_ddelta = 2.0 * K1_ * delta + K2_;
+  const Vec df_dq = -df_ddelta * jz - c_ * (ctx.v.transpose() * pj.H[2]).transpose();
+  kq += jz * df_dq.transpose() + f * pj.H[2];
+  kv += jz * (-c_ * jz).transpose();
+}
+
+bool Tyre::add_param_derivative(const StepContext& ctx, const std::string& attr, Vec& out) const {
+  if (attr != "K1" && attr != "K2" && attr != "c") return false;
+  Jacobian jac = Jacobian::Zero(6, ctx.model.nv);
+  pinocchio::getFrameJacobian(ctx.model, ctx.data, frame_id_, kLWA, jac);
+  const Vec jz = jac.row(2).transpose();
+  const double delta = z0_ - ctx.data.oMf[frame_id_].translation()[2];
+  const double delta_dot = -jz.dot(ctx.v);
+  if (unilateral_ && (delta < 0.0 || (K1_ * delta + K2_) * delta + c_ * delta_dot < 0.0)) return true;
+  const double d = attr == "K1" ? delta * delta : (attr == "K2" ? delta : delta_dot);
+  out += d * jz;
+  return true;
 }
 
 PlaneContact::PlaneContact(std::string name, int frame_id, const Vec3& point, const Vec3& normal,
@@ -85,6 +163,52 @@ void PlaneContact::compute(const StepContext& ctx, Vec& tau) {
   }
 }
 
+double PlaneContact::normal_force_derivatives(const StepContext& ctx, Vec& dq, Vec& dv) const {
+  const Eigen::Index nv = ctx.model.nv;
+  const PointJacobians pj = point_jacobians(ctx.model, ctx.data, frame_id_);
+  const double delta = penetration(ctx.data.oMf[frame_id_].translation());
+  const Vec n_jac = pj.J.transpose() * normal_;
+  const double fn = stiffness_ * delta - damping_ * n_jac.dot(ctx.v);
+  dq = Vec::Zero(nv);
+  dv = Vec::Zero(nv);
+  if (!(delta > 0.0 && fn > 0.0)) return 0.0;
+  const Mat n_hess = contract_force(pj, normal_);  // (i, k) = ∂(nᵀJ)_i/∂δq_k
+  dq = -stiffness_ * n_jac - damping_ * (ctx.v.transpose() * n_hess).transpose();
+  dv = -damping_ * n_jac;
+  return fn;
+}
+
+void PlaneContact::add_derivatives(const StepContext& ctx, Mat& kq, Mat& kv) const {
+  // τ = Jᵀn f_n (PlaneContact.tau_derivatives); friction is the engine's solve, differentiated there
+  Vec dq, dv;
+  const double fn = normal_force_derivatives(ctx, dq, dv);
+  if (fn == 0.0) return;
+  const PointJacobians pj = point_jacobians(ctx.model, ctx.data, frame_id_);
+  const Vec n_jac = pj.J.transpose() * normal_;
+  kq += n_jac * dq.transpose() + fn * contract_force(pj, normal_);
+  kv += n_jac * dv.transpose();
+}
+
+double PlaneContact::normal_force_param(const StepContext& ctx, const std::string& attr) const {
+  Jacobian jac = Jacobian::Zero(6, ctx.model.nv);
+  pinocchio::getFrameJacobian(ctx.model, ctx.data, frame_id_, kLWA, jac);
+  const double delta = penetration(ctx.data.oMf[frame_id_].translation());
+  const double n_vel = normal_.dot(jac.topRows<3>() * ctx.v);
+  if (!(delta > 0.0 && stiffness_ * delta - damping_ * n_vel > 0.0)) return 0.0;
+  if (attr == "stiffness") return delta;
+  if (attr == "damping") return -n_vel;
+  return 0.0;
+}
+
+bool PlaneContact::add_param_derivative(const StepContext& ctx, const std::string& attr, Vec& out) const {
+  if (attr != "stiffness" && attr != "damping" && attr != "mu") return false;
+  if (attr == "mu") return true;
+  Jacobian jac = Jacobian::Zero(6, ctx.model.nv);
+  pinocchio::getFrameJacobian(ctx.model, ctx.data, frame_id_, kLWA, jac);
+  out += normal_force_param(ctx, attr) * (jac.topRows<3>().transpose() * normal_);
+  return true;
+}
+
 void PlaneContact::set_friction(const Vec3& f, bool sticking) {
   for (int i = 0; i < 3; ++i) {
     values_[2 + i] = f[i];
@@ -101,6 +225,10 @@ void JointActuator::compute(const StepContext&, const double* command, Vec& tau)
     tau[iv_[i]] += command[i];
     force_[static_cast<Eigen::Index>(i)] = command[i];
   }
+}
+
+void JointActuator::add_derivatives(const StepContext&, const double*, Mat&, Eigen::Ref<Mat> du) const {
+  for (std::size_t i = 0; i < iv_.size(); ++i) du(iv_[i], static_cast<Eigen::Index>(i)) += 1.0;
 }
 
 PointActuator::PointActuator(std::string name, std::vector<int> frame_ids, const Vec3& direction,
@@ -121,6 +249,16 @@ void PointActuator::compute(const StepContext& ctx, const double* command, Vec& 
       pinocchio::getFrameJacobian(ctx.model, ctx.data, frame_ids_[i], kLWA, jac_);
       tau += jac_.topRows<3>().transpose() * (u * direction_);
     }
+  }
+}
+
+void PointActuator::add_derivatives(const StepContext& ctx, const double* command, Mat& kq,
+                                    Eigen::Ref<Mat> du) const {
+  if (!active()) return;
+  for (std::size_t i = 0; i < frame_ids_.size(); ++i) {
+    const PointJacobians pj = point_jacobians(ctx.model, ctx.data, frame_ids_[i]);
+    if (command[i] != 0.0) kq += command[i] * contract_force(pj, direction_);
+    du.col(static_cast<Eigen::Index>(i)) += pj.J.transpose() * direction_;
   }
 }
 

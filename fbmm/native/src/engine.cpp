@@ -138,18 +138,6 @@ State Engine::new_state(const Vec& q, const Vec& v, std::uint64_t seed) const {
 
 namespace {
 
-/// Releases what it claimed when the call ends, however it ends.
-class Claimed {
- public:
-  explicit Claimed(InUse& flag) : flag_(flag) {}
-  ~Claimed() { flag_.release(); }
-  Claimed(const Claimed&) = delete;
-  Claimed& operator=(const Claimed&) = delete;
-
- private:
-  InUse& flag_;
-};
-
 template <class Derived>
 bool all_finite(const Eigen::MatrixBase<Derived>& x) {
   for (Eigen::Index i = 0; i < x.size(); ++i)
@@ -221,10 +209,10 @@ Status Engine::advance(State& state, std::int64_t n, Recorder* rec, bool final_r
                             ? "this state is already being stepped by this thread (a step from a callback of its own step)"
                             : "this state is being stepped by another thread; a State is stepped by one thread at a "
                               "time (copy it: state.copy())");
-  Claimed state_claim(state.in_use);
+  ClaimedBy state_claim(state.in_use);
   std::unique_lock<std::mutex> lock(mutex_);  // another thread stepping another state of this engine: wait
   if (!stepping_.try_claim()) throw ConcurrentUse("the engine is already being stepped");
-  Claimed engine_claim(stepping_);
+  ClaimedBy engine_claim(stepping_);
   check_fits(state);
   if (n < 0) throw std::invalid_argument("n = " + std::to_string(n) + " steps; valid: n >= 0");
   if (n > kMaxStepIndex - state.k)
@@ -294,7 +282,7 @@ Vec Engine::passive_forces(const Vec& q, const Vec& v, double t) {
   if (stepping_.held_here()) throw ConcurrentUse("passive_forces was called from a callback of this engine's step");
   std::unique_lock<std::mutex> lock(mutex_);
   if (!stepping_.try_claim()) throw ConcurrentUse("the engine is already being stepped");
-  Claimed engine_claim(stepping_);
+  ClaimedBy engine_claim(stepping_);
   if (q.size() != model_.nq || v.size() != model_.nv)
     throw StateError("passive_forces: q has " + std::to_string(q.size()) + " values and v " + std::to_string(v.size()) +
                      "; valid: nq = " + std::to_string(model_.nq) + " and nv = " + std::to_string(model_.nv));

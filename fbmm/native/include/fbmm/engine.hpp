@@ -21,6 +21,7 @@
 
 #include <pinocchio/multibody.hpp>
 
+#include "fbmm/linearise.hpp"
 #include "fbmm/noise.hpp"
 
 namespace fbmm {
@@ -75,6 +76,18 @@ class InUse {
   std::atomic<std::thread::id> owner_{};
 };
 
+/// Releases an InUse claimed (try_claim) when the scope ends, however it ends.
+class ClaimedBy {
+ public:
+  explicit ClaimedBy(InUse& flag) : flag_(flag) {}
+  ~ClaimedBy() { flag_.release(); }
+  ClaimedBy(const ClaimedBy&) = delete;
+  ClaimedBy& operator=(const ClaimedBy&) = delete;
+
+ private:
+  InUse& flag_;
+};
+
 /// What an element or a controller may read during a step: the kinematics of (q, v) are in data.
 struct StepContext {
   const Model& model;
@@ -123,6 +136,27 @@ class ForceElement {
   virtual bool calls_python() const { return false; }
   const std::string& name() const { return name_; }
 
+  // -- derivatives (Engine::linearise; each the twin of its Python class's tau_derivatives / param_derivatives) --
+  /// Whether add_derivatives() is this element's own (an element without one makes Engine::linearise refuse).
+  virtual bool has_derivatives(const Model& model) const {
+    (void)model;
+    return false;
+  }
+  /// Add ∂τ/∂δq and ∂τ/∂v of compute() into kq and kv (nv x nv), at the kinematics in ctx.data: compute()'s plus
+  /// the kinematic Hessians (computeJointKinematicHessians).
+  virtual void add_derivatives(const StepContext& ctx, Mat& kq, Mat& kv) const {
+    (void)ctx;
+    (void)kq;
+    (void)kv;
+  }
+  /// Add ∂τ/∂p of the element's parameter `attr` into out (nv); false: not one of its parameters.
+  virtual bool add_param_derivative(const StepContext& ctx, const std::string& attr, Vec& out) const {
+    (void)ctx;
+    (void)attr;
+    (void)out;
+    return false;
+  }
+
  private:
   std::string name_;
 };
@@ -132,6 +166,9 @@ class LinearSuspension final : public ForceElement {
  public:
   LinearSuspension(std::string name, int iq, int iv, double k, double c, double rest);
   void compute(const StepContext& ctx, Vec& tau) override;
+  bool has_derivatives(const Model& model) const override;
+  void add_derivatives(const StepContext& ctx, Mat& kq, Mat& kv) const override;
+  bool add_param_derivative(const StepContext& ctx, const std::string& attr, Vec& out) const override;
   std::vector<Channel> channels() const override { return {{"force", 1}, {"deflection", 1}}; }
   const double* values() const override { return values_; }
 
@@ -146,6 +183,9 @@ class Tyre final : public ForceElement {
  public:
   Tyre(std::string name, int frame_id, double K1, double K2, double c, double z0, bool unilateral, int nv);
   void compute(const StepContext& ctx, Vec& tau) override;
+  bool has_derivatives(const Model&) const override { return true; }
+  void add_derivatives(const StepContext& ctx, Mat& kq, Mat& kv) const override;
+  bool add_param_derivative(const StepContext& ctx, const std::string& attr, Vec& out) const override;
   std::vector<Channel> channels() const override { return {{"force", 1}, {"compression", 1}}; }
   const double* values() const override { return values_; }
   double force_law(double delta, double delta_dot) const;
@@ -165,6 +205,15 @@ class PlaneContact final : public ForceElement {
                const Eigen::Matrix<double, 2, 3>& tangents, double stiffness, double damping, double mu,
                double slip_velocity, int nv);
   void compute(const StepContext& ctx, Vec& tau) override;
+  bool has_derivatives(const Model&) const override { return true; }
+  void add_derivatives(const StepContext& ctx, Mat& kq, Mat& kv) const override;
+  /// stiffness, damping (the normal penalty); mu: a parameter whose τ here is zero (it acts through the solve).
+  bool add_param_derivative(const StepContext& ctx, const std::string& attr, Vec& out) const override;
+  /// The normal force of compute() at ctx.data (with its kinematic Hessians) and its derivatives ∂f_n/∂δq,
+  /// ∂f_n/∂v (zero out of contact); the twin of PlaneContact.normal_force_derivatives.
+  double normal_force_derivatives(const StepContext& ctx, Vec& dq, Vec& dv) const;
+  /// ∂f_n/∂attr (stiffness: δ, damping: −nᵀJ v; zero out of contact or for mu) at ctx.data.
+  double normal_force_param(const StepContext& ctx, const std::string& attr) const;
   // values: normal_force, penetration, friction (3), force (3), sticking
   std::vector<Channel> channels() const override {
     return {{"normal_force", 1}, {"penetration", 1}, {"friction", 3}, {"force", 3}, {"sticking", 1}};
@@ -203,6 +252,17 @@ class Actuator {
   virtual ~Actuator() = default;
   virtual void compute(const StepContext& ctx, const double* command, Vec& tau) = 0;
   virtual int size() const = 0;
+  /// Whether add_derivatives() is the actuator's own (one without makes Engine::linearise refuse).
+  virtual bool has_derivatives() const { return false; }
+  /// Add ∂τ/∂δq of compute() at `command` into kq (nv x nv; ∂τ/∂v is zero) and ∂τ/∂command into du (nv x size()),
+  /// at the kinematics of ctx.data (with the kinematic Hessians; a gate's compute at this state has run).
+  virtual void add_derivatives(const StepContext& ctx, const double* command, Mat& kq,
+                               Eigen::Ref<Mat> du) const {
+    (void)ctx;
+    (void)command;
+    (void)kq;
+    (void)du;
+  }
   const Vec& force() const { return force_; }
   const std::string& name() const { return name_; }
 
@@ -219,6 +279,8 @@ class JointActuator final : public Actuator {
   JointActuator(std::string name, std::vector<int> iv);
   void compute(const StepContext& ctx, const double* command, Vec& tau) override;
   int size() const override { return static_cast<int>(iv_.size()); }
+  bool has_derivatives() const override { return true; }
+  void add_derivatives(const StepContext& ctx, const double* command, Mat& kq, Eigen::Ref<Mat> du) const override;
 
  private:
   std::vector<int> iv_;
@@ -230,6 +292,10 @@ class PointActuator final : public Actuator {
                 int nv);
   void compute(const StepContext& ctx, const double* command, Vec& tau) override;
   int size() const override { return static_cast<int>(frame_ids_.size()); }
+  bool has_derivatives() const override { return true; }
+  void add_derivatives(const StepContext& ctx, const double* command, Mat& kq, Eigen::Ref<Mat> du) const override;
+  /// Whether it can act now (always, or while its gate is in contact).
+  bool active() const { return gate_ == nullptr || gate_->in_contact; }
   const Vec3& direction() const { return direction_; }
   /// The world force it applied at its last compute, summed over its frames [N].
   Vec3 world_force() const;
@@ -475,7 +541,27 @@ class Engine {
   /// One step (see fbmm/core/reference.py); row < 0: not recorded.
   Status process_step(State& state, Recorder* rec, std::int64_t row, bool integrate, const Hooks& hooks);
 
+  // -- linearisation (src/linearise.cpp; fbmm/native/include/fbmm/linearise.hpp) ---------------------
+  /// The elements and actuators Engine::linearise cannot differentiate (no native derivative, or a memory):
+  /// their names; empty when the setup can be linearised.
+  std::vector<std::string> without_derivatives() const;
+  /// The derivatives of the step from (q, v) at time t with the command (tau_cmd, active_cmd) held, in the
+  /// parameters `params` too; has_prev: the accelerometers have a previous velocity. Throws StateError for
+  /// arrays of the wrong size or not finite, std::invalid_argument for a setup without_derivatives() or a
+  /// parameter an element does not have. The engine's controller is not called (the command is the input).
+  StepDerivatives linearise(const Vec& q, const Vec& v, const Vec& tau_cmd, const Vec& active_cmd, double t,
+                            bool has_prev, const std::vector<StepParam>& params);
+  /// n_steps steps from (q, v) with the command held, and the chained derivatives of (δq, v) (NodeDerivatives).
+  NodeDerivatives linearise_node(const Vec& q, const Vec& v, const Vec& tau_cmd, const Vec& active_cmd, double t,
+                                 int n_steps);
+
  private:
+  struct Linearisation;  ///< the linearisation's workspace (src/linearise.cpp)
+  void linearise_locked(const Vec& q, const Vec& v, const Vec& tau_cmd, const Vec& active_cmd, double t,
+                        bool has_prev, const std::vector<StepParam>& params, bool sensors, StepDerivatives& out);
+  void check_linearisable(const Vec& q, const Vec& v, const Vec& tau_cmd, const Vec& active_cmd) const;
+  std::shared_ptr<Linearisation> lin_;
+
   Status check_state(const State& state, std::int64_t k, double t);
   Status advance_locked(State& state, std::int64_t n, Recorder* rec, bool final_record, const Hooks& hooks);
   // The stages of process_step, in order (fbmm/core/reference.py has the same ones under the same names).
