@@ -4,15 +4,17 @@ node
     ``fbmm.ocp.Plant`` of the scenario's robot and surface, ``n_steps`` = 10 engine steps per node, at the state of
     the scenario's SMIC run in contact (planar 1.7 s, spatial 3.0 s: the wall's friction active): ``calc`` is the
     node's step (the native engine, ``Plant.step``) plus the running cost of ``sims.planning.task_costs``;
-    ``calcDiff`` is the chained step Jacobian (``Plant.derivatives``, ``fbmm.step_jacobian`` in Python) plus the
-    cost's Gauss-Newton derivatives. Best of ``--repeats``, wall time per node [µs].
+    ``calcDiff`` is the chained step Jacobian (``Plant.derivatives``: the native linearisation, one call a node)
+    plus the cost's Gauss-Newton derivatives, and the same on ``fbmm.step_jacobian``'s Python path beside it.
+    Best of ``--repeats``, wall time per node [µs].
 mpc
-    ``fbmm run planar --controller mpc`` in-process (``sims.planning.MPC_SETTINGS``: 10 ms nodes, 30 nodes, a
+    ``fbmm run planar --controller mpc`` in-process (``sims.planning.mpc_settings``: 10 ms nodes, 30 nodes, a
     re-plan every 50 ms, 2 BoxFDDP iterations) over the scenario's duration (quick: 2.0 s), and SMIC alone on the
     same scenario: the metrics of docs/design.md §7 (from the recorded state), the wall time of the run, and per
     re-plan the solve's wall time (median, max), its iterations and the statuses (``info.mpc_status``).
 spatial (``--spatial``)
-    ``fbmm run spatial --controller mpc`` planning with the nominal model, on the nominal plant and with the tyre
+    ``fbmm run spatial --controller mpc`` (106 nodes: ``sims.planning.MPC_HORIZON_S``; ``--horizon N`` another)
+    planning with the nominal model, on the nominal plant and with the tyre
     stiffness (K1, K2), the tyre damping or the wall stiffness 20 % off, and with the robustness case's encoder
     noise (planned with the plant's own model); SMIC alone on the same plant beside each.
 planned
@@ -31,11 +33,12 @@ Usage::
         [--repeats N]
 
 JSON keys: ``benchmark, quick, repeats, node, mpc, planned, robustness, spatial, versions, machine, source``;
-``node[scenario]`` has ``n_steps, nx, ndx, nu, friction, calc_us, calc_diff_us, calc_us_per_step,
+``node[scenario]`` has ``n_steps, nx, ndx, nu, friction, linearisation`` (the path ``calc_diff_us`` took: ``native``
+or ``python``)``, calc_us, calc_diff_us, calc_diff_python_us`` (the same node on the Python path)``, calc_us_per_step,
 calc_diff_us_per_step``; ``mpc`` has ``duration_s, settings, weights, wall_s, replans, solve_median_s, solve_max_s,
-iterations_median, statuses, metrics`` (``mpc`` and ``smic``: the keys of ``METRICS``); ``planned`` has
-``solve_s, status, iterations, cost, nodes, wall_s, metrics``; ``robustness[case]`` has ``overrides, wall_s,
-statuses, metrics`` (``mpc``, ``smic``); ``spatial[case]`` has ``overrides, wall_s, statuses, solve_median_s,
+iterations_median, statuses, metrics`` (``mpc`` and ``smic``: the keys of ``METRICS``); ``planned`` has ``solve_s,
+status, iterations, cost, nodes, wall_s, metrics``; ``robustness[case]`` has ``overrides, wall_s, statuses, metrics``
+(``mpc``, ``smic``); ``spatial[case]`` has ``overrides, settings, weights, wall_s, statuses, solve_median_s,
 solve_max_s, mpc, smic`` (each the keys of ``SPATIAL_METRICS``, or ``diverged``: the divergence's message).
 """
 
@@ -49,6 +52,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pinocchio as pin
 
 if str(Path(__file__).resolve().parent) not in sys.path:
     sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -58,7 +62,8 @@ import fbmm  # noqa: E402
 import sims  # noqa: E402
 from controllers.planned import MPC_STATUS  # noqa: E402
 from fbmm.ocp import Plant  # noqa: E402
-from sims.planning import MPC_SETTINGS, WEIGHTS, build_mpc, task_costs  # noqa: E402
+from fbmm.step_jacobian import StepLinearisation  # noqa: E402
+from sims.planning import WEIGHTS, build_mpc, drive_reference, mpc_settings, task_costs  # noqa: E402
 
 #: The metrics compared (docs/design.md §7).
 METRICS = ("contact_onset_s", "base_vibration_rms_after_contact_m", "base_vibration_max_after_contact_m",
@@ -90,15 +95,32 @@ def node(name: str, repeats: int, n_steps: int = 10) -> dict[str, Any]:
     calc()
     d = calc_diff()
     wall_calc = bs.best_time(calc, repeats)[0]
+    engine = plant.linearisation.engine
     wall_diff = bs.best_time(calc_diff, repeats)[0]
+    plant.linearisation = StepLinearisation(plant.sim.setup, engine="python")  # the same node on the Python path
+    wall_py = bs.best_time(calc_diff, repeats)[0]
     return {"n_steps": n_steps, "nx": plant.nx, "ndx": plant.ndx, "nu": plant.nu, "friction": bool(d.friction_fd),
-            "calc_us": wall_calc * 1e6, "calc_diff_us": wall_diff * 1e6, "calc_us_per_step": wall_calc * 1e6 / n_steps,
+            "linearisation": engine, "calc_us": wall_calc * 1e6, "calc_diff_us": wall_diff * 1e6,
+            "calc_diff_python_us": wall_py * 1e6, "calc_us_per_step": wall_calc * 1e6 / n_steps,
             "calc_diff_us_per_step": wall_diff * 1e6 / n_steps}
 
 
-def _metrics(result: Any, force: float) -> dict[str, Any]:
+def _metrics(result: Any, force: float, scenario: Any) -> dict[str, Any]:
     m = result.metrics(force_desired=force)
-    return {k: m.get(k) for k in METRICS}
+    return {**{k: m.get(k) for k in METRICS}, "drive_excursion": drive_excursion(result, scenario)}
+
+
+def drive_excursion(result: Any, scenario: Any) -> dict[str, float]:
+    """The largest excursion of each drive coordinate from the vehicle's path over the run (``x_b`` [m], ...).
+
+    The path is :func:`sims.planning.drive_reference` (the scenario's ``base_path``, else the start pose); the
+    excursion is the tangent ``q_ref(t) ⊖ q(t)`` on ``robot.base``.
+    """
+    model, base = scenario.robot.model, list(scenario.robot.base)
+    worst = np.zeros(len(base))
+    for t, q in zip(result.t, result.q, strict=True):
+        worst = np.maximum(worst, np.abs(pin.difference(model, drive_reference(scenario, float(t)), q)[base]))
+    return {scenario.robot.q_names[i]: float(w) for i, w in zip(base, worst, strict=True)}
 
 
 def mpc(duration: float) -> dict[str, Any]:
@@ -113,10 +135,11 @@ def mpc(duration: float) -> dict[str, Any]:
     solve_s = np.asarray(getattr(res, "info.mpc_solve_s"))
     iters = np.asarray(getattr(res, "info.mpc_iterations"))
     replans = solve_s > 0.0
-    return {"duration_s": duration, "settings": MPC_SETTINGS, "weights": WEIGHTS, "wall_s": wall,
+    return {"duration_s": duration, "settings": mpc_settings(sc), "weights": WEIGHTS, "wall_s": wall,
             "replans": int(np.sum(replans)), "solve_median_s": float(np.median(solve_s[replans])),
             "solve_max_s": float(np.max(solve_s[replans])), "iterations_median": float(np.median(iters[replans])),
-            "statuses": _statuses(res), "metrics": {"mpc": _metrics(res, force), "smic": _metrics(ref, force)}}
+            "statuses": _statuses(res),
+            "metrics": {"mpc": _metrics(res, force, sc), "smic": _metrics(ref, force, smic)}}
 
 
 #: The plant's deviations from the model the MPC plans with (scenario parameters), and the noise case.
@@ -133,10 +156,15 @@ def _statuses(res: Any) -> dict[str, int]:
     return {names[float(s)]: int(np.sum(status[replans] == s)) for s in np.unique(status[replans])}
 
 
-def _mpc_on(plant: Any, nominal: Any, overrides: dict[str, Any]) -> Any:
-    """The scenario MPC for ``plant``: planned with ``nominal``'s model, or the plant's own in the noise case."""
+def _mpc_on(plant: Any, nominal: Any, overrides: dict[str, Any], weights: dict[str, float] | None = None,
+            **settings: Any) -> Any:
+    """The scenario MPC for ``plant``: planned with ``nominal``'s model, or the plant's own in the noise case.
+
+    ``settings`` override :func:`sims.planning.mpc_settings` (``--horizon``).
+    """
     noise = "noise_q" in overrides  # the noise case plans with the plant's own (exact) model
-    return build_mpc(plant, model=None if noise else nominal.robot, surface=None if noise else nominal.surface)
+    return build_mpc(plant, model=None if noise else nominal.robot, surface=None if noise else nominal.surface,
+                     weights=weights, **settings)
 
 
 def robustness(duration: float) -> dict[str, Any]:
@@ -151,7 +179,7 @@ def robustness(duration: float) -> dict[str, Any]:
         t0 = time.perf_counter()
         res = sims.run(dataclasses.replace(plant, controller=mpc))
         out[name] = {"overrides": overrides, "wall_s": time.perf_counter() - t0, "statuses": _statuses(res),
-                     "metrics": {"mpc": _metrics(res, force), "smic": _metrics(ref, force)}}
+                     "metrics": {"mpc": _metrics(res, force, plant), "smic": _metrics(ref, force, plant)}}
     return out
 
 
@@ -167,25 +195,31 @@ SPATIAL_METRICS = ("contact_onset_s", "ee_path_rms_error_m", "ee_path_max_error_
                    "contact_force_steady_error_N", "peak_joint_torque_contact_Nm")
 
 
-def spatial(cases: Sequence[str] = ("nominal", *SPATIAL_ROBUSTNESS)) -> dict[str, Any]:
-    """The spatial circle with MPC (nominal model) on the nominal and perturbed plants, SMIC alone beside each."""
+def spatial(cases: Sequence[str] = ("nominal", *SPATIAL_ROBUSTNESS), weights: dict[str, float] | None = None,
+            **settings: Any) -> dict[str, Any]:
+    """The spatial circle with MPC (nominal model) on the nominal and perturbed plants, SMIC alone beside each.
+
+    ``weights`` override :data:`sims.planning.WEIGHTS`, ``settings`` :func:`sims.planning.mpc_settings`
+    (``horizon``, ``force_integral``, ...).
+    """
     nominal = sims.load_scenario("spatial")
     out: dict[str, Any] = {}
     for name in cases:
         overrides = {} if name == "nominal" else SPATIAL_ROBUSTNESS[name]
         plant = sims.load_scenario("spatial", **overrides)
         ref = _run_or_diverged(plant)
-        mpc = _mpc_on(plant, nominal, overrides)
+        mpc = _mpc_on(plant, nominal, overrides, weights, **settings)
         t0 = time.perf_counter()
         res = _run_or_diverged(dataclasses.replace(plant, controller=mpc))
         wall = time.perf_counter() - t0
-        entry: dict[str, Any] = {"overrides": overrides, "wall_s": wall}
+        entry: dict[str, Any] = {"overrides": overrides, "settings": mpc_settings(plant, **settings),
+                                 "weights": {**WEIGHTS, **(weights or {})}, "wall_s": wall}
         for key, r in (("mpc", res), ("smic", ref)):
             if isinstance(r, str):
                 entry[key] = {"diverged": r}
                 continue
             m = r.metrics()
-            entry[key] = {k: m.get(k) for k in SPATIAL_METRICS}
+            entry[key] = {**{k: m.get(k) for k in SPATIAL_METRICS}, "drive_excursion": drive_excursion(r, plant)}
             if key == "mpc":
                 solve_s = np.asarray(getattr(r, "info.mpc_solve_s"))
                 entry.update(statuses=_statuses(r), solve_median_s=float(np.median(solve_s[solve_s > 0])),
@@ -211,7 +245,7 @@ def planned(duration: float) -> dict[str, Any]:
     wall = time.perf_counter() - t0
     plan = sc.controller.plan  # fbmm.simulate steps the object it is given: its plan was solved at the reset
     return {"solve_s": plan.seconds, "status": plan.status, "iterations": plan.iterations, "cost": plan.cost,
-            "nodes": len(plan.us), "wall_s": wall, "metrics": _metrics(res, float(sc.params["F_d"]))}
+            "nodes": len(plan.us), "wall_s": wall, "metrics": _metrics(res, float(sc.params["F_d"]), sc)}
 
 
 def run(quick: bool = False, repeats: int | None = None) -> dict[str, Any]:
@@ -228,10 +262,11 @@ def run(quick: bool = False, repeats: int | None = None) -> dict[str, Any]:
 def format_table(report: dict[str, Any]) -> str:
     """The report as plain text."""
     lines = [f"one node of 10 engine steps (best of {report['repeats']}), wall time",
-             f"{'scenario':<10}{'nx':>4}{'nu':>4}{'calc [us]':>11}{'calcDiff [us]':>15}  friction"]
+             f"{'scenario':<10}{'nx':>4}{'nu':>4}{'calc [us]':>11}{'calcDiff [us]':>15}{'(path)':>8}"
+             f"{'Python path [us]':>18}  friction"]
     for name, c in report["node"].items():
-        lines.append(f"{name:<10}{c['nx']:>4}{c['nu']:>4}{c['calc_us']:>11.1f}{c['calc_diff_us']:>15.1f}  "
-                     f"{c['friction']}")
+        lines.append(f"{name:<10}{c['nx']:>4}{c['nu']:>4}{c['calc_us']:>11.1f}{c['calc_diff_us']:>15.1f}"
+                     f"{c['linearisation']:>8}{c['calc_diff_python_us']:>18.1f}  {c['friction']}")
     if report.get("planned"):
         p = report["planned"]
         lines.append(f"planar planned: {p['nodes']} nodes solved in {p['solve_s']:.1f} s ({p['status']}, "
@@ -265,6 +300,12 @@ def main(argv: Sequence[str] | None = None) -> int:
                     "the six 20 %% deviations and encoder noise (about 5 min each on 2 cores)")
     ap.add_argument("--spatial-cases", metavar="NAMES", default=",".join(("nominal", *SPATIAL_ROBUSTNESS)),
                     help="with --spatial: which cases, comma-separated (default all: %(default)s)")
+    ap.add_argument("--horizon", type=int, metavar="N", help="with --spatial: MPC nodes per plan (default: one "
+                    "period of the slowest base mode, sims.planning.MPC_HORIZON_S)")
+    ap.add_argument("--force-integral", type=float, metavar="K", help="with --spatial: the MPC's force integral "
+                    "[1/s] (default MPC_SETTINGS' 0)")
+    ap.add_argument("--weight", action="append", default=[], metavar="NAME=VALUE",
+                    help="with --spatial: a cost weight of sims.planning.WEIGHTS (repeatable), e.g. drive=100")
     args = bs.parse(ap, argv, "repeats")
     cases = [c for c in args.spatial_cases.split(",") if c]
     unknown = [c for c in cases if c != "nominal" and c not in SPATIAL_ROBUSTNESS]
@@ -272,7 +313,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         ap.error(f"--spatial-cases: {', '.join(unknown) or 'none given'} not among "
                  f"{', '.join(('nominal', *SPATIAL_ROBUSTNESS))}")
     report = run(quick=args.quick, repeats=args.repeats)
-    report["spatial"] = spatial(cases) if args.spatial else None
+    weights = {}
+    for item in args.weight:
+        key, _, value = item.partition("=")
+        if key not in WEIGHTS or not value:
+            ap.error(f"--weight {item!r}: NAME=VALUE with NAME among {', '.join(WEIGHTS)}")
+        weights[key] = float(value)
+    settings = {k: v for k, v in (("horizon", args.horizon), ("force_integral", args.force_integral)) if v is not None}
+    report["spatial"] = spatial(cases, weights or None, **settings) if args.spatial else None
     return bs.publish(report, format_table, args.json)
 
 

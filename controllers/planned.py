@@ -6,7 +6,8 @@ r"""Controllers that follow plans of :mod:`fbmm.ocp` (issue 30; docs/STUDIES.md 
   holds the last node's feed-forward with feedback on the final state.
 * :class:`MPC`: re-plans every ``replan_period`` from the measured state over ``horizon`` nodes, warm-started by
   the last plan shifted in time and rolled out from the measurement under that plan's own feedback (so the guess
-  is dynamically feasible and FDDP's iterates stay so), and applies the new plan as :class:`Planned` does.
+  is dynamically feasible and FDDP's iterates stay so; where the rollout leaves the model's physics, the last
+  plan's own nodes for the rest, whose gaps the solver closes), and applies the new plan as :class:`Planned` does.
 
 **Non-convergence** (the policy, documented in docs/STUDIES.md §8): a solve is *usable* when it converged, or
 stopped at the iteration limit with a feasible plan of finite cost (:attr:`fbmm.ocp.solver.Plan.usable`). An
@@ -222,10 +223,14 @@ class MPC:
             self.fallback.reset(robot, measurement)
 
     def _guess(self, t0: float, x: np.ndarray) -> tuple[list[np.ndarray], list[np.ndarray]]:
-        """A feasible initial guess from ``x`` at ``t0``.
+        """An initial guess from ``x`` at ``t0``.
 
-        The last plan (or the warm start) followed with its own feedback, its last node held past its end; with
-        neither, the constant controls ``guess``.
+        The last plan (or the warm start) followed with its own feedback, its last node held past its end: a
+        feasible guess. If that rollout leaves the model's physics at some node (a plant far off the model puts
+        the measurement where the plan's gains throw the model out), the rollout up to that node and then the
+        last plan's own nodes and controls, shifted to the times they were planned for (an infeasible guess
+        whose gaps the solver closes; the usual warm start of an MPC). With no plan, the constant controls
+        ``guess`` (the measured state held where their rollout fails).
         """
         prev = self.plan if self.plan is not None else self.warm_start
         plant = self.plant
@@ -236,7 +241,13 @@ class MPC:
             try:
                 xs.append(plant.step(xs[-1], u))
             except SimulationError:
-                return [x] * (self.horizon + 1), [self.guess.copy()] * self.horizon
+                if prev is None:
+                    return [x] * (self.horizon + 1), [self.guess.copy()] * self.horizon
+                for j in range(k, self.horizon):  # the last plan's nodes from here on, held past its end
+                    node = prev.node(t0 + j * plant.interval)
+                    us.append(np.array(prev.us[node]))
+                    xs.append(np.array(prev.xs[min(node + 1, len(prev.xs) - 1)]))
+                return xs, us
             us.append(u)
         return xs, us
 

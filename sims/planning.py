@@ -11,7 +11,8 @@ is the plant's, unless a study hands it another) with the scenario's task as cos
 
 ``planned`` is a trajectory optimisation of the whole run, warm-started by the scenario's own SMIC run at the
 plan's interval (a feasible guess: that run holds each command for one interval, as the plan's nodes do);
-``mpc`` re-plans every :data:`MPC_SETTINGS` ``replan_period`` over ``horizon`` nodes, with the scenario's SMIC
+``mpc`` re-plans every :data:`MPC_SETTINGS` ``replan_period`` over one period of the scenario's slowest base mode
+(:data:`MPC_HORIZON_S`), with the scenario's SMIC
 (and vibration control) as the fallback of the non-convergence policy (:mod:`controllers.planned`).
 """
 
@@ -29,20 +30,27 @@ from controllers.planned import MPC, Planned
 from fbmm.ocp import BaseVibration, ContactForce, Costs, EEPosition, Effort, Plant, Posture
 from fbmm.ocp.solver import Plan, solve
 
-__all__ = ["Task", "task_of", "WEIGHTS", "MPC_SETTINGS", "PLAN_SETTINGS", "plant_of", "task_costs", "hold_torques",
-           "build_mpc", "build_planned", "plan_scenario", "smic_guess", "with_planner", "drive_reference"]
+__all__ = ["Task", "task_of", "WEIGHTS", "MPC_SETTINGS", "MPC_HORIZON_S", "mpc_settings", "PLAN_SETTINGS",
+           "plant_of", "task_costs", "hold_torques", "build_mpc", "build_planned", "plan_scenario", "smic_guess",
+           "with_planner", "drive_reference"]
 
 #: Cost weights, each with the scale it stands for: 1 mm of EE error ≙ 1 (``position`` 1e3 /m); 1 N of contact
 #: force error ≙ 1 (``force`` 1 /N, with the roof's 1000 N/m the same as its 1 mm of penetration); 10 mm/s of
 #: flexible-coordinate velocity ≙ 1 (``vibration`` 1e2 s/m, about the 3.4 Hz planar base mode's speed at
-#: 0.5 mm); 10 N·m of command off the holding torques ≙ 1 mm (``effort`` 0.1 /(N·m)); the drive's excursion from
-#: the vehicle's path (``drive``, 1/m or 1/rad on ``robot.base``) is off (0) in the runs of docs/STUDIES.md §8, which
-#: measures what it costs to leave it off and one run with it (``build_mpc(sc, weights={"drive": 1e2})``).
-WEIGHTS = {"position": 1e3, "force": 1.0, "vibration": 1e2, "effort": 1e-1, "drive": 0.0}
-#: MPC: engine steps per node (10 ms at dt = 1 ms), nodes per plan (0.3 s, about one period of the planar base
-#: mode), time between re-plans, solver iterations per re-plan, the force's integral action [1/s] (none: the
+#: 0.5 mm); 10 N·m of command off the holding torques ≙ 1 mm (``effort`` 0.1 /(N·m)); 10 mm (or 10 mrad) of the
+#: drive's excursion from the vehicle's path ≙ 1 mm (``drive`` 1e2 /m or /rad on ``robot.base``): a manipulator on
+#: a vehicle paints the wall from where the vehicle stands, as SMIC's redundancy resolution keeps it. Off (0), the
+#: plans drive the vehicle to place the arm (docs/STUDIES.md §8 measures both).
+WEIGHTS = {"position": 1e3, "force": 1.0, "vibration": 1e2, "effort": 1e-1, "drive": 1e2}
+#: MPC: engine steps per node (10 ms at dt = 1 ms), nodes per plan for a scenario :data:`MPC_HORIZON_S` does not
+#: list (0.3 s), time between re-plans, solver iterations per re-plan, the force's integral action [1/s] (none: the
 #: published runs; STUDIES §8 measures 2 /s).
 MPC_SETTINGS = {"n_steps": 10, "horizon": 30, "replan_period": 0.05, "max_iterations": 2, "force_integral": 0.0}
+#: The MPC's horizon [s] by scenario: one period of the scenario's slowest base mode, so that a plan sees a whole
+#: cycle of the vibration it damps (planar: the 3.4 Hz heave, 0.3 s; spatial: the 0.94 Hz roll of docs/STUDIES.md
+#: §1, 1.06 s). The rule was the planar MPC's from the start; the spatial one could afford it once the node's
+#: derivatives were native (STUDIES §8 measures the spatial MPC at 0.3 s, 0.6 s and 1.06 s).
+MPC_HORIZON_S = {"planar": 0.3, "spatial": 1.06}
 #: Trajectory optimisation: engine steps per node and solver iterations.
 PLAN_SETTINGS = {"n_steps": 10, "max_iterations": 30}
 
@@ -158,15 +166,24 @@ def _mpc_parts(task: Task, n_steps: int, model: fbmm.Robot | None, surface: fbmm
     return plant, running, terminal, hold_torques(task, plant)
 
 
+def mpc_settings(scenario: Any, **settings: Any) -> dict[str, Any]:
+    """:data:`MPC_SETTINGS` with the scenario's horizon (:data:`MPC_HORIZON_S`, in nodes), then ``settings``."""
+    s = {**MPC_SETTINGS, **settings}
+    name = getattr(scenario, "name", None)
+    if "horizon" not in settings and name in MPC_HORIZON_S:
+        s["horizon"] = int(round(MPC_HORIZON_S[name] / (s["n_steps"] * task_of(scenario).dt)))
+    return s
+
+
 def build_mpc(scenario: Any, *, warm_start: Plan | None = None, model: fbmm.Robot | None = None,
               surface: fbmm.PlaneContact | None = None, weights: dict[str, float] | None = None,
               **settings: Any) -> MPC:
-    """``controllers.MPC`` on the scenario's task (:data:`MPC_SETTINGS`, overridden by ``settings``).
+    """``controllers.MPC`` on the scenario's task (:func:`mpc_settings`, overridden by ``settings``).
 
     The plant is built at the run's reset from the run's robot, or from ``model`` / ``surface`` when a study
     plans with another model than the plant's.
     """
-    s = {**MPC_SETTINGS, **settings}
+    s = mpc_settings(scenario, **settings)
     task = task_of(scenario)
     return MPC(None, None, None, s["horizon"], scenario.params["control_period"], s["replan_period"],
                max_iterations=s["max_iterations"], force_integral=s["force_integral"], warm_start=warm_start,
@@ -179,5 +196,6 @@ def with_planner(scenario: Any, kind: str) -> Any:
     """The scenario with its controller replaced by ``planned`` or ``mpc`` (its SMIC kept as MPC's fallback)."""
     ctrl = build_planned(scenario) if kind == "planned" else build_mpc(scenario)
     meta = {**scenario.extra_meta, "planner": {"kind": kind, "weights": WEIGHTS,
-                                               "settings": PLAN_SETTINGS if kind == "planned" else MPC_SETTINGS}}
+                                               "settings": PLAN_SETTINGS if kind == "planned"
+                                               else mpc_settings(scenario)}}
     return dataclasses.replace(scenario, controller=ctrl, controller_kind=kind, extra_meta=meta)

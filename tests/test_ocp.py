@@ -16,7 +16,7 @@ from fbmm.ocp import BaseDeflection, BaseVibration, ContactForce, Costs, EEPosit
 from fbmm.ocp.plant import NodeDerivatives
 
 crocoddyl = pytest.importorskip("crocoddyl")
-from fbmm.ocp.solver import StateManifold, solve  # noqa: E402
+from fbmm.ocp.solver import Plan, StateManifold, solve  # noqa: E402
 
 
 def _planar_in_contact() -> tuple[sims.Scenario, np.ndarray, np.ndarray]:
@@ -205,19 +205,27 @@ def _short_plan(n_steps: int = 5, horizon: int = 10) -> tuple[Plant, Costs, Cost
     return plant, running, terminal, plant.state(q, v), sc
 
 
+def _plan_from_holding(plant: Plant, running: Costs, terminal: Costs, x0: np.ndarray, sc: sims.Scenario, nodes: int,
+                       iterations: int) -> tuple[np.ndarray, list[np.ndarray], Plan]:
+    """The holding torques, their rollout over ``nodes`` and a plan solved from it in ``iterations``."""
+    from sims.planning import hold_torques
+
+    guess = hold_torques(sc, plant)
+    xs = [x0]
+    for _ in range(nodes):
+        xs.append(plant.step(xs[-1], guess))
+    return guess, xs, solve(plant, x0, running, terminal, nodes, 0.0, xs=xs, us=[guess] * nodes,
+                            max_iterations=iterations)
+
+
 def test_planned_follows_its_plan_in_the_simulator() -> None:
     """controllers.Planned at the plan's interval in fbmm.Simulator retraces the plan's nodes: the engine steps
     what the planner stepped, and the feedback term is zero on the plan."""
     from controllers import Planned
     from controllers.planned import MPC_STATUS
-    from sims.planning import hold_torques
 
     plant, running, terminal, x0, sc = _short_plan()
-    guess = hold_torques(sc, plant)
-    xs = [x0]
-    for _ in range(10):
-        xs.append(plant.step(xs[-1], guess))
-    plan = solve(plant, x0, running, terminal, 10, 0.0, xs=xs, us=[guess] * 10, max_iterations=3)
+    guess, xs, plan = _plan_from_holding(plant, running, terminal, x0, sc, 10, 3)
     assert plan.status in ("converged", "max_iterations") and plan.feasible
     assert plan.cost < sum(running.evaluate(x, guess, 0.0)[0] for x in xs[:-1]) + terminal.evaluate(xs[-1], guess,
                                                                                                      0.0)[0]
@@ -315,6 +323,39 @@ def test_mpc_without_a_usable_plan_reports_it() -> None:
         assert np.allclose(res.tau, ref.tau, rtol=0.0, atol=1e-9)
 
 
+def test_mpc_guess_falls_back_on_the_last_plan_where_its_rollout_fails() -> None:
+    """The warm start is the last plan rolled out under its own feedback; where that rollout leaves the model's
+    physics (a plant far off the model), the rest of the guess is the last plan's own nodes at their times, not
+    the measured state held (which the solver could not make feasible in two iterations: docs/STUDIES.md §8)."""
+    from controllers import MPC
+
+    plant, running, terminal, x0, sc = _short_plan()
+    prev = _plan_from_holding(plant, running, terminal, x0, sc, 12, 2)[2]
+    mpc = MPC(plant, running, terminal, 8, sc.dt, plant.interval)
+    mpc.plan = prev
+    t0 = 2 * plant.interval
+    feasible = mpc._guess(t0, prev.xs[2])
+    assert len(feasible[0]) == 9 and len(feasible[1]) == 8
+    step, calls = plant.step, [0]
+
+    def failing(x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        calls[0] += 1
+        if calls[0] > 3:
+            raise fbmm.SimulationError("left the physics")
+        return step(x, u)
+
+    plant.step = failing  # type: ignore[method-assign]
+    gx, gu = mpc._guess(t0, prev.xs[2])
+    assert len(gx) == 9 and len(gu) == 8
+    for j in range(3):  # the rollout's own nodes
+        np.testing.assert_array_equal(gx[j + 1], feasible[0][j + 1])
+        np.testing.assert_array_equal(gu[j], feasible[1][j])
+    for j in range(3, 8):  # the last plan's, shifted by two nodes (held past its end)
+        node = min(j + 2, 11)
+        np.testing.assert_array_equal(gu[j], prev.us[node])
+        np.testing.assert_array_equal(gx[j + 1], prev.xs[min(node + 1, 12)])
+
+
 @pytest.mark.slow
 def test_planar_mpc_closes_the_loop_and_beats_smic_alone_on_base_vibration() -> None:
     """``--controller mpc`` on the planar roof strike (the scenario's settings, 2.4 s: the contact at ~1.6-1.7 s
@@ -381,3 +422,15 @@ def test_mpc_runs_the_same_on_both_engines() -> None:
     np.testing.assert_array_equal(getattr(nat, "info.mpc_status"), getattr(ref, "info.mpc_status"))
     np.testing.assert_allclose(ref.q, nat.q, rtol=0.0, atol=1e-12)  # measured 6e-18 m
     np.testing.assert_allclose(ref.tau, nat.tau, rtol=0.0, atol=1e-9)  # measured 1.9e-13 N·m of 4.9
+
+
+def test_mpc_horizon_is_one_period_of_the_slowest_base_mode() -> None:
+    """sims.planning's rule: the planar heave's 0.3 s (30 nodes of 10 ms), the spatial roll's 1.06 s (106 nodes);
+    an explicit horizon wins, and the built controller takes the scenario's."""
+    from sims.planning import MPC_HORIZON_S, build_mpc, mpc_settings
+
+    assert MPC_HORIZON_S == {"planar": 0.3, "spatial": 1.06}
+    planar, spatial = sims.load_scenario("planar"), sims.load_scenario("spatial")
+    assert mpc_settings(planar)["horizon"] == 30 and mpc_settings(spatial)["horizon"] == 106
+    assert mpc_settings(spatial, horizon=40)["horizon"] == 40
+    assert build_mpc(spatial).horizon == 106
