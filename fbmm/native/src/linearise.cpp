@@ -40,9 +40,11 @@ Mat2 pinv2(const Mat2& a, double rcond = 1e-10) {
 /// The workspace: its own data for the derivative kinematics and the ABA derivatives, and the gravity-free model
 /// whose RNEA derivatives at zero velocity give ∂(M x)/∂q.
 struct Engine::Linearisation {
+  // data0 is sized from the model (a Data is never copy-assigned: its Cholesky member's status is uninitialised
+  // until first used, and copying it is undefined behaviour, which UBSan reports); the algorithms read the
+  // gravity from model0 itself.
   explicit Linearisation(const Model& model) : model0(model), data(model), dyn(model), data0(model) {
     model0.gravity.setZero();
-    data0 = Data(model0);
   }
   Model model0;
   Data data, dyn, data0;
