@@ -322,6 +322,8 @@ class StepLinearisation:
 
     def _jacobian_native(self, q: np.ndarray, v: np.ndarray, tau_cmd: np.ndarray, active_cmd: np.ndarray, t: float,
                          has_prev: bool, params: Sequence[StepParameter]) -> StepJacobian:
+        if not all(np.all(np.isfinite(x)) for x in (q, v, tau_cmd, active_cmd)):
+            return self._not_finite(q, v, len(params))  # as the Python path's arithmetic gives
         eng = self._native_engine()
         d = eng.linearise(np.asarray(q, dtype=float), np.asarray(v, dtype=float), np.asarray(tau_cmd, dtype=float),
                           np.asarray(active_cmd, dtype=float), float(t), bool(has_prev), self._element_indices(params))
@@ -335,6 +337,17 @@ class StepLinearisation:
                             d["latency_u"], bool(d["friction"]), d["P"] if n_par else None,
                             d["latency_p"] if n_par else None, d["latency"])
 
+    def _not_finite(self, q: np.ndarray, v: np.ndarray, n_par: int) -> StepJacobian:
+        """The step of a state or command that is not finite: every block NaN (what the Python path computes)."""
+        nz, nu, nl = self.nz, self.nu, self.n_latency
+
+        def nan(*shape: int) -> np.ndarray:
+            return np.full(shape, np.nan)
+
+        return StepJacobian(np.array(q, dtype=float), np.array(v, dtype=float), nan(self.model.nq),
+                            nan(self.model.nv), nan(nz, nz), nan(nz, nu), nan(nl, nz), nan(nl, nu), False,
+                            nan(nz, n_par) if n_par else None, nan(nl, n_par) if n_par else None, nan(nl))
+
     def node(self, q: np.ndarray, v: np.ndarray, tau_cmd: np.ndarray, active_cmd: np.ndarray, t: float,
              n_steps: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool]:
         """``n_steps`` steps with the command held and the chained derivatives of ``(δq, v)``.
@@ -344,9 +357,14 @@ class StepLinearisation:
         the dynamics); one native call on the native path.
         """
         if self.engine == "native":
-            qn, vn, fx, fu, fr = self._native_engine().linearise_node(
-                np.asarray(q, dtype=float), np.asarray(v, dtype=float), np.asarray(tau_cmd, dtype=float),
-                np.asarray(active_cmd, dtype=float), float(t), int(n_steps))
+            if not all(np.all(np.isfinite(x)) for x in (q, v, tau_cmd, active_cmd)):
+                raise SimulationError("the planning step starts from a state or command that is not finite")
+            try:
+                qn, vn, fx, fu, fr = self._native_engine().linearise_node(
+                    np.asarray(q, dtype=float), np.asarray(v, dtype=float), np.asarray(tau_cmd, dtype=float),
+                    np.asarray(active_cmd, dtype=float), float(t), int(n_steps))
+            except RuntimeError as exc:  # the node became non-finite on the way
+                raise SimulationError(str(exc)) from None
             return qn, vn, fx, fu, bool(fr)
         nv = self.model.nv
         fx, fu = np.eye(2 * nv), np.zeros((2 * nv, self.nu))

@@ -157,14 +157,18 @@ def test_a_setup_without_a_native_derivative_takes_the_python_path():
 
 
 def test_bad_arrays_are_state_errors_and_unknown_parameters_named():
+    """Wrong sizes and a quaternion off the unit sphere are StateErrors (the native boundary's checks)."""
     sc = load_scenario("spatial")
     sim = simulator(sc)
     lin = StepLinearisation(sim.setup)
     nv, n_act = sc.robot.nv, lin.nu - sc.robot.nv
     with pytest.raises(StateError, match="v has"):
         lin.jacobian(sc.q0, np.zeros(nv + 1), np.zeros(nv), np.zeros(n_act), 0.0)
-    with pytest.raises(StateError, match="not finite"):
-        lin.jacobian(sc.q0, np.full(nv, np.nan), np.zeros(nv), np.zeros(n_act), 0.0)
+    # a state that is not finite steps to NaN, as the Python path's arithmetic does (a fit's trial point far off)
+    nan = lin.jacobian(sc.q0, np.full(nv, np.nan), np.zeros(nv), np.zeros(n_act), 0.0)
+    assert np.all(np.isnan(nan.A)) and np.all(np.isnan(nan.v_next))
+    with pytest.raises(SimulationError, match="not finite"):
+        lin.node(sc.q0, np.full(nv, np.nan), np.zeros(nv), np.zeros(n_act), 0.0, 2)
     bad_q = sc.q0.copy()
     bad_q[3:7] = [0.0, 0.0, 0.0, 2.0]
     with pytest.raises(StateError, match="quaternion"):
