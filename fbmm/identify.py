@@ -54,7 +54,7 @@ import pinocchio as pin
 from scipy import optimize, sparse
 
 from fbmm.controller import Command, Measurement
-from fbmm.errors import ParameterError, ResultFileError, SimulationError
+from fbmm.errors import ModelError, ParameterError, ResultFileError, SimulationError
 from fbmm.forces import LinearSuspension, PlaneContact, PointActuator, Tyre
 from fbmm.result import Result, load_result
 from fbmm.robot import Robot, load_robot
@@ -86,6 +86,22 @@ ACCEL_SKIP = 40
 #: The growing horizons (fractions of each segment) of the start states' fits and of each stage's fit, each from
 #: the last's solution, before the whole segments (docs/design.md §12).
 HORIZONS = (0.25, 0.5)
+#: The robot's linear stiffness attributes (a tyre's ``K2``, a suspension's ``k``): stage 1 starts them at the
+#: common scale of their start values whose free segments' start states fit the recording best
+#: (:func:`_stiffness_scale`), so that the model's base modes start near the recording's frequencies. A tyre's
+#: quadratic ``K1`` is left as given: at the spatial robot's static compression (about 9 mm) the tangent stiffness
+#: ``2 K1 δ + K2`` is 99.8 % ``K2``, and scaling K1 with it (to 3 times the truth, 50 % off) sent stage 1 to
+#: K1 = 62,000 and c_t = 0.05 (cost 1.7e11).
+STIFFNESS_ATTRS = ("K2", "k")
+#: The scales :func:`_stiffness_scale` tries: ``2**(k/2)`` for k = -4..4 (0.25 to 4), then ``2**(±1/4)`` about the best.
+STIFFNESS_SCALES = tuple(2.0 ** (k / 2) for k in range(-4, 5))
+#: The free segments the scale's profile fits (the first ones).
+STIFFNESS_SEGMENTS = 2
+#: A warm-up stage (1 and 2) leaves out a segment whose start-state fit ends above this many times its noise cost
+#: (half its number of residuals): replayed open loop, a segment where the arm's unstable dynamics amplify the
+#: start's error beyond what a state fits (spatial, the fourth free segment at a start 50 % off: 7.5e10 against
+#: about 3,800) would pull the stage's parameters to fit its drift. Stage 3 fits every segment again.
+UNFITTED_COST = 100.0
 #: Whether a segment's start guess is moved onto the penetration its measured normal force gives.
 ONTO_CONTACT = True
 #: Half width [samples] of the cubic fit to the encoders that gives a segment's start guess (position, velocity).
@@ -421,6 +437,7 @@ class _Problem:
         self.best_cost = math.inf
         self.fd_states = False
         self._state_cost = math.nan
+        self.state_costs: dict[int, float] = {}  # each segment's start-state cost of the last fit_states
 
     @classmethod
     def sub(cls, full: _Problem, params: list[FitParameter], keep: list[int]) -> _Problem:
@@ -751,6 +768,7 @@ class _Problem:
         self.set_params(p)
         out = x.copy()
         fitted: dict[int, np.ndarray] = {}
+        self.state_costs = {}
         for j, (whole, xi) in enumerate(zip(self.segments, xis, strict=True)):
             if j in skip:
                 fitted[j] = xi
@@ -770,6 +788,7 @@ class _Problem:
                 if self._state_cost < best_cost:
                     best, best_cost = z, self._state_cost
             fitted[j] = best
+            self.state_costs[j] = best_cost
             out[self.n_p + 2 * self.nv * j:self.n_p + 2 * self.nv * (j + 1)] = best
             if self.progress is not None:
                 self.progress(f"  start state of segment {j + 1}/{len(self.segments)}: cost {best_cost:.6g} "
@@ -926,10 +945,97 @@ class Fit:
                 dict(zip(self.names, (float(x) for x in self.stderr_iid), strict=True))}
 
 
+def _stiffness_scale(full: _Problem, own: list[FitParameter], free: list[int], state_nfev: int,
+                     progress: Callable[[str], None] | None, counters: dict[str, int]) -> float:
+    """The common scale of the robot's stiffness parameters at which its free motion fits best; set into ``full``.
+
+    A start far off puts the model's base modes at frequencies the recording does not have, and over a segment the
+    response then drifts out of phase: no start state fits it (spatial robot, 50 % off: start-state costs
+    3.6e6-5.2e10 where the noise gives about 4,500) and the stage's Levenberg-Marquardt leaves for a wrong optimum
+    (docs/design.md §12). Every stiffness in :data:`STIFFNESS_ATTRS` among ``own`` is scaled by one factor (their
+    ratios kept: the frequencies move together), each scale of :data:`STIFFNESS_SCALES` is scored by the
+    start-state fits' cost on the first :data:`STIFFNESS_SEGMENTS` free segments (their own guesses), and the best
+    is refined by ``2**(±1/4)``. Returns the scale (1.0 with no stiffness among ``own``, or when no scale gives a
+    finite cost); the profile's simulated
+    steps and evaluations are added to ``counters``.
+    """
+    stiff = [p for p in own if p.ref.attr in STIFFNESS_ATTRS]
+    if not stiff or not free:
+        return 1.0
+    prob = _Problem.sub(full, stiff, free[:STIFFNESS_SEGMENTS])
+    base = np.array([p.value(full.elements) for p in stiff])
+    nv = full.nv
+
+    def cost(scale: float) -> float:
+        """The start-state fits' cost at ``scale``; infinite where the model has no equilibrium or fails."""
+        prob.set_params(base * scale)
+        total = 0.0
+        try:
+            for seg in prob.segments:
+                seg.q_ref, seg.v_ref = full._guess(seg.start)
+                z = np.zeros(2 * nv)
+                for frac in (*HORIZONS, 1.0):
+                    z = prob._fit_state(seg.truncated(frac), z, base * scale, state_nfev)
+                total += prob._state_cost
+        except (ModelError, SimulationError, ParameterError):
+            return math.inf
+        return total
+
+    scores = {scale: cost(scale) for scale in STIFFNESS_SCALES}
+    best = min(scores, key=lambda k: scores[k])
+    if math.isfinite(scores[best]):
+        for scale in (best * 2.0 ** -0.25, best * 2.0 ** 0.25):
+            scores[scale] = cost(scale)
+        best = min(scores, key=lambda k: scores[k])
+    if not math.isfinite(scores[best]):  # no scale fits at all: the given start stands
+        best = 1.0
+    prob.set_params(base * best)
+    for seg in prob.segments:
+        seg.q_ref, seg.v_ref = full._guess(seg.start)
+    for key in counters:
+        counters[key] += getattr(prob, key)
+    if progress is not None:
+        progress(f"{', '.join(p.name for p in stiff)}: start at {best:.3g} times the given (the free segments' "
+                 f"start-state cost {scores[best]:.6g}; at 1: {scores[1.0]:.6g}) [{prob.steps} steps]")
+    return best
+
+
+def _drop_unfitted(full: _Problem, prob: _Problem, x: np.ndarray, keep: list[int], names: list[FitParameter],
+                   counters: dict[str, int], progress: Callable[[str], None] | None
+                   ) -> tuple[_Problem, np.ndarray, list[int]]:
+    """A warm-up stage's problem without its segments that no start state fits (:data:`UNFITTED_COST`).
+
+    ``prob`` is the stage's problem on the segments ``keep`` of ``full`` after :meth:`_Problem.fit_states`, ``x`` its
+    vector. Returns the problem, vector and segments without those whose start-state cost is above
+    :data:`UNFITTED_COST` times their noise cost (half their residuals); the one nearest its limit is kept if none
+    is below. Left out here, they are fitted again in stage 3. ``prob``'s counts go to ``counters`` when it is
+    replaced.
+    """
+    limit = {j: UNFITTED_COST * 0.5 * prob.n_rows(seg) for j, seg in enumerate(prob.segments)}
+    good = [j for j in range(len(keep)) if prob.state_costs.get(j, 0.0) <= limit[j]]
+    if len(good) == len(keep):
+        return prob, x, keep
+    if not good:
+        good = [min(range(len(keep)), key=lambda j: prob.state_costs.get(j, math.inf) / limit[j])]
+    if progress is not None:
+        left = [keep[j] + 1 for j in range(len(keep)) if j not in good]
+        progress(f"  left out of this stage (no start state fits them to {UNFITTED_COST:g} times the noise): "
+                 f"segment(s) {', '.join(map(str, left))}")
+    new_keep = [keep[j] for j in good]
+    sub = _Problem.sub(full, names, new_keep)
+    sub.fd_states = prob.fd_states
+    for key in counters:
+        counters[key] += getattr(prob, key)
+    n = 2 * prob.nv
+    x_new = np.concatenate([x[:prob.n_p], *[x[prob.n_p + n * j:prob.n_p + n * (j + 1)] for j in good]])
+    return sub, x_new, new_keep
+
+
 def identify(recording: Recording, fit: Sequence[str], *, start: Mapping[str, float] | None = None,
              channels: Sequence[str] = CHANNELS, segment: float = 0.5, jacobian: str = "analytic",
              max_nfev: int = 60, state_nfev: int = 20, staged: bool = True, robot: Robot | None = None,
-             covariance: str = "hac", progress: Callable[[str], None] | None = None) -> Fit:
+             covariance: str = "hac", profile_stiffness: bool = True,
+             progress: Callable[[str], None] | None = None) -> Fit:
     """Fit the parameters ``fit`` to ``recording`` (see the module docstring).
 
     With ``staged`` (the default) the fit runs in three stages, each a ``least_squares`` (Levenberg–Marquardt) from
@@ -954,6 +1060,8 @@ def identify(recording: Recording, fit: Sequence[str], *, start: Mapping[str, fl
         covariance: The error model of the standard errors (:data:`COVARIANCES`): ``"hac"`` (default), the
             sandwich with the Newey–West estimate of the residuals' correlation in time (:func:`_statistics`);
             ``"iid"``, independent residuals of one variance.
+        profile_stiffness: Before stage 1, start the robot's stiffness parameters at the common scale of their
+            start values that fits the free motion best (:func:`_stiffness_scale`); staged fits only.
         progress: Called with one line of text per evaluation.
 
     Returns:
@@ -1033,6 +1141,8 @@ def identify(recording: Recording, fit: Sequence[str], *, start: Mapping[str, fl
             before = {j: (full.segments[idx - 1], states[idx - 1]) for j, idx in enumerate(keep)
                       if idx - 1 in states and idx - 1 not in keep}
             x = prob.fit_states(x, state_nfev, skip=[j for j, idx in enumerate(keep) if idx in states], before=before)
+            if label[0] in "12":  # a warm-up stage leaves out the segments no start state fits
+                prob, x, keep = _drop_unfitted(full, prob, x, keep, names, counters, progress)
             for frac in HORIZONS:  # the parameters and states on a growing horizon, then on the whole segments
                 short = _Problem.sub(full, names, keep)
                 short.start_values = prob.start_values  # x holds log(p / the stage's start values)
@@ -1063,7 +1173,13 @@ def identify(recording: Recording, fit: Sequence[str], *, start: Mapping[str, fl
         own = [p for p in params if not any(n in {s.name for s in surfaces} for n in p.ref.elements)]
         wall = [p for p in params if p not in own]
         if own and free and wall:
-            stage(own, free, "1 (robot, free motion)")
+            if profile_stiffness:
+                try:
+                    _stiffness_scale(full, own, free, state_nfev, progress, counters)
+                except KeyboardInterrupt:
+                    interrupted = True
+            if not interrupted:
+                stage(own, free, "1 (robot, free motion)")
         if wall and contact and own and not interrupted:
             stage(wall, contact, "2 (surfaces, contact)")
     prob, x, converged, message = (full, np.zeros(0), False, "interrupted") if interrupted else \

@@ -153,15 +153,23 @@ def test_sensitivity_pass_equals_native_and_central_differences():
             np.testing.assert_allclose(ders[c][:, :, j], fd, atol=1e-5 * np.max(np.abs(fd)) + floor)
 
 
-def test_carried_start_is_the_state_one_simulation_reaches(planar_free):
-    """The second start of a segment's state fit: the segment before, simulated from the true state, reaches the
-    recorded state at this one's start (the recording is one continuous run, so it is a reference)."""
-    res = planar_free
+def _free_problem(res, stiffness_factor: float = 1.0):
+    """The planar free recording's problem in k and c on 0.2 s segments (the suspension's k scaled first)."""
     rec = ident.recording_from_result(res, noise=0.0)
     robot = res.robot()
     surfaces = ident._surfaces(robot, rec.surfaces)
     params = ident.resolve_parameters(robot, surfaces, ["k", "c"])
-    prob = ident._Problem(rec, robot, surfaces, params, ident.CHANNELS, 0.2, None)
+    for el in robot.force_elements:
+        if el.name in params[0].ref.elements:
+            el.k = stiffness_factor * el.k
+    return robot, params, ident._Problem(rec, robot, surfaces, params, ident.CHANNELS, 0.2, None)
+
+
+def test_carried_start_is_the_state_one_simulation_reaches(planar_free):
+    """The second start of a segment's state fit: the segment before, simulated from the true state, reaches the
+    recorded state at this one's start (the recording is one continuous run, so it is a reference)."""
+    res = planar_free
+    robot, _, prob = _free_problem(res)
     first, second = prob.segments[0], prob.segments[1]
     truth = np.concatenate([pin.difference(robot.model, first.q_ref, res.q[first.start]),
                             res.v[first.start] - first.v_ref])
@@ -171,6 +179,43 @@ def test_carried_start_is_the_state_one_simulation_reaches(planar_free):
     np.testing.assert_allclose(v, res.v[second.start], atol=1e-9)
     with pytest.raises(ValueError, match="consecutive"):
         prob.carried(first, truth, prob.segments[2])
+
+
+@pytest.mark.parametrize("factor", [2.0, 0.5])
+def test_stiffness_profile_finds_the_scale_of_the_free_motion(planar_free, factor):
+    """Stage 1's start: from the suspension's stiffness ``factor`` off, the profile over one common scale of the
+    robot's stiffnesses lands within one refinement step (2**(1/4)) of the truth, and sets it into the problem."""
+    robot, params, prob = _free_problem(planar_free, factor)
+    truth = params[0].value(prob.elements) / factor
+    counters = {"steps": 0, "n_fun": 0, "n_jac": 0}
+    scale = ident._stiffness_scale(prob, params, [0, 1, 2], 20, None, counters)
+    assert abs(np.log2(scale * factor)) <= 0.25 + 1e-12
+    assert params[0].value(prob.elements) == pytest.approx(factor * scale * truth)
+    assert counters["steps"] > 0 and counters["n_fun"] > 0
+    assert ident._stiffness_scale(prob, [params[1]], [0, 1], 20, None, counters) == 1.0  # no stiffness: no profile
+
+
+def test_a_warm_up_stage_leaves_out_the_segments_no_start_state_fits(planar_free):
+    """A segment whose start-state cost is above UNFITTED_COST times its noise cost leaves the stage's problem
+    (its state columns go with it); if none is below, the one nearest its limit stays."""
+    robot, params, full = _free_problem(planar_free)
+    keep = [0, 1, 2]
+    prob = ident._Problem.sub(full, params, keep)
+    noise = [0.5 * prob.n_rows(seg) for seg in prob.segments]
+    x = np.arange(prob.n_x, dtype=float)
+    counters = {"steps": 0, "n_fun": 0, "n_jac": 0}
+    lines: list[str] = []
+    prob.state_costs = {0: 2.0 * noise[0], 1: 1e3 * noise[1], 2: 50.0 * noise[2]}
+    sub, x2, kept = ident._drop_unfitted(full, prob, x, keep, params, counters, lines.append)
+    n = 2 * robot.nv
+    assert kept == [0, 2] and len(sub.segments) == 2 and sub.n_x == x2.size
+    np.testing.assert_array_equal(x2, np.concatenate([x[:2], x[2:2 + n], x[2 + 2 * n:2 + 3 * n]]))
+    assert "segment(s) 2" in lines[0]
+    prob.state_costs = {0: 1e4 * noise[0], 1: 1e3 * noise[1], 2: 1e5 * noise[2]}
+    assert ident._drop_unfitted(full, prob, x, keep, params, counters, None)[2] == [1]
+    prob.state_costs = {0: noise[0], 1: noise[1], 2: noise[2]}
+    same = ident._drop_unfitted(full, prob, x, keep, params, counters, None)
+    assert same[0] is prob and same[2] == keep
 
 
 def test_recovers_known_parameters_noise_free(planar_free):
