@@ -24,12 +24,15 @@ per step
 Usage::
 
     python benchmarks/bench_identify.py [--robot planar|spatial] [--json PATH] [--seeds N] [--jobs N] [--no-fd]
+        [--held-out | --held-out-from JSON]
 
 JSON keys: ``benchmark, robot, duration_s, noise, offset, truth, start, fits, per_step, coverage, versions,
 machine, source``; ``fits[analytic|fd]`` has ``steps, wall_s, n_fun, n_jac, converged, message, estimate,
 stderr, stderr_iid, rel_error, sigma2, fits_noise, covariance``; ``coverage`` has ``seeds, finished, covered,
 covered_iid, fits_noise, per_seed`` (with ``--json`` the file is rewritten as each seed finishes, so a run cut off
-keeps the seeds it finished, ``finished`` of ``seeds``).
+keeps the seeds it finished, ``finished`` of ``seeds``); with ``--held-out`` (or only it, ``--held-out-from
+JSON``) ``held_out`` has ``motion, noise_seed, fitted, start``, each of the last two ``error_over_noise`` (per
+channel: the prediction's RMS error over the noise, ``identify.validate``), ``steps, wall_s``.
 """
 
 from __future__ import annotations
@@ -41,6 +44,7 @@ import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -90,6 +94,30 @@ def per_step(rec: ident.Recording, names: list[str], segment: float) -> dict[str
     sens = (time.perf_counter() - t0) / (n + 1)
     return {"segment": [seg.start, seg.stop], "in_contact": prob.in_contact(seg), "plain_ms": 1e3 * plain,
             "sensitivity_ms": 1e3 * sens, "ratio": sens / plain}
+
+
+#: The held-out motion of each robot (scenario overrides): another approach, and on the spatial robot another
+#: circle; recorded with another noise seed (``--held-out``).
+HELD_OUT = {"planar": {"approach_end": 1.6}, "spatial": {"approach_end": 2.2, "circle_period": 4.0}}
+
+
+def held_out(robot: str, names: list[str], estimate: dict[str, float], start: dict[str, float], noise: float,
+             duration: float | None, segment: float) -> dict[str, Any]:
+    """The fitted model's prediction of a held-out recording (:data:`HELD_OUT`'s motion, noise seed 1).
+
+    ``identify.validate`` holds the parameters at ``estimate`` and fits only each segment's start state; the same
+    with the fit's start values beside it (what the prediction error of a model 50 % off is).
+    """
+    overrides = {**HELD_OUT[robot], **({} if duration is None else {"duration": duration})}
+    rec, _ = experiment.synthetic_recording(experiment.excitation(robot, **overrides), noise=noise, seed=1)
+    out: dict[str, Any] = {"motion": overrides, "noise_seed": 1}
+    for key, values in (("fitted", estimate), ("start", start)):
+        fit = SimpleNamespace(names=list(names), estimate=np.array([values[n] for n in names]),
+                              noise=dict.fromkeys(ident.CHANNELS))
+        t0 = time.perf_counter()
+        val = ident.validate(rec, fit, segment=segment)  # type: ignore[arg-type]  # names, estimate, noise
+        out[key] = {"error_over_noise": val.error_over_noise, "steps": val.steps, "wall_s": time.perf_counter() - t0}
+    return out
 
 
 def _coverage_fit(robot: str, overrides: dict[str, Any], noise: float, seed: int, names: list[str],
@@ -204,6 +232,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--no-fd", action="store_true", help="skip the finite-difference fit")
     ap.add_argument("--verbose", action="store_true", help="progress lines on stderr")
     ap.add_argument("--json", type=Path, metavar="PATH", help="write the report as JSON")
+    ap.add_argument("--held-out", action="store_true", help="also predict a held-out recording (another motion, "
+                    "another noise seed) with the analytic fit's estimate")
+    ap.add_argument("--held-out-from", type=Path, metavar="JSON", help="only the held-out prediction, with the "
+                    "estimate and start of an earlier report of this benchmark (same --robot)")
     args = ap.parse_args(argv)
     if args.jobs < 1:
         ap.error(f"--jobs must be at least 1 (got {args.jobs})")
@@ -211,8 +243,25 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.json is not None:
             args.json.write_text(json.dumps(report, indent=2, default=str))
 
+    if args.held_out_from is not None:
+        earlier = json.loads(args.held_out_from.read_text())
+        if earlier.get("robot") != args.robot:
+            ap.error(f"--held-out-from: that report is of robot {earlier.get('robot')!r}, not {args.robot!r}")
+        names = list(earlier["fits"]["analytic"]["estimate"])
+        report = {"benchmark": "bench_identify", "robot": args.robot, "from": str(args.held_out_from),
+                  "estimate": earlier["fits"]["analytic"]["estimate"],
+                  "held_out": held_out(args.robot, names, earlier["fits"]["analytic"]["estimate"], earlier["start"],
+                                       args.noise, args.duration, args.segment),
+                  "versions": bs.versions(), "machine": bs.machine(), "source": bs.source()}
+        print(json.dumps(report["held_out"], indent=2))
+        write(report)
+        return 0
     report = run(args.robot, args.duration, args.noise, args.offset, args.seed, args.seeds, not args.no_fd,
                  args.segment, args.verbose, args.jobs, checkpoint=write)
+    if args.held_out:
+        names = list(report["fits"]["analytic"]["estimate"])
+        report["held_out"] = held_out(args.robot, names, report["fits"]["analytic"]["estimate"], report["start"],
+                                      args.noise, args.duration, args.segment)
     print(format_table(report))
     write(report)
     return 0
