@@ -946,7 +946,7 @@ class Fit:
 
 
 def _stiffness_scale(full: _Problem, own: list[FitParameter], free: list[int], state_nfev: int,
-                     progress: Callable[[str], None] | None, counters: dict[str, int]) -> float:
+                     progress: Callable[[str], None] | None, counters: dict[str, int], fd: bool = False) -> float:
     """The common scale of the robot's stiffness parameters at which its free motion fits best; set into ``full``.
 
     A start far off puts the model's base modes at frequencies the recording does not have, and over a segment the
@@ -955,14 +955,16 @@ def _stiffness_scale(full: _Problem, own: list[FitParameter], free: list[int], s
     (docs/design.md §12). Every stiffness in :data:`STIFFNESS_ATTRS` among ``own`` is scaled by one factor (their
     ratios kept: the frequencies move together), each scale of :data:`STIFFNESS_SCALES` is scored by the
     start-state fits' cost on the first :data:`STIFFNESS_SEGMENTS` free segments (their own guesses), and the best
-    is refined by ``2**(±1/4)``. Returns the scale (1.0 with no stiffness among ``own``, or when no scale gives a
-    finite cost); the profile's simulated
-    steps and evaluations are added to ``counters``.
+    is refined by ``2**(±1/4)``. Only when the given start does not fit them (a cost above :data:`UNFITTED_COST`
+    times their noise cost): a start that fits (the planar experiment's, 50 % off) is kept and costs one scale.
+    Returns the scale (1.0 with no stiffness among ``own``, or when no scale gives a finite cost); the profile's
+    simulated steps and evaluations are added to ``counters``.
     """
     stiff = [p for p in own if p.ref.attr in STIFFNESS_ATTRS]
     if not stiff or not free:
         return 1.0
     prob = _Problem.sub(full, stiff, free[:STIFFNESS_SEGMENTS])
+    prob.fd_states = fd  # the state fits' Jacobians as the fit's (finite differences for jacobian="fd")
     base = np.array([p.value(full.elements) for p in stiff])
     nv = full.nv
 
@@ -981,7 +983,16 @@ def _stiffness_scale(full: _Problem, own: list[FitParameter], free: list[int], s
             return math.inf
         return total
 
-    scores = {scale: cost(scale) for scale in STIFFNESS_SCALES}
+    at_start = cost(1.0)
+    noise = sum(0.5 * prob.n_rows(seg) for seg in prob.segments)
+    if at_start <= UNFITTED_COST * noise:  # the given start already fits the free motion: nothing to profile
+        if progress is not None:
+            progress(f"{', '.join(p.name for p in stiff)}: the given start fits the free motion (start-state cost "
+                     f"{at_start:.6g}, noise about {noise:.6g}); no profile")
+        for key in counters:
+            counters[key] += getattr(prob, key)
+        return 1.0
+    scores = {1.0: at_start, **{scale: cost(scale) for scale in STIFFNESS_SCALES if scale != 1.0}}
     best = min(scores, key=lambda k: scores[k])
     if math.isfinite(scores[best]):
         for scale in (best * 2.0 ** -0.25, best * 2.0 ** 0.25):
@@ -1175,7 +1186,7 @@ def identify(recording: Recording, fit: Sequence[str], *, start: Mapping[str, fl
         if own and free and wall:
             if profile_stiffness:
                 try:
-                    _stiffness_scale(full, own, free, state_nfev, progress, counters)
+                    _stiffness_scale(full, own, free, state_nfev, progress, counters, jacobian == "fd")
                 except KeyboardInterrupt:
                     interrupted = True
             if not interrupted:

@@ -156,7 +156,8 @@ def test_sensitivity_pass_equals_native_and_central_differences():
 def _free_problem(res, stiffness_factor: float = 1.0):
     """The planar free recording's problem in k and c on 0.2 s segments (the suspension's k scaled first)."""
     rec = ident.recording_from_result(res, noise=0.0)
-    robot = res.robot()
+    robot = copy.copy(res.robot())  # the result's own robot is the fixture's: the elements are changed on copies
+    robot.force_elements = [copy.deepcopy(e) for e in robot.force_elements]
     surfaces = ident._surfaces(robot, rec.surfaces)
     params = ident.resolve_parameters(robot, surfaces, ["k", "c"])
     for el in robot.force_elements:
@@ -181,7 +182,7 @@ def test_carried_start_is_the_state_one_simulation_reaches(planar_free):
         prob.carried(first, truth, prob.segments[2])
 
 
-@pytest.mark.parametrize("factor", [2.0, 0.5])
+@pytest.mark.parametrize("factor", [3.0, 4.0])
 def test_stiffness_profile_finds_the_scale_of_the_free_motion(planar_free, factor):
     """Stage 1's start: from the suspension's stiffness ``factor`` off, the profile over one common scale of the
     robot's stiffnesses lands within one refinement step (2**(1/4)) of the truth, and sets it into the problem."""
@@ -193,6 +194,20 @@ def test_stiffness_profile_finds_the_scale_of_the_free_motion(planar_free, facto
     assert params[0].value(prob.elements) == pytest.approx(factor * scale * truth)
     assert counters["steps"] > 0 and counters["n_fun"] > 0
     assert ident._stiffness_scale(prob, [params[1]], [0, 1], 20, None, counters) == 1.0  # no stiffness: no profile
+
+
+def test_a_start_that_fits_the_free_motion_is_not_profiled(planar_free):
+    """At the truth the start states fit (cost within UNFITTED_COST of the noise's): one scale evaluated, kept."""
+    _, params, prob = _free_problem(planar_free)
+    counters = {"steps": 0, "n_fun": 0, "n_jac": 0}
+    lines: list[str] = []
+    assert ident._stiffness_scale(prob, params, [0, 1, 2], 20, lines.append, counters) == 1.0
+    assert "no profile" in lines[0]
+    one = counters["n_fun"]
+    _, params2, far = _free_problem(planar_free, 3.0)
+    counters2 = {"steps": 0, "n_fun": 0, "n_jac": 0}
+    ident._stiffness_scale(far, params2, [0, 1, 2], 20, None, counters2)
+    assert counters2["n_fun"] > 5 * one  # the profile's eleven scales
 
 
 def test_a_warm_up_stage_leaves_out_the_segments_no_start_state_fits(planar_free):
