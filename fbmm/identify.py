@@ -783,8 +783,7 @@ class _Problem:
                     starts.append(carried)
             best, best_cost = xi, math.inf
             for z in starts:
-                for frac in (*HORIZONS, 1.0):
-                    z = self._fit_state(whole.truncated(frac), z, p, max_nfev)
+                z = self.fit_state_growing(whole, z, p, max_nfev)
                 if self._state_cost < best_cost:
                     best, best_cost = z, self._state_cost
             fitted[j] = best
@@ -810,6 +809,16 @@ class _Problem:
         if not (np.all(np.isfinite(q_end)) and np.all(np.isfinite(v_end))):
             return None
         return np.concatenate([pin.difference(self.robot.model, seg.q_ref, q_end), v_end - seg.v_ref])
+
+    def fit_state_growing(self, seg: _Segment, xi: np.ndarray, p: np.ndarray, max_nfev: int) -> np.ndarray:
+        """One segment's start state fitted on the growing horizon (:data:`HORIZONS`, then the whole segment)."""
+        for frac in (*HORIZONS, 1.0):
+            xi = self._fit_state(seg.truncated(frac), xi, p, max_nfev)
+        return xi
+
+    def noise_cost(self, seg: _Segment) -> float:
+        """The cost the noise alone leaves on a segment: half its number of (noise-weighted) residuals."""
+        return 0.5 * self.n_rows(seg)
 
     def _fit_state(self, seg: _Segment, xi: np.ndarray, p: np.ndarray, max_nfev: int) -> np.ndarray:
         """One segment's start state by least squares over the segment ``seg`` (parameters ``p`` held)."""
@@ -945,6 +954,12 @@ class Fit:
                 dict(zip(self.names, (float(x) for x in self.stderr_iid), strict=True))}
 
 
+def _add_counts(counters: dict[str, int], prob: _Problem) -> None:
+    """Add a (sub-)problem's simulated steps and evaluations (the keys of ``counters``) into ``counters``."""
+    for key in counters:
+        counters[key] += getattr(prob, key)
+
+
 def _stiffness_scale(full: _Problem, own: list[FitParameter], free: list[int], state_nfev: int,
                      progress: Callable[[str], None] | None, counters: dict[str, int], fd: bool = False) -> float:
     """The common scale of the robot's stiffness parameters at which its free motion fits best; set into ``full``.
@@ -975,22 +990,19 @@ def _stiffness_scale(full: _Problem, own: list[FitParameter], free: list[int], s
         try:
             for seg in prob.segments:
                 seg.q_ref, seg.v_ref = full._guess(seg.start)
-                z = np.zeros(2 * nv)
-                for frac in (*HORIZONS, 1.0):
-                    z = prob._fit_state(seg.truncated(frac), z, base * scale, state_nfev)
+                prob.fit_state_growing(seg, np.zeros(2 * nv), base * scale, state_nfev)
                 total += prob._state_cost
         except (ModelError, SimulationError, ParameterError):
             return math.inf
         return total
 
     at_start = cost(1.0)
-    noise = sum(0.5 * prob.n_rows(seg) for seg in prob.segments)
+    noise = sum(prob.noise_cost(seg) for seg in prob.segments)
     if at_start <= UNFITTED_COST * noise:  # the given start already fits the free motion: nothing to profile
         if progress is not None:
             progress(f"{', '.join(p.name for p in stiff)}: the given start fits the free motion (start-state cost "
                      f"{at_start:.6g}, noise about {noise:.6g}); no profile")
-        for key in counters:
-            counters[key] += getattr(prob, key)
+        _add_counts(counters, prob)
         return 1.0
     scores = {1.0: at_start, **{scale: cost(scale) for scale in STIFFNESS_SCALES if scale != 1.0}}
     best = min(scores, key=lambda k: scores[k])
@@ -1003,8 +1015,7 @@ def _stiffness_scale(full: _Problem, own: list[FitParameter], free: list[int], s
     prob.set_params(base * best)
     for seg in prob.segments:
         seg.q_ref, seg.v_ref = full._guess(seg.start)
-    for key in counters:
-        counters[key] += getattr(prob, key)
+    _add_counts(counters, prob)
     if progress is not None:
         progress(f"{', '.join(p.name for p in stiff)}: start at {best:.3g} times the given (the free segments' "
                  f"start-state cost {scores[best]:.6g}; at 1: {scores[1.0]:.6g}) [{prob.steps} steps]")
@@ -1022,7 +1033,7 @@ def _drop_unfitted(full: _Problem, prob: _Problem, x: np.ndarray, keep: list[int
     is below. Left out here, they are fitted again in stage 3. ``prob``'s counts go to ``counters`` when it is
     replaced.
     """
-    limit = {j: UNFITTED_COST * 0.5 * prob.n_rows(seg) for j, seg in enumerate(prob.segments)}
+    limit = {j: UNFITTED_COST * prob.noise_cost(seg) for j, seg in enumerate(prob.segments)}
     good = [j for j in range(len(keep)) if prob.state_costs.get(j, 0.0) <= limit[j]]
     if len(good) == len(keep):
         return prob, x, keep
@@ -1035,8 +1046,7 @@ def _drop_unfitted(full: _Problem, prob: _Problem, x: np.ndarray, keep: list[int
     new_keep = [keep[j] for j in good]
     sub = _Problem.sub(full, names, new_keep)
     sub.fd_states = prob.fd_states
-    for key in counters:
-        counters[key] += getattr(prob, key)
+    _add_counts(counters, prob)
     n = 2 * prob.nv
     x_new = np.concatenate([x[:prob.n_p], *[x[prob.n_p + n * j:prob.n_p + n * (j + 1)] for j in good]])
     return sub, x_new, new_keep
@@ -1162,8 +1172,7 @@ def identify(recording: Recording, fit: Sequence[str], *, start: Mapping[str, fl
                 if progress is not None:
                     progress(f"  horizon {frac:g} of each segment")
                 x, _, _ = _least_squares(short, x, jacobian, max_nfev, progress, t_start)
-                for key in counters:
-                    counters[key] += getattr(short, key)
+                _add_counts(counters, short)
             if progress is not None:
                 progress("  whole segments")
             x, ok, msg = _least_squares(prob, x, jacobian, max_nfev, progress, t_start)
@@ -1173,8 +1182,7 @@ def identify(recording: Recording, fit: Sequence[str], *, start: Mapping[str, fl
         for j, idx in enumerate(keep):
             states[idx] = x[prob.n_p + 2 * prob.nv * j:prob.n_p + 2 * prob.nv * (j + 1)]
         prob.set_params(prob.split(x)[0])  # into the shared elements: the next stage starts there
-        for key in counters:
-            counters[key] += getattr(prob, key)
+        _add_counts(counters, prob)
         return prob, x, ok, msg
 
     every = list(range(len(full.segments)))
