@@ -355,10 +355,12 @@ class StepLinearisation:
         Returns ``(q_next, v_next, F_x, F_u, friction)`` with ``F_x = A_n ⋯ A_1`` (2nv, 2nv) and
         ``F_u = Σ_i A_n ⋯ A_{i+1} B_i`` (2nv, nu) of the ``(δq, v)`` blocks (the accelerometer blocks do not enter
         the dynamics); one native call on the native path.
+
+        Raises:
+            SimulationError: the node starts from, or reaches, a state that is not finite (a
+                :class:`~fbmm.errors.StateError` for a start or command the native boundary refuses).
         """
-        if self.engine == "native":
-            if not all(np.all(np.isfinite(x)) for x in (q, v, tau_cmd, active_cmd)):
-                raise SimulationError("the planning step starts from a state or command that is not finite")
+        if self.engine == "native":  # a start or command that is not finite: the boundary's StateError
             try:
                 qn, vn, fx, fu, fr = self._native_engine().linearise_node(
                     np.asarray(q, dtype=float), np.asarray(v, dtype=float), np.asarray(tau_cmd, dtype=float),

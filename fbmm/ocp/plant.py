@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-from fbmm.errors import ParameterError, SimulationError
+from fbmm.errors import ParameterError
 from fbmm.forces import Actuator, PlaneContact
 from fbmm.robot import Robot
 from fbmm.simulator import Simulator
@@ -212,7 +212,5 @@ class Plant:
         """
         q, v = self.split(x)
         tau, active = self.command(u)
-        q, v, fx, fu, friction = self.linearisation.node(q, v, tau, active, 0.0, self.n_steps)
-        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
-            raise SimulationError("the planning step became non-finite")
+        q, v, fx, fu, friction = self.linearisation.node(q, v, tau, active, 0.0, self.n_steps)  # finite, or raises
         return NodeDerivatives(self.state(q, v), fx, fu @ np.vstack([self.S_tau, self.S_act]), friction)
