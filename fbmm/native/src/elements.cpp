@@ -103,7 +103,7 @@ void Tyre::add_derivatives(const StepContext& ctx, Mat& kq, Mat& kv) const {
   const Vec jz = pj.J.row(2).transpose();
   const double delta = z0_ - ctx.data.oMf[frame_id_].translation()[2];
   const double delta_dot = -jz.dot(ctx.v);
-  if (unilateral_ && (delta < 0.0 || (K1_ * delta + K2_) * delta + c_ * delta_dot < 0.0)) return;
+  if (exerts_nothing(delta, delta_dot)) return;
   const double f = force_law(delta, delta_dot);
   const double df_ddelta = 2.0 * K1_ * delta + K2_;
   const Vec df_dq = -df_ddelta * jz - c_ * (ctx.v.transpose() * pj.H[2]).transpose();
@@ -118,7 +118,7 @@ bool Tyre::add_param_derivative(const StepContext& ctx, const std::string& attr,
   const Vec jz = jac.row(2).transpose();
   const double delta = z0_ - ctx.data.oMf[frame_id_].translation()[2];
   const double delta_dot = -jz.dot(ctx.v);
-  if (unilateral_ && (delta < 0.0 || (K1_ * delta + K2_) * delta + c_ * delta_dot < 0.0)) return true;
+  if (exerts_nothing(delta, delta_dot)) return true;
   const double d = attr == "K1" ? delta * delta : (attr == "K2" ? delta : delta_dot);
   out += d * jz;
   return true;
@@ -164,8 +164,12 @@ void PlaneContact::compute(const StepContext& ctx, Vec& tau) {
 }
 
 double PlaneContact::normal_force_derivatives(const StepContext& ctx, Vec& dq, Vec& dv) const {
+  return normal_force_derivatives(ctx, point_jacobians(ctx.model, ctx.data, frame_id_), dq, dv);
+}
+
+double PlaneContact::normal_force_derivatives(const StepContext& ctx, const PointJacobians& pj, Vec& dq,
+                                              Vec& dv) const {
   const Eigen::Index nv = ctx.model.nv;
-  const PointJacobians pj = point_jacobians(ctx.model, ctx.data, frame_id_);
   const double delta = penetration(ctx.data.oMf[frame_id_].translation());
   const Vec n_jac = pj.J.transpose() * normal_;
   const double fn = stiffness_ * delta - damping_ * n_jac.dot(ctx.v);
@@ -180,10 +184,10 @@ double PlaneContact::normal_force_derivatives(const StepContext& ctx, Vec& dq, V
 
 void PlaneContact::add_derivatives(const StepContext& ctx, Mat& kq, Mat& kv) const {
   // τ = Jᵀn f_n (PlaneContact.tau_derivatives); friction is the engine's solve, differentiated there
-  Vec dq, dv;
-  const double fn = normal_force_derivatives(ctx, dq, dv);
-  if (fn == 0.0) return;
   const PointJacobians pj = point_jacobians(ctx.model, ctx.data, frame_id_);
+  Vec dq, dv;
+  const double fn = normal_force_derivatives(ctx, pj, dq, dv);
+  if (fn == 0.0) return;
   const Vec n_jac = pj.J.transpose() * normal_;
   kq += n_jac * dq.transpose() + fn * contract_force(pj, normal_);
   kv += n_jac * dv.transpose();

@@ -278,11 +278,16 @@ Status Engine::advance_locked(State& state, std::int64_t n, Recorder* rec, bool 
   return Status{};
 }
 
+Engine::Exclusive::Exclusive(Engine& engine, const char* what) {
+  if (engine.stepping_.held_here())
+    throw ConcurrentUse(std::string(what) + " was called from a callback of this engine's step");
+  lock_ = std::unique_lock<std::mutex>(engine.mutex_);
+  if (!engine.stepping_.try_claim()) throw ConcurrentUse("the engine is already being stepped");
+  claim_ = std::make_unique<ClaimedBy>(engine.stepping_);
+}
+
 Vec Engine::passive_forces(const Vec& q, const Vec& v, double t) {
-  if (stepping_.held_here()) throw ConcurrentUse("passive_forces was called from a callback of this engine's step");
-  std::unique_lock<std::mutex> lock(mutex_);
-  if (!stepping_.try_claim()) throw ConcurrentUse("the engine is already being stepped");
-  ClaimedBy engine_claim(stepping_);
+  const Exclusive exclusive(*this, "passive_forces");
   if (q.size() != model_.nq || v.size() != model_.nv)
     throw StateError("passive_forces: q has " + std::to_string(q.size()) + " values and v " + std::to_string(v.size()) +
                      "; valid: nq = " + std::to_string(model_.nq) + " and nv = " + std::to_string(model_.nv));

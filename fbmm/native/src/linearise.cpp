@@ -85,10 +85,7 @@ void Engine::check_linearisable(const Vec& q, const Vec& v, const Vec& tau_cmd, 
 
 StepDerivatives Engine::linearise(const Vec& q, const Vec& v, const Vec& tau_cmd, const Vec& active_cmd, double t,
                                   bool has_prev, const std::vector<StepParam>& params) {
-  if (stepping_.held_here()) throw ConcurrentUse("linearise was called from a callback of this engine's step");
-  std::unique_lock<std::mutex> lock(mutex_);
-  if (!stepping_.try_claim()) throw ConcurrentUse("the engine is already being stepped");
-  ClaimedBy engine_claim(stepping_);
+  const Exclusive exclusive(*this, "linearise");
   check_linearisable(q, v, tau_cmd, active_cmd);
   for (const auto& p : params)
     for (int e : p.elements)
@@ -102,10 +99,7 @@ StepDerivatives Engine::linearise(const Vec& q, const Vec& v, const Vec& tau_cmd
 
 NodeDerivatives Engine::linearise_node(const Vec& q, const Vec& v, const Vec& tau_cmd, const Vec& active_cmd,
                                        double t, int n_steps) {
-  if (stepping_.held_here()) throw ConcurrentUse("linearise_node was called from a callback of this engine's step");
-  std::unique_lock<std::mutex> lock(mutex_);
-  if (!stepping_.try_claim()) throw ConcurrentUse("the engine is already being stepped");
-  ClaimedBy engine_claim(stepping_);
+  const Exclusive exclusive(*this, "linearise_node");
   check_linearisable(q, v, tau_cmd, active_cmd);
   if (n_steps < 1) throw std::invalid_argument("n_steps = " + std::to_string(n_steps) + "; valid: n_steps >= 1");
   const Eigen::Index nv = model_.nv, nx = 2 * nv;
@@ -227,7 +221,7 @@ void Engine::linearise_locked(const Vec& q, const Vec& v, const Vec& tau_cmd, co
       f[i] = e * fw;
       y_t[i] = (mi * tr[i].transpose()).transpose();
       fn[static_cast<Eigen::Index>(i)] = c->normal_force();
-      c->normal_force_derivatives(dctx, fn_dq[i], fn_dv[i]);
+      c->normal_force_derivatives(dctx, pj, fn_dq[i], fn_dv[i]);
     }
     std::vector<std::vector<Mat2>> gram(n, std::vector<Mat2>(n));
     for (std::size_t i = 0; i < n; ++i)

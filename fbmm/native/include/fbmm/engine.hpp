@@ -191,6 +191,11 @@ class Tyre final : public ForceElement {
   double force_law(double delta, double delta_dot) const;
 
  private:
+  /// Whether force_law takes its zero branch (a unilateral tyre lifted off, or whose law would pull): no force
+  /// and no derivative there.
+  bool exerts_nothing(double delta, double delta_dot) const {
+    return unilateral_ && (delta < 0.0 || (K1_ * delta + K2_) * delta + c_ * delta_dot < 0.0);
+  }
   int frame_id_;
   double K1_, K2_, c_, z0_;
   bool unilateral_;
@@ -212,6 +217,8 @@ class PlaneContact final : public ForceElement {
   /// The normal force of compute() at ctx.data (with its kinematic Hessians) and its derivatives ∂f_n/∂δq,
   /// ∂f_n/∂v (zero out of contact); the twin of PlaneContact.normal_force_derivatives.
   double normal_force_derivatives(const StepContext& ctx, Vec& dq, Vec& dv) const;
+  /// The same with the contact frame's point Jacobians `pj` at ctx.data already taken.
+  double normal_force_derivatives(const StepContext& ctx, const PointJacobians& pj, Vec& dq, Vec& dv) const;
   /// ∂f_n/∂attr (stiffness: δ, damping: −nᵀJ v; zero out of contact or for mu) at ctx.data.
   double normal_force_param(const StepContext& ctx, const std::string& attr) const;
   // values: normal_force, penetration, friction (3), force (3), sticking
@@ -556,6 +563,17 @@ class Engine {
                                  int n_steps);
 
  private:
+  /// The engine's workspace held by this thread for one call outside advance (passive_forces, linearise): its
+  /// lock and its stepping claim, released when the scope ends. Throws ConcurrentUse, naming `what`, when called
+  /// from a callback of this engine's own step.
+  class Exclusive {
+   public:
+    Exclusive(Engine& engine, const char* what);
+
+   private:
+    std::unique_lock<std::mutex> lock_;
+    std::unique_ptr<ClaimedBy> claim_;
+  };
   struct Linearisation;  ///< the linearisation's workspace (src/linearise.cpp)
   void linearise_locked(const Vec& q, const Vec& v, const Vec& tau_cmd, const Vec& active_cmd, double t,
                         bool has_prev, const std::vector<StepParam>& params, bool sensors, StepDerivatives& out);
