@@ -63,7 +63,16 @@ import sims  # noqa: E402
 from controllers.planned import MPC_STATUS  # noqa: E402
 from fbmm.ocp import Plant  # noqa: E402
 from fbmm.step_jacobian import StepLinearisation  # noqa: E402
-from sims.planning import WEIGHTS, build_mpc, drive_reference, mpc_settings, task_costs  # noqa: E402
+from sims.planning import (  # noqa: E402
+    EFFORT_REFERENCES,
+    MPC_SETTINGS,
+    PLAN_SETTINGS,
+    WEIGHTS,
+    build_mpc,
+    drive_reference,
+    mpc_settings,
+    task_costs,
+)
 
 #: The metrics compared (docs/design.md §7).
 METRICS = ("contact_onset_s", "base_vibration_rms_after_contact_m", "base_vibration_max_after_contact_m",
@@ -306,7 +315,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                     "[1/s] (default MPC_SETTINGS' 0)")
     ap.add_argument("--weight", action="append", default=[], metavar="NAME=VALUE",
                     help="with --spatial: a cost weight of sims.planning.WEIGHTS (repeatable), e.g. drive=100")
+    ap.add_argument("--effort", choices=EFFORT_REFERENCES, help="the effort term's reference, every run (default "
+                    "sims.planning.EFFORT)")
     args = bs.parse(ap, argv, "repeats")
+    if args.effort:  # the settings every planner of this run reads (and reports)
+        MPC_SETTINGS["effort"] = PLAN_SETTINGS["effort"] = args.effort
     cases = [c for c in args.spatial_cases.split(",") if c]
     unknown = [c for c in cases if c != "nominal" and c not in SPATIAL_ROBUSTNESS]
     if unknown or not cases:

@@ -6,7 +6,9 @@ is the plant's, unless a study hands it another) with the scenario's task as cos
 * the EE's world position on the scenario's trajectory (its task rows), :data:`WEIGHTS` ``position``;
 * the surface's normal force about the scenario's desired force, ``force``;
 * the flexible coordinates' velocities, ``vibration``;
-* the joint commands about the torques that hold the start pose (gravity at ``q0``), ``effort``;
+* the joint commands about the torques that hold the start pose (gravity at ``q0``), ``effort`` (:data:`EFFORT`
+  ``"static"``: about the torques that hold the present pose against gravity and the surface's present force,
+  :class:`fbmm.ocp.StaticEffort`);
 * the same position and vibration terms at the terminal node; the joints' URDF effort limits as BoxFDDP's bounds.
 
 ``planned`` is a trajectory optimisation of the whole run, warm-started by the scenario's own SMIC run at the
@@ -27,12 +29,12 @@ import pinocchio as pin
 
 import fbmm
 from controllers.planned import MPC, Planned
-from fbmm.ocp import BaseVibration, ContactForce, Costs, EEPosition, Effort, Plant, Posture
+from fbmm.ocp import BaseVibration, ContactForce, Costs, EEPosition, Effort, Plant, Posture, StaticEffort
 from fbmm.ocp.solver import Plan, solve
 
-__all__ = ["Task", "task_of", "WEIGHTS", "MPC_SETTINGS", "MPC_HORIZON_S", "mpc_settings", "PLAN_SETTINGS",
-           "plant_of", "task_costs", "hold_torques", "build_mpc", "build_planned", "plan_scenario", "smic_guess",
-           "with_planner", "drive_reference"]
+__all__ = ["Task", "task_of", "WEIGHTS", "EFFORT", "EFFORT_REFERENCES", "MPC_SETTINGS", "MPC_HORIZON_S",
+           "mpc_settings", "PLAN_SETTINGS", "plant_of", "task_costs", "hold_torques", "build_mpc", "build_planned",
+           "plan_scenario", "smic_guess", "with_planner", "drive_reference"]
 
 #: Cost weights, each with the scale it stands for: 1 mm of EE error ≙ 1 (``position`` 1e3 /m); 1 N of contact
 #: force error ≙ 1 (``force`` 1 /N, with the roof's 1000 N/m the same as its 1 mm of penetration); 10 mm/s of
@@ -42,17 +44,26 @@ __all__ = ["Task", "task_of", "WEIGHTS", "MPC_SETTINGS", "MPC_HORIZON_S", "mpc_s
 #: a vehicle paints the wall from where the vehicle stands, as SMIC's redundancy resolution keeps it. Off (0), the
 #: plans drive the vehicle to place the arm (docs/STUDIES.md §8 measures both).
 WEIGHTS = {"position": 1e3, "force": 1.0, "vibration": 1e2, "effort": 1e-1, "drive": 1e2}
+#: The effort term's reference: ``"start"``, the torques that hold the start pose (gravity at ``q0``: in contact it
+#: charges the torques of the desired force itself, which the plans trade against that force); ``"static"``, the
+#: torques that hold the present pose against gravity and the surface's present normal force
+#: (:class:`fbmm.ocp.StaticEffort`). docs/STUDIES.md §8 measures both: on the planar roof ``"static"`` removes the
+#: steady force error (−0.0066 N → 0.000 N), on the spatial circle it leaves the force's (+0.077 N) and lets the
+#: base vibrate more (1.49 mm against 0.94 mm), so the published runs keep ``"start"``.
+EFFORT = "start"
+EFFORT_REFERENCES = ("static", "start")
 #: MPC: engine steps per node (10 ms at dt = 1 ms), nodes per plan for a scenario :data:`MPC_HORIZON_S` does not
 #: list (0.3 s), time between re-plans, solver iterations per re-plan, the force's integral action [1/s] (none: the
-#: published runs; STUDIES §8 measures 2 /s).
-MPC_SETTINGS = {"n_steps": 10, "horizon": 30, "replan_period": 0.05, "max_iterations": 2, "force_integral": 0.0}
+#: published runs; STUDIES §8 measures 2 /s), the effort term's reference (:data:`EFFORT`).
+MPC_SETTINGS: dict[str, Any] = {"n_steps": 10, "horizon": 30, "replan_period": 0.05, "max_iterations": 2,
+                                "force_integral": 0.0, "effort": EFFORT}
 #: The MPC's horizon [s] by scenario: one period of the scenario's slowest base mode, so that a plan sees a whole
 #: cycle of the vibration it damps (planar: the 3.4 Hz heave, 0.3 s; spatial: the 0.94 Hz roll of docs/STUDIES.md
 #: §1, 1.06 s). The rule was the planar MPC's from the start; the spatial one could afford it once the node's
 #: derivatives were native (STUDIES §8 measures the spatial MPC at 0.3 s, 0.6 s and 1.06 s).
 MPC_HORIZON_S = {"planar": 0.3, "spatial": 1.06}
-#: Trajectory optimisation: engine steps per node and solver iterations.
-PLAN_SETTINGS = {"n_steps": 10, "max_iterations": 30}
+#: Trajectory optimisation: engine steps per node, solver iterations, the effort term's reference.
+PLAN_SETTINGS: dict[str, Any] = {"n_steps": 10, "max_iterations": 30, "effort": EFFORT}
 
 
 @dataclasses.dataclass
@@ -110,13 +121,21 @@ def drive_reference(scenario: Any, t: float) -> np.ndarray:
     return q
 
 
-def task_costs(scenario: Any, plant: Plant, weights: dict[str, float] | None = None) -> tuple[Costs, Costs]:
-    """The running and terminal costs of the scenario's task (module docstring)."""
+def task_costs(scenario: Any, plant: Plant, weights: dict[str, float] | None = None, effort: str = EFFORT
+               ) -> tuple[Costs, Costs]:
+    """The running and terminal costs of the scenario's task (module docstring).
+
+    ``effort`` is the effort term's reference, one of :data:`EFFORT_REFERENCES`.
+    """
     w = {**WEIGHTS, **(weights or {})}
     task = task_of(scenario)
     rows, f_d = task.task_rows, task.f_d
+    if effort not in EFFORT_REFERENCES:
+        raise fbmm.ParameterError("effort", effort, f"one of {', '.join(EFFORT_REFERENCES)}")
+    effort_term = StaticEffort(w["effort"], plant.nu) if effort == "static" else \
+        Effort(w["effort"], plant.nu, hold_torques(task, plant))
     terms = [EEPosition(task.trajectory, rows, w["position"]), ContactForce(f_d, weight=w["force"]),
-             BaseVibration(w["vibration"]), Effort(w["effort"], plant.nu, hold_torques(task, plant))]
+             BaseVibration(w["vibration"]), effort_term]
     if w["drive"] > 0.0:
         terms.append(Posture(list(plant.robot.base), functools.partial(drive_reference, task), w["drive"]))
     running = Costs(plant, terms)
@@ -139,10 +158,11 @@ def smic_guess(scenario: Any, plant: Plant, duration: float) -> tuple[list[np.nd
     return xs, us
 
 
-def plan_scenario(scenario: Any, plant: Plant, duration: float, max_iterations: int) -> Plan:
+def plan_scenario(scenario: Any, plant: Plant, duration: float, max_iterations: int, effort: str | None = None
+                  ) -> Plan:
     """The trajectory optimisation of the scenario over ``duration`` from its SMIC guess (module docstring)."""
     xs, us = smic_guess(scenario, plant, duration)
-    running, terminal = task_costs(scenario, plant)
+    running, terminal = task_costs(scenario, plant, effort=effort or PLAN_SETTINGS["effort"])
     return solve(plant, xs[0], running, terminal, len(us), 0.0, xs=xs, us=us, max_iterations=max_iterations)
 
 
@@ -160,9 +180,10 @@ def build_planned(scenario: Any, *, max_iterations: int | None = None, duration:
 
 
 def _mpc_parts(task: Task, n_steps: int, model: fbmm.Robot | None, surface: fbmm.PlaneContact | None,
-               weights: dict[str, float] | None, robot: fbmm.Robot) -> tuple[Plant, Costs, Costs, np.ndarray]:
+               weights: dict[str, float] | None, effort: str, robot: fbmm.Robot
+               ) -> tuple[Plant, Costs, Costs, np.ndarray]:
     plant = plant_of(task, n_steps, model or robot, surface)
-    running, terminal = task_costs(task, plant, weights)
+    running, terminal = task_costs(task, plant, weights, effort)
     return plant, running, terminal, hold_torques(task, plant)
 
 
@@ -188,7 +209,7 @@ def build_mpc(scenario: Any, *, warm_start: Plan | None = None, model: fbmm.Robo
     return MPC(None, None, None, s["horizon"], scenario.params["control_period"], s["replan_period"],
                max_iterations=s["max_iterations"], force_integral=s["force_integral"], warm_start=warm_start,
                fallback=task.controller,
-               build=functools.partial(_mpc_parts, task, s["n_steps"], model, surface, weights),
+               build=functools.partial(_mpc_parts, task, s["n_steps"], model, surface, weights, s["effort"]),
                reference=task.trajectory)
 
 

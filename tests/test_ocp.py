@@ -12,7 +12,17 @@ import scipy.linalg
 
 import fbmm
 import sims
-from fbmm.ocp import BaseDeflection, BaseVibration, ContactForce, Costs, EEPosition, Effort, Plant, Posture
+from fbmm.ocp import (
+    BaseDeflection,
+    BaseVibration,
+    ContactForce,
+    Costs,
+    EEPosition,
+    Effort,
+    Plant,
+    Posture,
+    StaticEffort,
+)
 from fbmm.ocp.plant import NodeDerivatives
 
 crocoddyl = pytest.importorskip("crocoddyl")
@@ -370,9 +380,11 @@ def test_planar_mpc_closes_the_loop_and_beats_smic_alone_on_base_vibration() -> 
     assert m["base_vibration_rms_after_contact_m"] < m0["base_vibration_rms_after_contact_m"]
 
 
-def _state_jacobians(plant: Plant, costs: Costs, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The costs' residual, their R_x, and R_x by central differences on the manifold (zero controls, t = 0)."""
-    u = np.zeros(plant.nu)
+def _state_jacobians(plant: Plant, costs: Costs, x: np.ndarray, u: np.ndarray | None = None
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The costs' residual, their R_x, and R_x by central differences on the manifold (controls ``u``, default
+    zero; t = 0)."""
+    u = np.zeros(plant.nu) if u is None else u
     _, r, rx, _ = costs.evaluate(x, u, 0.0, derivatives=True)
     h = 1e-7
     num = np.column_stack([(costs.evaluate(plant.integrate(x, h * e), u, 0.0)[1]
@@ -399,6 +411,42 @@ def test_base_deflection_derivative_and_its_zero(case: str) -> None:
         dq[sc.robot.flexible] = 1e-3
         r_off = free.evaluate(plant.state(pin.integrate(sc.robot.model, q_eq, dq), 0 * v), np.zeros(plant.nu), 0.0)[1]
         assert np.allclose(r_off, 1e-3, rtol=1e-9)
+
+
+@pytest.mark.parametrize("case", ["planar", "spatial"])
+def test_static_effort_is_the_static_balance_and_its_derivatives(case: str) -> None:
+    """StaticEffort in contact: its reference equals Pinocchio's RNEA at rest with the surface's force as an
+    external force on the EE's joint (an independent static balance), its Jacobians central differences'."""
+    sc, q, v = _planar_in_contact() if case == "planar" else _spatial_in_contact()
+    plant = Plant(sc.robot, sc.surface, sc.dt, 1)
+    costs = Costs(plant, [StaticEffort(1.0, plant.nu)])
+    x, u = plant.state(q, v), np.linspace(-1.0, 2.0, plant.nu)
+    r, rx, num = _state_jacobians(plant, costs, x, u)
+    assert np.allclose(rx, num, rtol=1e-6, atol=1e-6 * np.abs(num).max())
+    model, data = sc.robot.model, sc.robot.model.createData()
+    surface = plant.sim.setup.surfaces[0]  # bound to the model
+    fn, _, _ = surface.normal_force_derivatives(model, costs.kinematics(x).data, q, v)
+    assert fn > 1.0  # pressing on the surface
+    frame = model.frames[sc.robot.ee_frame_id]
+    pin.forwardKinematics(model, data, q)
+    rot = data.oMi[frame.parentJoint].rotation
+    f_local = rot.T @ (fn * np.asarray(surface.normal))
+    fext = [pin.Force.Zero() for _ in range(model.njoints)]
+    fext[frame.parentJoint] = pin.Force(f_local, np.cross(frame.placement.translation, f_local))
+    hold = pin.rnea(model, data, q, np.zeros(model.nv), np.zeros(model.nv), fext)
+    assert np.allclose(r, u - hold[plant.joints], atol=1e-9 * np.abs(hold).max())
+
+
+def test_effort_reference_is_a_named_choice() -> None:
+    """sims.planning.task_costs: the effort reference is "start" or "static" (StaticEffort), else a named error."""
+    from sims.planning import task_costs
+
+    sc = sims.load_scenario("planar", duration=0.1)
+    plant = Plant(sc.robot, sc.surface, sc.dt, 1)
+    kinds = {e: type(task_costs(sc, plant, effort=e)[0].terms[3]).__name__ for e in ("start", "static")}
+    assert kinds == {"start": "Effort", "static": "StaticEffort"}
+    with pytest.raises(fbmm.ParameterError, match="'effort'"):
+        task_costs(sc, plant, effort="gravity")
 
 
 def test_posture_on_the_free_flyer_against_central_differences() -> None:

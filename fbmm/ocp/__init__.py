@@ -8,8 +8,18 @@
   wraps the two above (the optional extra ``ocp``; crocoddyl's own Pinocchio-based models are never used).
 """
 
-from fbmm.ocp.costs import BaseDeflection, BaseVibration, ContactForce, Cost, Costs, EEPosition, Effort, Posture
+from fbmm.ocp.costs import (
+                             BaseDeflection,
+                             BaseVibration,
+                             ContactForce,
+                             Cost,
+                             Costs,
+                             EEPosition,
+                             Effort,
+                             Posture,
+                             StaticEffort,
+)
 from fbmm.ocp.plant import NodeDerivatives, Plant
 
 __all__ = ["Plant", "NodeDerivatives", "Cost", "Costs", "EEPosition", "ContactForce", "BaseVibration", "BaseDeflection",
-           "Posture", "Effort"]
+           "Posture", "Effort", "StaticEffort"]

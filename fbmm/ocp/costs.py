@@ -15,7 +15,10 @@ or the force elements' own derivatives:
   velocity, minus gravity: zero at equilibrium) and ``K`` its stiffness in them at the robot's ``q0`` (fixed);
 * :class:`Posture`: some coordinates of the configuration about a reference (``q_ref(t) ⊖ q`` on their rows; e.g.
   the drive holding the vehicle on its path);
-* :class:`Effort`: the control about a reference (e.g. the torques that hold the start pose).
+* :class:`Effort`: the control about a reference (e.g. the torques that hold the start pose);
+* :class:`StaticEffort`: the control about the torques that hold the present configuration against gravity and
+  the surfaces' present normal forces (``g(q) − Σ τ_s(q, v)`` on the commanded joints): what the joints spend
+  beyond holding the pose, so that a task that must push on a surface is not charged for the push.
 
 The weights are per row, non-negative and finite; a term may be switched on from a time (``start``) and off at
 another (``stop``), so that the contact force is asked for only after the planned contact.
@@ -38,7 +41,7 @@ if TYPE_CHECKING:
     from fbmm.ocp.plant import Plant
 
 __all__ = ["Cost", "Costs", "EEPosition", "ContactForce", "BaseVibration", "BaseDeflection", "Posture", "Effort",
-           "check_weight"]
+           "StaticEffort", "check_weight"]
 
 RF = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
@@ -296,6 +299,57 @@ class Effort(Cost):
         ref = _at(self.reference, t)
         r = np.asarray(u, dtype=float) - (0.0 if ref is None else np.asarray(ref, dtype=float))
         return r, np.zeros((self.size, plant.ndx)), np.eye(self.size, plant.nu)
+
+
+class StaticEffort(Cost):
+    r"""The control about the torques that hold the present configuration: ``r = u − Sᵀ (g(q) − Σ_s τ_s(q, v))``.
+
+    ``g`` is gravity's generalised force (Pinocchio's ``computeGeneralizedGravity``), ``τ_s`` each surface's
+    penalty force on the robot (its :meth:`~fbmm.forces.PlaneContact.compute`; the friction the step solves is not
+    part of it) and ``S`` the plant's commanded joints (``plant.S_tau``; an active actuator's rows have reference 0).
+    An :class:`Effort` about a fixed reference (the torques holding the start pose) charges a contact task for the
+    torques its own desired force needs, which the plan then trades against that force: a steady force error. This
+    term charges only what is spent beyond the static balance of the force the surface applies, so the force is
+    set by the force and position terms alone. Its Jacobians: ``R_q = −Sᵀ (∂g/∂q − Σ ∂τ_s/∂q)`` (Pinocchio's
+    ``computeGeneralizedGravityDerivatives``, the surfaces' :meth:`~fbmm.forces.PlaneContact.tau_derivatives`),
+    ``R_v = Sᵀ Σ ∂τ_s/∂v``, ``R_u = I``.
+
+    Args:
+        weight: Per control [1/(N·m) or 1/N].
+        size: The number of controls (``plant.nu``).
+    """
+
+    def __init__(self, weight: Any, size: int, start: float = -np.inf, stop: float = np.inf) -> None:
+        self.size = int(size)
+        super().__init__(weight, start, stop)
+
+    def bind(self, plant: Plant) -> None:
+        """See :meth:`Cost.bind`."""
+        if plant.nu != self.size:
+            raise ParameterError("StaticEffort.size", self.size, f"the plant's number of controls, {plant.nu}")
+        self._surfaces = copy.deepcopy(list(plant.sim.setup.surfaces))
+        self._gravity_data = plant.robot.model.createData()
+
+    def residual(self, plant: Plant, kin: Kinematics, u: np.ndarray, t: float
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """See :meth:`Cost.residual`."""
+        model, nv = plant.robot.model, plant.nv
+        hold = np.array(pin.computeGeneralizedGravity(model, self._gravity_data, kin.q))
+        d_q = np.array(pin.computeGeneralizedGravityDerivatives(model, self._gravity_data, kin.q))
+        d_v = np.zeros((nv, nv))
+        for srf in self._surfaces:
+            tau = np.zeros(nv)
+            srf.compute(model, kin.data, kin.q, kin.v, t, tau)
+            out = srf.tau_derivatives(model, kin.data, kin.q, kin.v, t) \
+                if own_derivative(srf, "tau_derivatives") else None
+            dq, dv = out if out is not None else element_derivatives(srf, model, kin.q, kin.v, t)[:2]
+            hold -= tau
+            d_q -= dq
+            d_v -= dv
+        s_t = plant.S_tau.T
+        rx = np.zeros((self.size, plant.ndx))
+        rx[:, :nv], rx[:, nv:] = -s_t @ d_q, -s_t @ d_v
+        return np.asarray(u, dtype=float) - s_t @ hold, rx, np.eye(self.size, plant.nu)
 
 
 class Costs:
