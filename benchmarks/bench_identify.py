@@ -12,9 +12,11 @@ fits
     column, the anchors' method), the same stages, segments and tolerances. For each: simulated steps (plain
     and sensitivity passes; a sensitivity step costs more than a plain one), wall time, residual evaluations,
     Jacobians, the estimates, their standard errors and relative errors against the truth, and whether it
-    converged. ``--seeds N`` adds the coverage count of the analytic fit over N noise seeds: for each parameter,
-    in how many the ±2σ interval covers the truth (a parameter the fit reports not identifiable never counts),
-    with the fit's standard errors (the HAC sandwich) and with the iid formula's (``covered_iid``), one line per
+    converged. ``--payload KG`` puts that point mass at the robot's EE and fits ``payload`` beside the others
+    (its derivative is on the Python step: the sensitivity steps of such a fit are the slower path).
+    ``--seeds N`` adds the coverage count of the analytic fit over N noise seeds: for each parameter, in how many
+    the ±2σ interval covers the truth (a parameter the fit reports not identifiable never counts), with the fit's
+    standard errors (the HAC sandwich) and with the iid formula's (``covered_iid``), one line per
     seed on stderr.
 per step
     the cost of one plain step (native engine, the recorded commands replayed by a Python controller, with the
@@ -24,9 +26,9 @@ per step
 Usage::
 
     python benchmarks/bench_identify.py [--robot planar|spatial] [--json PATH] [--seeds N] [--jobs N] [--no-fd]
-        [--held-out | --held-out-from JSON]
+        [--payload KG] [--held-out | --held-out-from JSON]
 
-JSON keys: ``benchmark, robot, duration_s, noise, offset, truth, start, fits, per_step, coverage, versions,
+JSON keys: ``benchmark, robot, duration_s, noise, offset, truth, start, fits, payload_kg, per_step, coverage, versions,
 machine, source``; ``fits[analytic|fd]`` has ``steps, wall_s, n_fun, n_jac, converged, message, estimate,
 stderr, stderr_iid, rel_error, sigma2, fits_noise, covariance``; ``coverage`` has ``seeds, finished, covered,
 covered_iid, fits_noise, per_seed`` (with ``--json`` the file is rewritten as each seed finishes, so a run cut off
@@ -102,13 +104,14 @@ HELD_OUT = {"planar": {"approach_end": 1.6}, "spatial": {"approach_end": 2.2, "c
 
 
 def held_out(robot: str, names: list[str], estimate: dict[str, float], start: dict[str, float], noise: float,
-             duration: float | None, segment: float) -> dict[str, Any]:
+             duration: float | None, segment: float, payload: float = 0.0) -> dict[str, Any]:
     """The fitted model's prediction of a held-out recording (:data:`HELD_OUT`'s motion, noise seed 1).
 
     ``identify.validate`` holds the parameters at ``estimate`` and fits only each segment's start state; the same
     with the fit's start values beside it (what the prediction error of a model 50 % off is).
     """
-    overrides = {**HELD_OUT[robot], **({} if duration is None else {"duration": duration})}
+    overrides = {**HELD_OUT[robot], **({} if duration is None else {"duration": duration}),
+                 **({"robot_payload": payload} if payload > 0.0 else {})}
     rec, _ = experiment.synthetic_recording(experiment.excitation(robot, **overrides), noise=noise, seed=1)
     out: dict[str, Any] = {"motion": overrides, "noise_seed": 1}
     for key, values in (("fitted", estimate), ("start", start)):
@@ -129,15 +132,20 @@ def _coverage_fit(robot: str, overrides: dict[str, Any], noise: float, seed: int
 
 def run(robot: str = "planar", duration: float | None = None, noise: float = 0.01, offset: float = 0.5,
         seed: int = 0, seeds: int = 0, fd: bool = True, segment: float = 0.5, verbose: bool = False,
-        jobs: int = 1, checkpoint: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
+        jobs: int = 1, checkpoint: Callable[[dict[str, Any]], None] | None = None,
+        payload: float = 0.0) -> dict[str, Any]:
     """Measure; returns the JSON-ready report (``jobs`` processes fit the coverage seeds).
 
     ``checkpoint`` is called with the report so far after each coverage seed (the JSON a run cut off keeps).
+    With ``payload`` [kg] > 0 the robot carries that EE payload and the fit has ``payload`` as well.
     """
     measured = {"versions": bs.versions(), "machine": bs.machine(), "source": bs.source()}  # the code loaded now
-    overrides = {} if duration is None else {"duration": duration}
+    overrides: dict[str, Any] = {} if duration is None else {"duration": duration}
+    names = list(experiment.FIT_DEFAULTS[robot])
+    if payload > 0.0:
+        overrides["robot_payload"] = payload
+        names.append("payload")
     scenario = experiment.excitation(robot, **overrides)
-    names = experiment.FIT_DEFAULTS[robot]
     rec, _ = experiment.synthetic_recording(scenario, noise=noise, seed=seed)
     truth = {n: rec.truth[n] for n in names}
     start = {n: truth[n] * (1 + offset if i % 2 == 0 else 1 - offset) for i, n in enumerate(names)}
@@ -150,7 +158,7 @@ def run(robot: str = "planar", duration: float | None = None, noise: float = 0.0
     def report(coverage: dict[str, Any] | None) -> dict[str, Any]:
         return {"benchmark": "bench_identify", "robot": robot, "duration_s": scenario.duration, "noise": noise,
                 "offset": offset, "segment_s": segment, "truth": truth, "start": start, "fits": fits,
-                "per_step": steps, "coverage": coverage, **measured}
+                "payload_kg": payload, "per_step": steps, "coverage": coverage, **measured}
 
     steps = per_step(rec, names, segment)
     coverage = None
@@ -236,7 +244,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                     "another noise seed) with the analytic fit's estimate")
     ap.add_argument("--held-out-from", type=Path, metavar="JSON", help="only the held-out prediction, with the "
                     "estimate and start of an earlier report of this benchmark (same --robot)")
+    ap.add_argument("--payload", type=float, default=0.0, metavar="KG", help="the robot carries this EE payload "
+                    "and the fit has 'payload' too (default 0: none)")
     args = ap.parse_args(argv)
+    if args.payload < 0.0:
+        ap.error(f"--payload must be >= 0 kg (got {args.payload})")
     if args.jobs < 1:
         ap.error(f"--jobs must be at least 1 (got {args.jobs})")
     def write(report: dict[str, Any]) -> None:
@@ -251,17 +263,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         report = {"benchmark": "bench_identify", "robot": args.robot, "from": str(args.held_out_from),
                   "estimate": earlier["fits"]["analytic"]["estimate"],
                   "held_out": held_out(args.robot, names, earlier["fits"]["analytic"]["estimate"], earlier["start"],
-                                       args.noise, args.duration, args.segment),
+                                       args.noise, args.duration, args.segment, args.payload),
                   "versions": bs.versions(), "machine": bs.machine(), "source": bs.source()}
         print(json.dumps(report["held_out"], indent=2))
         write(report)
         return 0
     report = run(args.robot, args.duration, args.noise, args.offset, args.seed, args.seeds, not args.no_fd,
-                 args.segment, args.verbose, args.jobs, checkpoint=write)
+                 args.segment, args.verbose, args.jobs, checkpoint=write, payload=args.payload)
     if args.held_out:
         names = list(report["fits"]["analytic"]["estimate"])
         report["held_out"] = held_out(args.robot, names, report["fits"]["analytic"]["estimate"], report["start"],
-                                      args.noise, args.duration, args.segment)
+                                      args.noise, args.duration, args.segment, args.payload)
     print(format_table(report))
     write(report)
     return 0

@@ -59,11 +59,11 @@ from fbmm.forces import LinearSuspension, PlaneContact, PointActuator, Tyre
 from fbmm.result import Result, load_result
 from fbmm.robot import Robot, load_robot
 from fbmm.simulator import Simulator
-from fbmm.step_jacobian import StepLinearisation, StepParameter
+from fbmm.step_jacobian import PAYLOAD, StepLinearisation, StepParameter
 
 __all__ = ["Recording", "Fit", "FitParameter", "identify", "recording_from_result", "resolve_parameters",
            "predict", "CHANNELS", "CSV_UNITS", "write_template", "load_recording", "NOT_IDENTIFIABLE_REL_SE",
-           "SINGULAR_REL", "parameter_names", "COVARIANCES", "validate", "Validation", "MISFIT_VARIANCE"]
+           "SINGULAR_REL", "parameter_names", "owners", "COVARIANCES", "validate", "Validation", "MISFIT_VARIANCE"]
 
 #: The measured channels a recording may hold.
 CHANNELS = ("encoders", "base_acceleration", "ee_force")
@@ -324,12 +324,22 @@ class FitParameter:
         return float(getattr(elements[self.ref.elements[0]], self.ref.attr))
 
 
+def owners(robot: Robot, elements: Sequence[Any]) -> dict[str, Any]:
+    """What holds each fitted parameter, by the name a :class:`StepParameter` gives.
+
+    The elements by their names, and the robot itself as ``"robot"`` (its :attr:`~fbmm.Robot.payload`).
+    """
+    return {PAYLOAD.elements[0]: robot, **{e.name: e for e in elements}}
+
+
 def parameter_names(robot: Robot, surfaces: Sequence[PlaneContact]) -> dict[str, FitParameter]:
     """The parameters of ``robot`` and ``surfaces`` that can be fitted, by name.
 
     Tyres: ``K1`` [N/m²], ``K2`` [N/m], ``c_t`` [N·s/m] (shared by every tyre); suspensions: ``k`` [N/m], ``c``
     [N·s/m] (shared); each surface ``<name>.stiffness``, ``<name>.damping``, ``<name>.mu``, and for the first
-    surface also ``wall_stiffness``, ``wall_damping``, ``mu`` (the scenarios' names).
+    surface also ``wall_stiffness``, ``wall_damping``, ``mu`` (the scenarios' names); ``payload`` [kg], a point
+    mass at the EE frame (:attr:`fbmm.Robot.payload`; fitted on a log scale as every parameter, so from a start
+    > 0).
     """
     out: dict[str, FitParameter] = {}
     tyres = tuple(e.name for e in robot.force_elements if isinstance(e, Tyre))
@@ -341,6 +351,7 @@ def parameter_names(robot: Robot, surfaces: Sequence[PlaneContact]) -> dict[str,
     if springs:
         out.update({"k": FitParameter("k", StepParameter(springs, "k"), "N/m"),
                     "c": FitParameter("c", StepParameter(springs, "c"), "N·s/m")})
+    out["payload"] = FitParameter("payload", PAYLOAD, "kg")
     units = {"stiffness": "N/m", "damping": "N·s/m", "mu": "-"}
     for i, srf in enumerate(surfaces):
         for attr, unit in units.items():
@@ -416,7 +427,7 @@ class _Problem:
         self.added = _actuators(surfaces, rec.actuators)
         self.sim_ref = Simulator(robot, surfaces, None, dt=rec.dt, engine="reference", actuators=self.added)
         self.lin = StepLinearisation(self.sim_ref.setup)
-        self.elements = {e.name: e for e in [*self.lin.passive, *self.lin.surfaces]}
+        self.elements = owners(robot, [*self.lin.passive, *self.lin.surfaces])
         self.start_values = np.array([p.value(self.elements) for p in params])
         self.act_names = list(self.sim_ref.setup.actuators)
         self.steps = 0
@@ -535,7 +546,7 @@ class _Problem:
 
     def set_params(self, p: np.ndarray) -> None:
         """Parameter values into the model (the step's elements, and the robot's for its static equilibria)."""
-        own = {e.name: e for e in [*self.robot.force_elements, *self.surfaces]}
+        own = owners(self.robot, [*self.robot.force_elements, *self.surfaces])
         for par, value in zip(self.params, p, strict=True):
             for name in par.ref.elements:
                 setattr(self.elements[name], par.ref.attr, float(value))
@@ -561,7 +572,7 @@ class _Problem:
         robot = copy.copy(self.robot)
         robot.force_elements = [copy.deepcopy(e) for e in self.robot.force_elements]
         surfaces = copy.deepcopy(self.surfaces)
-        by_name = {e.name: e for e in [*robot.force_elements, *surfaces]}
+        by_name = owners(robot, [*robot.force_elements, *surfaces])
         for par in self.params:
             for name in par.ref.elements:
                 setattr(by_name[name], par.ref.attr, getattr(self.elements[name], par.ref.attr))
@@ -1110,11 +1121,13 @@ def identify(recording: Recording, fit: Sequence[str], *, start: Mapping[str, fl
     if len(recording) < 20:
         raise ParameterError("recording", f"{len(recording)} samples", "at least 20 samples")
     base_robot = robot or load_robot(recording.robot, **recording.robot_params)
-    robot = copy.copy(base_robot)  # private element copies: the caller's robot keeps its parameters
+    robot = copy.copy(base_robot)  # private element and model copies: the caller's robot keeps its parameters
     robot.force_elements = [copy.deepcopy(e) for e in base_robot.force_elements]
+    robot.model = base_robot.model.copy()  # the payload is the model's inertia
+    robot.data = robot.model.createData()
     surfaces = _surfaces(robot, recording.surfaces)
     params = resolve_parameters(robot, surfaces, list(fit))
-    elements = {e.name: e for e in [*robot.force_elements, *surfaces]}
+    elements = owners(robot, [*robot.force_elements, *surfaces])
     for name, value in dict(start or {}).items():
         ref = resolve_parameters(robot, surfaces, [name])[0].ref
         if isinstance(value, bool) or not (isinstance(value, int | float) and math.isfinite(value) and value > 0):

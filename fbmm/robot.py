@@ -32,8 +32,8 @@ from fbmm.errors import ModelError, ParameterError
 from fbmm.forces import TAGS, Actuator, ForceElement, JointActuator, PlaneContact, PointActuator
 from fbmm.validation import PARAM_MAX, check_array, check_finite_vector, check_params
 
-__all__ = ["Robot", "load_robot", "register_robot", "robot_names", "RobotLoader", "ParamSpec", "BUILTIN_PARAMS",
-           "FREE_FLYER_NAMES", "PARAM_MAX", "MASS_MATRIX_RCOND", "package_dirs"]
+__all__ = ["Robot", "load_robot", "payload_inertia", "register_robot", "robot_names", "RobotLoader", "ParamSpec",
+           "BUILTIN_PARAMS", "FREE_FLYER_NAMES", "PARAM_MAX", "MASS_MATRIX_RCOND", "package_dirs"]
 
 #: Smallest ratio of the smallest to the largest eigenvalue of the mass matrix M(q0) fbmm accepts (a condition number
 #: of at most 1e12): below it M is singular to rounding (the fuzz test's Ib_z = 2.2e-308 gave a smallest eigenvalue of
@@ -189,6 +189,8 @@ class Robot:
         self.data = self.model.createData()
         self.q0 = pin.neutral(self.model) if q0 is None else np.array(q0, dtype=float)
         self.v0 = np.zeros(self.model.nv)
+        if "payload" in self.params:  # a robot rebuilt from a result's metadata carries its payload again
+            self.payload = self.params["payload"]
         self.check_mass_matrix()
         self.task_rows = self._ee_task_rows()
 
@@ -319,6 +321,32 @@ class Robot:
     def ee_frame_id(self) -> int:
         """Pinocchio index of the EE frame."""
         return self.model.getFrameId(self.ee_frame)
+
+    @property
+    def payload(self) -> float:
+        """A point mass [kg] at the EE frame's origin, carried by the EE's body (0: none).
+
+        Setting it adds ``pin.Inertia(m, c, 0)`` (``c`` the EE frame's position on its joint) to the inertia the
+        model was built with and records it in :attr:`params` (``"payload"``), so that a run's result, a recording
+        and :func:`load_robot` (its ``payload`` keyword) carry it. Engines and simulators built afterwards see it;
+        the model is changed in place, so a shallow copy of this robot shares it.
+
+        Raises:
+            ParameterError: a mass that is not finite and >= 0.
+        """
+        return float(getattr(self, "_payload", 0.0))
+
+    @payload.setter
+    def payload(self, mass: float) -> None:
+        if isinstance(mass, bool) or not isinstance(mass, int | float) or not (math.isfinite(mass) and mass >= 0.0):
+            raise ParameterError("payload", mass, "a finite mass >= 0 [kg]")
+        frame = self.model.frames[self.ee_frame_id]
+        if not hasattr(self, "_bare_ee_inertia"):
+            self._bare_ee_inertia = pin.Inertia(self.model.inertias[frame.parentJoint])
+        self.model.inertias[frame.parentJoint] = self._bare_ee_inertia + payload_inertia(self.model, self.ee_frame_id,
+                                                                                         float(mass))
+        self._payload = float(mass)
+        self.params = {**self.params, "payload": float(mass)}
 
     @property
     def total_mass(self) -> float:
@@ -613,7 +641,7 @@ class Robot:
 
     def _native_equilibrium(self) -> Any:
         """The native equilibrium solver of this robot (cached), or None (not built); Python elements called back."""
-        key = tuple(id(el) for el in self.force_elements)
+        key = (*(id(el) for el in self.force_elements), self.payload)
         cached = getattr(self, "_equilibrium_solver", None)
         if cached is not None and cached[0] == key:
             return cached[1]
@@ -695,8 +723,13 @@ for _name in BUILTIN_PARAMS:
     register_robot(_name, functools.partial(_load_builtin, _name))
 
 
+def payload_inertia(model: pin.Model, frame_id: int, mass: float) -> pin.Inertia:
+    """The inertia of a point mass ``mass`` [kg] at frame ``frame_id``'s origin, about its parent joint's frame."""
+    return pin.Inertia(float(mass), np.array(model.frames[frame_id].placement.translation), np.zeros((3, 3)))
+
+
 def load_robot(name_or_path: str | Path, *, ee_frame: str = "ee", root: str | None = None,
-               mesh_dirs: Iterable[str | Path] = (), **params: Any) -> Robot:
+               mesh_dirs: Iterable[str | Path] = (), payload: float | None = None, **params: Any) -> Robot:
     """Load a robot by name (:func:`robot_names`: ``"planar"``, ``"spatial"``, ``"ur5"``, ...) or from a file.
 
     Args:
@@ -706,6 +739,7 @@ def load_robot(name_or_path: str | Path, *, ee_frame: str = "ee", root: str | No
         mesh_dirs: Further folders the robot's visual meshes may come from (:attr:`Robot.mesh_dirs`); a robot
             loaded from a file may always use the file's own folder, or its package's
             (:func:`fbmm.description.description_dirs`).
+        payload: A point mass at the EE frame [kg] (:attr:`Robot.payload`; not a xacro argument).
         **params: Xacro arguments (built-in robots: validated against :data:`BUILTIN_PARAMS`; the arms of
             :mod:`fbmm.mount`: the base's parameters).
 
@@ -719,6 +753,8 @@ def load_robot(name_or_path: str | Path, *, ee_frame: str = "ee", root: str | No
     if loader is not None:
         robot = loader(ee_frame=ee_frame, root=root, **params)
         robot.mesh_dirs = (*robot.mesh_dirs, *extra)
+        if payload is not None:
+            robot.payload = payload
         return robot
     path = Path(key)
     if not (path.suffix == ".urdf" or path.name.endswith(".urdf.xacro")):
@@ -728,8 +764,11 @@ def load_robot(name_or_path: str | Path, *, ee_frame: str = "ee", root: str | No
         rname = ET.fromstring(urdf.encode()).get("name") or path.stem
     except ET.ParseError:
         rname = path.stem
-    return Robot(rname, urdf, params=params, source=path.name, ee_frame=ee_frame, root=root,
-                 mesh_dirs=(*description_dirs(path), *extra))
+    robot = Robot(rname, urdf, params=params, source=path.name, ee_frame=ee_frame, root=root,
+                  mesh_dirs=(*description_dirs(path), *extra))
+    if payload is not None:
+        robot.payload = payload
+    return robot
 
 
 def _rows(name: str, value: Any, width: int, valid: str) -> np.ndarray:

@@ -58,12 +58,13 @@ from fbmm.forces import Actuator, ForceElement, PlaneContact, PointActuator
 from fbmm.forces.base import point_jacobian, point_jacobians
 from fbmm.forces.friction import solve_friction
 from fbmm.linalg import pinv_symmetric
+from fbmm.robot import payload_inertia
 
 if TYPE_CHECKING:
     from fbmm.core.setup import Setup
 
-__all__ = ["StepJacobian", "StepLinearisation", "StepParameter", "element_derivatives", "element_param_derivatives",
-           "own_derivative"]
+__all__ = ["StepJacobian", "StepLinearisation", "StepParameter", "PAYLOAD", "element_derivatives",
+           "element_param_derivatives", "own_derivative"]
 
 RF = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 ARG0, ARG1 = pin.ArgumentPosition.ARG0, pin.ArgumentPosition.ARG1
@@ -115,6 +116,17 @@ class StepParameter:
 
     elements: tuple[str, ...]
     attr: str
+
+
+#: The robot's EE payload (:attr:`fbmm.Robot.payload`, a point mass [kg] at the EE frame) as a step parameter.
+#: It acts through the model's inertia, not a force element: ``∂a/∂m = −M⁻¹ Y(q, v, a) ∂π/∂m`` with ``Y``
+#: Pinocchio's joint-torque regressor and ``π`` the EE body's ten inertial parameters, and the friction solve's
+#: dependence on ``M`` by central differences of the solve. Python path only (``engine="auto"`` takes it there).
+PAYLOAD = StepParameter(("robot",), "payload")
+
+
+def _is_payload(par: StepParameter) -> bool:
+    return par.elements == PAYLOAD.elements and par.attr == PAYLOAD.attr
 
 
 def _owner(cls: type, name: str) -> type | None:
@@ -259,6 +271,8 @@ class StepLinearisation:
         self._model0 = self.model.copy()
         self._model0.gravity = pin.Motion.Zero()
         self._data0 = self._model0.createData()
+        self._model0_key = self._inertia_key()
+        self._reg = self.model.createData()
         self.data = self.model.createData()
         self._dyn = self.model.createData()
         self._fric = self.model.createData()
@@ -283,7 +297,46 @@ class StepLinearisation:
 
     # -- the native twin --------------------------------------------------------------------------------
     def _parameters(self) -> tuple[float, ...]:
-        return tuple(float(getattr(el, a)) for el in (*self.passive, *self.surfaces) for a in el.PARAMETERS)
+        return (*(float(getattr(el, a)) for el in (*self.passive, *self.surfaces) for a in el.PARAMETERS),
+                *self._inertia_key())
+
+    def _inertia_key(self) -> tuple[float, ...]:
+        """The model's bodies' masses and centres (the payload changes them in place)."""
+        return tuple(x for i in self.model.inertias for x in (float(i.mass), *map(float, i.lever)))
+
+    def _sync_model(self) -> None:
+        """The gravity-free copy's inertias made the model's again, if the model's changed (the payload)."""
+        key = self._inertia_key()
+        if key != self._model0_key:
+            for j in range(self.model.njoints):
+                self._model0.inertias[j] = pin.Inertia(self.model.inertias[j])
+            self._model0_key = key
+
+    def _payload_column(self, q: np.ndarray, v: np.ndarray, a: np.ndarray, minv: np.ndarray) -> np.ndarray:
+        """``∂a/∂m`` of the free acceleration ``a`` at ``(q, v)`` in the payload (:data:`PAYLOAD`)."""
+        model = self.model
+        fid = self.setup.robot.ee_frame_id
+        jid = model.frames[fid].parentJoint
+        reg = np.asarray(pin.computeJointTorqueRegressor(model, self._reg, q, v, a))
+        d_pi = np.asarray(payload_inertia(model, fid, 1.0).toDynamicParameters())
+        return -minv @ (reg[:, 10 * (jid - 1):10 * jid] @ d_pi)
+
+    def _friction_payload(self, active: list[PlaneContact], q: np.ndarray, w: np.ndarray,
+                          fn: np.ndarray) -> np.ndarray:
+        """Central difference of the friction solve in the payload, at the slip input ``w`` and forces held."""
+        model = self.model
+        fid = self.setup.robot.ee_frame_id
+        jid = model.frames[fid].parentJoint
+        bare = pin.Inertia(model.inertias[jid])
+        h = self.eps * max(1.0, float(bare.mass))
+        out = []
+        try:
+            for sign in (1.0, -1.0):
+                model.inertias[jid] = bare + payload_inertia(model, fid, sign * h)
+                out.append(self._friction(self._friction_setup(active, q), w, fn))
+        finally:
+            model.inertias[jid] = bare
+        return (out[0] - out[1]) / (2 * h)
 
     def _build_native(self) -> str | None:
         """Build the native twin from this object's copies; None, or why there is none."""
@@ -634,8 +687,10 @@ class StepLinearisation:
                 has none) through ABA, the friction solve (central differences, as for the state; ``μ`` by
                 central differences of the solve) and the integrator.
         """
-        if self.engine == "native":
+        payload = [j for j, par in enumerate(params) if _is_payload(par)]
+        if self.engine == "native" and not payload:
             return self._jacobian_native(q, v, tau_cmd, active_cmd, t, has_prev, params)
+        self._sync_model()
         s = self.setup
         model, data, dyn = self.model, self.data, self._dyn
         nv, dt = model.nv, s.dt
@@ -687,6 +742,10 @@ class StepLinearisation:
         da_z[:, sl["v"]] = d_av + minv @ k_v
         da_u = minv @ b_u
         da_p = minv @ d_tau_p
+        if payload:
+            column = self._payload_column(q, v, a_free, minv)
+            for j in payload:
+                da_p[:, j] += column
         a = a_free
         lat_z, lat_u = np.zeros((self.n_latency, nz)), np.zeros((self.n_latency, nu))
         lat_p = np.zeros((self.n_latency, n_par))
@@ -710,7 +769,9 @@ class StepLinearisation:
             dfr_u = d_w @ (dt * da_u)
             dfr_p = d_w @ (dt * da_p)
             for j, par in enumerate(params):
-                if par.attr == "mu" and self.friction == "analytic":
+                if _is_payload(par):
+                    dfr_p[:, j] += self._friction_payload(active, q, w, fn)
+                elif par.attr == "mu" and self.friction == "analytic":
                     dfr_p[:, j] += sum((d_mu[:, i] for i, c in enumerate(active) if c.name in par.elements),
                                        np.zeros(nv + 3 * len(active)))
                 elif par.attr == "mu":

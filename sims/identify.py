@@ -52,7 +52,7 @@ def scenario_truth(scenario: Scenario) -> dict[str, float]:
     """The values of the identifiable parameters in ``scenario`` (names of :func:`fbmm.identify.parameter_names`)."""
     robot = scenario.robot
     table = ident.parameter_names(robot, [scenario.surface])
-    elements = {e.name: e for e in [*robot.force_elements, scenario.surface]}
+    elements = ident.owners(robot, [*robot.force_elements, scenario.surface])
     return {name: par.value(elements) for name, par in table.items()}
 
 

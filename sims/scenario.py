@@ -155,6 +155,8 @@ def assume(default: Any, unit: str, reason: str, kind: str = "positive", acts: A
 _SMIC_DEFAULTS = SMICGains.default(1)
 _VIBRATION_GAINS = {"avcb": AVCB_GAIN, "avee": AVEE_GAIN}
 _GAIN_REASON = "SMIC default, see docs/controllers.md (the paper gives no impedance or sliding gains)"
+_PAYLOAD_REASON = "a point mass at the EE frame (fbmm.Robot.payload, known to the model-based controllers); the " \
+    "paper carries none"
 
 
 def common_params() -> dict[str, ScenarioParam]:
@@ -238,6 +240,7 @@ PLANAR_PARAMS: dict[str, ScenarioParam] = {
     "task_feedback": assume("measured", "", "the EE position of the measured state", "choice"),
     "measured_normal": assume(True, "", "only used with task_feedback = slow", "bool", SLOW_FEEDBACK),
     **{f"robot_{k}": ScenarioParam(v.default, v.unit, v.kind, v.source) for k, v in BUILTIN_PARAMS["planar"].items()},
+    "robot_payload": assume(0.0, "kg", _PAYLOAD_REASON, "nonnegative"),
     **common_params(),
     "arm_zeta_heave": assume(0.3, "-", "arm damping (vibration = arm): damping ratio added to the suspension y "
                              "(passive zeta 0.53)", "nonnegative", ARM_DAMPING),
@@ -273,6 +276,7 @@ SPATIAL_PARAMS: dict[str, ScenarioParam] = {
                                "impedance acts on the true penetration (force tracked)", "bool", SLOW_FEEDBACK),
     **{f"robot_{k}": ScenarioParam(v.default, v.unit, v.kind, v.source)
        for k, v in BUILTIN_PARAMS["spatial"].items()},
+    "robot_payload": assume(0.0, "kg", _PAYLOAD_REASON, "nonnegative"),
     **common_params(),
 }
 

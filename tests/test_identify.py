@@ -13,7 +13,7 @@ import fbmm
 from fbmm import identify as ident
 from fbmm.errors import ParameterError
 from fbmm.forces import PlaneContact
-from fbmm.step_jacobian import StepLinearisation, StepParameter, element_param_derivatives
+from fbmm.step_jacobian import PAYLOAD, StepLinearisation, StepParameter, element_param_derivatives
 from sims.cli import main
 
 
@@ -89,6 +89,58 @@ def test_step_parameter_derivative_against_central_differences():
         np.testing.assert_allclose(jac.P[:nv, m], fd_q, atol=1e-3 * sc.dt * scale + 1e-10)
 
 
+def _spatial_on_the_wall(payload):
+    """The spatial SMIC run with a payload, on the wall and sliding (friction active): its state, command, robot."""
+    import sims
+
+    sc = sims.load_scenario("spatial", robot_payload=payload)
+    assert sc.robot.payload == payload
+    sim = sims.simulator(sc)
+    state = sim.reset(sc.q0, sc.v0)
+    sim.step(state, 3000)
+    return sc, state.q.copy(), state.v.copy(), np.array(state.to_dict()["tau_cmd"])
+
+
+@pytest.mark.parametrize("name", ["planar", "spatial"])
+def test_payload_step_derivative_against_central_differences(name):
+    """The step's derivative in the EE payload (Pinocchio's regressor through ABA, the friction solve's M by
+    differences of the solve) against central differences of the step itself, pressing and sliding on the
+    surface; the native twin of the state derivatives is rebuilt when the payload changes the model."""
+    if name == "planar":
+        sc, res, k = _sliding_state()
+        robot = copy.copy(sc.robot)
+        robot.model = sc.robot.model.copy()
+        robot.payload = 0.4
+        q, v, tau, t = res.q[k], res.v[k], res.tau[k], k * sc.dt
+        surfaces = [sc.surface]
+    else:
+        sc, q, v, tau = _spatial_on_the_wall(0.8)
+        robot, t, surfaces = sc.robot, 3.0, [sc.surface]
+    sim = fbmm.Simulator(robot, surfaces, None, dt=sc.dt)
+    lin = StepLinearisation(sim.setup)
+    cmd = np.zeros(lin.nu - robot.nv)
+    jac = lin.jacobian(q, v, tau, cmd, t, params=[PAYLOAD, StepParameter((surfaces[0].name,), "stiffness")])
+    assert jac.friction_fd  # sliding: the solve is differentiated
+    before = lin.jacobian(q, v, tau, cmd, t)
+    m0, h = robot.payload, 1e-6
+    out = []
+    for value in (m0 + h, m0 - h):
+        robot.payload = value
+        j = lin.jacobian(q, v, tau, cmd, t)
+        out.append((pin.difference(robot.model, jac.q_next, j.q_next), j.v_next, j.latency))
+    robot.payload = m0
+    nv = robot.nv
+    fd_v, fd_lat = (out[0][1] - out[1][1]) / (2 * h), (out[0][2] - out[1][2]) / (2 * h)
+    scale = np.max(np.abs(fd_v))
+    assert scale > 0
+    np.testing.assert_allclose(jac.P[nv:2 * nv, 0], fd_v, rtol=1e-4, atol=1e-5 * scale)
+    np.testing.assert_allclose(jac.P[:nv, 0], (out[0][0] - out[1][0]) / (2 * h), atol=1e-3 * sc.dt * scale + 1e-10)
+    np.testing.assert_allclose(jac.latency_p[:, 0], fd_lat, atol=1e-5 * max(1.0, np.max(np.abs(fd_lat))))
+    again = lin.jacobian(q, v, tau, cmd, t)  # back at m0: the same step as before the differences
+    np.testing.assert_array_equal(again.v_next, before.v_next)
+    np.testing.assert_allclose(before.v_next, jac.v_next, rtol=0, atol=1e-12 * np.max(np.abs(jac.v_next)))
+
+
 @pytest.mark.parametrize("mus", [(0.3, 0.2), (0.3, 1e6), (1e6, 1e6)])
 def test_analytic_friction_derivative_equals_central_differences_of_the_solve(mus):
     """Two contacts with friction at once (the EE on a roof, link3 on a wall), sliding or sticking: the step's
@@ -151,6 +203,62 @@ def test_sensitivity_pass_equals_native_and_central_differences():
             fd = (out[0][c] - out[1][c]) / (2 * h)
             floor = 1e-9 * max(1.0, np.max(np.abs(vals[c])))  # the rounding of the differences
             np.testing.assert_allclose(ders[c][:, :, j], fd, atol=1e-5 * np.max(np.abs(fd)) + floor)
+
+
+def test_payload_sensitivity_pass_against_central_differences():
+    """The sensitivity pass in the payload and the suspension (the payload's column on the Python step) against
+    central differences of the simulated channels, on the planar robot carrying 0.4 kg and sliding on the roof."""
+    sc, res, k = _sliding_state()
+    rec = ident.recording_from_result(res, noise=0.0)
+    robot = copy.copy(res.robot())
+    robot.model = robot.model.copy()
+    robot.payload = 0.4
+    surfaces = ident._surfaces(robot, rec.surfaces)
+    params = ident.resolve_parameters(robot, surfaces, ["payload", "k"])
+    prob = ident._Problem(rec, robot, surfaces, params, ident.CHANNELS, 0.05, None)
+    assert list(prob.start_values) == [0.4, params[1].value(prob.elements)]
+    seg = prob.segments[-1]
+    seg.q_ref, seg.v_ref = res.q[seg.start], res.v[seg.start]
+    xi = np.zeros(2 * robot.nv)
+    vals, ders = prob.sensitivities(seg, xi)
+    native = prob.simulate(seg, xi)  # the native replay of the same model
+    for c in ident.CHANNELS:
+        np.testing.assert_allclose(vals[c], native[c], atol=1e-9 * max(1.0, np.max(np.abs(native[c]))))
+    for j in (0, 1):
+        p0 = prob.start_values.copy()
+        h = 1e-6 * max(1.0, abs(p0[j]))
+        out = []
+        for sign in (1, -1):
+            p = p0.copy()
+            p[j] += sign * h
+            prob.set_params(p)
+            out.append(prob.simulate(seg, xi))
+        prob.set_params(p0)
+        for c in ident.CHANNELS:
+            fd = (out[0][c] - out[1][c]) / (2 * h)
+            floor = 1e-9 * max(1.0, np.max(np.abs(vals[c])))
+            assert np.max(np.abs(fd)) > 10 * floor  # the payload and k reach every channel
+            np.testing.assert_allclose(ders[c][:, :, j], fd, atol=1e-5 * np.max(np.abs(fd)) + floor)
+    assert robot.payload == 0.4 and res.robot().payload == 0.0  # the copy's model, not the result's
+
+
+def test_recovers_a_payload_noise_free():
+    """A 0.5 kg payload and the suspension's stiffness from the planar free motion, starting 60 % and 50 % off."""
+    sc = sims_identify().excitation("planar", robot_payload=0.5)
+    assert sc.robot.payload == 0.5
+    res = fbmm.simulate(sc.robot, sc.q0, sc.v0, 0.8, sc.dt, controller=sc.controller)
+    rec = ident.recording_from_result(res, noise=0.0, truth={"payload": 0.5, "k": 2000.0})
+    assert rec.robot_params["payload"] == 0.5
+    fit = ident.identify(rec, ["payload", "k"], start={"payload": 0.8, "k": 3000.0})
+    assert fit.converged
+    np.testing.assert_allclose(fit.estimate, [0.5, 2000.0], rtol=1e-6)
+    assert all(fit.identifiable)
+
+
+def sims_identify():
+    import sims.identify
+
+    return sims.identify
 
 
 def _free_problem(res, stiffness_factor: float = 1.0):

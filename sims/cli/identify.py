@@ -108,8 +108,8 @@ def register(sub: Any) -> None:
     """Add ``fbmm identify`` to the sub-parsers."""
     s = sub.add_parser("identify", help="fit a flexible base's parameters to a recording of the robot's sensors",
                        description="Fit model parameters (tyre K1, K2, c_t; suspension k, c; a surface's "
-                       "stiffness, damping, mu) to what the robot's encoders, base IMU and force sensor recorded, "
-                       "by least squares on the model's response to the recorded commands.")
+                       "stiffness, damping, mu; the EE payload [kg]) to what the robot's encoders, base IMU and "
+                       "force sensor recorded, by least squares on the model's response to the recorded commands.")
     s.add_argument("recording", nargs="?", help="a .csv recording (fbmm identify --template) or an fbmm .npz result")
     s.add_argument("--robot", help="robot name (default: the recording's)")
     s.add_argument("--fit", help="parameters to fit, comma-separated (e.g. K1,K2,c_t,wall_stiffness,mu)")
