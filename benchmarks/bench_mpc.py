@@ -21,6 +21,9 @@ planned
     ``fbmm run planar --controller planned``: a trajectory optimisation of the whole run (400 nodes, 30 BoxFDDP
     iterations from the SMIC run held at the plan's interval), then followed in the simulator; the solve's wall
     time, status and cost, and the run's metrics. Not in ``--quick``.
+planar front (``--planar-front``)
+    the planar MPC over the whole run at the vibration and force weights of ``PLANAR_FRONT`` (each alone raised,
+    then both): the metrics, the wall time and the statuses of each, to show what the planar targets trade.
 robustness
     the planar MPC planning with the nominal model while the plant's suspension stiffness ``k``, damping ``c``
     or the roof's stiffness is 20 % off (each alone, both signs), and with noise on the encoders
@@ -29,10 +32,11 @@ robustness
 
 Usage::
 
-    python benchmarks/bench_mpc.py [--quick] [--spatial [--spatial-cases nominal,noise,...]] [--json PATH]
-        [--repeats N]
+    python benchmarks/bench_mpc.py [--quick] [--spatial [--spatial-cases nominal,noise,...]] [--planar-front]
+        [--effort start|static] [--json PATH] [--repeats N]
 
-JSON keys: ``benchmark, quick, repeats, node, mpc, planned, robustness, spatial, versions, machine, source``;
+JSON keys: ``benchmark, quick, repeats, node, mpc, planned, robustness, spatial, planar_front, versions, machine,
+source``; ``planar_front[case]`` has ``weights, wall_s, statuses, metrics``;
 ``node[scenario]`` has ``n_steps, nx, ndx, nu, friction, linearisation`` (the path ``calc_diff_us`` took: ``native``
 or ``python``)``, calc_us, calc_diff_us, calc_diff_python_us`` (the same node on the Python path)``, calc_us_per_step,
 calc_diff_us_per_step``; ``mpc`` has ``duration_s, settings, weights, wall_s, replans, solve_median_s, solve_max_s,
@@ -176,6 +180,27 @@ def _mpc_on(plant: Any, nominal: Any, overrides: dict[str, Any], weights: dict[s
                      weights=weights, **settings)
 
 
+#: The planar MPC's (vibration, force) weights of ``--planar-front``: each weight alone at 1, 3, 10 (and the
+#: vibration's 30) times its :data:`sims.planning.WEIGHTS` value, then both raised together.
+PLANAR_FRONT = ((1e2, 1.0), (3e2, 1.0), (1e3, 1.0), (3e3, 1.0), (1e2, 3.0), (1e2, 10.0), (3e2, 3.0), (3e2, 10.0),
+                (1e3, 10.0), (1e3, 30.0))
+
+
+def planar_front(pairs: Sequence[tuple[float, float]] = PLANAR_FRONT) -> dict[str, Any]:
+    """The planar MPC (4 s) at other vibration and force weights: what its two targets trade (module docstring)."""
+    out: dict[str, Any] = {}
+    for vibration, force in pairs:
+        sc = sims.load_scenario("planar")
+        weights = {"vibration": vibration, "force": force}
+        ctrl = build_mpc(sc, weights=weights)
+        t0 = time.perf_counter()
+        res = sims.run(dataclasses.replace(sc, controller=ctrl, controller_kind="mpc"))
+        out[f"vibration={vibration:g},force={force:g}"] = {"weights": weights, "wall_s": time.perf_counter() - t0,
+                                                             "statuses": _statuses(res),
+                                                             "metrics": _metrics(res, float(sc.params["F_d"]), sc)}
+    return out
+
+
 def robustness(duration: float) -> dict[str, Any]:
     """The planar MPC with the nominal model on perturbed plants (module docstring)."""
     nominal = sims.load_scenario("planar", duration=duration)
@@ -295,6 +320,12 @@ def format_table(report: dict[str, Any]) -> str:
                      f"{_fmt(c['metrics']['mpc']['base_vibration_rms_after_contact_m'])} m, SMIC "
                      f"{_fmt(c['metrics']['smic']['base_vibration_rms_after_contact_m'])} m; force steady error MPC "
                      f"{_fmt(c['metrics']['mpc']['contact_force_steady_error_N'])} N")
+    for name, c in (report.get("planar_front") or {}).items():
+        mm = c["metrics"]
+        lines.append(f"planar MPC {name}: base vibration {_fmt(mm['base_vibration_rms_after_contact_m'])} m, force "
+                     f"settling {_fmt(mm['contact_force_settling_time_s'])} s, steady error "
+                     f"{_fmt(mm['contact_force_steady_error_N'])} N, peak torque "
+                     f"{_fmt(mm['peak_joint_torque_contact_Nm'])} N·m")
     return "\n".join(lines)
 
 
@@ -315,6 +346,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                     "[1/s] (default MPC_SETTINGS' 0)")
     ap.add_argument("--weight", action="append", default=[], metavar="NAME=VALUE",
                     help="with --spatial: a cost weight of sims.planning.WEIGHTS (repeatable), e.g. drive=100")
+    ap.add_argument("--planar-front", action="store_true", help="also the planar MPC at the vibration and force "
+                    "weights of PLANAR_FRONT (ten 4 s runs, about 40 s)")
     ap.add_argument("--effort", choices=EFFORT_REFERENCES, help="the effort term's reference, every run (default "
                     "sims.planning.EFFORT)")
     args = bs.parse(ap, argv, "repeats")
@@ -334,6 +367,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         weights[key] = float(value)
     settings = {k: v for k, v in (("horizon", args.horizon), ("force_integral", args.force_integral)) if v is not None}
     report["spatial"] = spatial(cases, weights or None, **settings) if args.spatial else None
+    report["planar_front"] = planar_front() if args.planar_front else None
     return bs.publish(report, format_table, args.json)
 
 
