@@ -147,48 +147,70 @@ class Recording:
         return len(self.t)
 
 
-def _encoder_values(robot: Robot, q: np.ndarray) -> np.ndarray:
-    """The encoders' reading of ``q``: the actuated coordinates (a free flyer's x, y and yaw in the world)."""
-    out = []
-    model = robot.model
-    for iv in robot.actuated:
-        name = robot.q_names[iv]
-        if robot.root == "free_flyer" and iv < 6:
-            if name in ("x_b", "y_b"):
-                out.append(q[0 if name == "x_b" else 1])
-            elif name == "yaw_b":
+class _Encoders:
+    """The encoders' reading of ``q``: the actuated coordinates (a free flyer's x, y and yaw in the world).
+
+    Built once per robot: which configuration entry each encoder reads, and which are the free flyer's.
+    """
+
+    def __init__(self, robot: Robot) -> None:
+        model = robot.model
+        self.nv = robot.nv
+        self.kinds: list[str] = []  # "q" (a joint's own coordinate), "x_b", "y_b", "yaw_b"
+        self.idx: list[int] = []
+        for iv in robot.actuated:
+            name = robot.q_names[iv]
+            if robot.root == "free_flyer" and iv < 6:
+                if name not in ("x_b", "y_b", "yaw_b"):  # pragma: no cover - the drive of a free flyer is x, y, yaw
+                    raise ParameterError("encoders", name, "x_b, y_b, yaw_b for a free-flying base")
+                self.kinds.append(name)
+                self.idx.append(-1)
+            else:
+                jid = next(j for j in range(1, model.njoints) if model.joints[j].idx_v == iv)
+                self.kinds.append("q")
+                self.idx.append(int(model.joints[jid].idx_q))
+        self.actuated = [int(i) for i in robot.actuated]
+
+    def values(self, q: np.ndarray) -> np.ndarray:
+        """The readings of one configuration (nq,) or of many (n, nq)."""
+        qs = np.atleast_2d(np.asarray(q, dtype=float))
+        out = np.empty((qs.shape[0], len(self.kinds)))
+        for col, (kind, i) in enumerate(zip(self.kinds, self.idx, strict=True)):
+            if kind == "q":
+                out[:, col] = qs[:, i]
+            elif kind in ("x_b", "y_b"):
+                out[:, col] = qs[:, 0 if kind == "x_b" else 1]
+            else:  # yaw = atan2(R10, R00) of the unit quaternion (x, y, z, w) = q[3:7]
+                x, y, z, w = qs[:, 3], qs[:, 4], qs[:, 5], qs[:, 6]
+                out[:, col] = np.arctan2(2.0 * (x * y + w * z), 1.0 - 2.0 * (y * y + z * z))
+        return out[0] if np.ndim(q) == 1 else out
+
+    def jacobian(self, q: np.ndarray) -> np.ndarray:
+        """``∂ encoders/∂δq`` (n_enc, nv) along tangent perturbations ``q ⊕ δq``."""
+        rows = np.zeros((len(self.kinds), self.nv))
+        rot = None
+        for col, kind in enumerate(self.kinds):
+            if kind == "q":
+                rows[col, self.actuated[col]] = 1.0
+                continue
+            if rot is None:
                 rot = pin.Quaternion(q[6], q[3], q[4], q[5]).toRotationMatrix()
-                out.append(math.atan2(rot[1, 0], rot[0, 0]))
-            else:  # pragma: no cover - the drive of a free flyer is x, y, yaw
-                raise ParameterError("encoders", name, "x_b, y_b, yaw_b for a free-flying base")
-        else:
-            jid = next(j for j in range(1, model.njoints) if model.joints[j].idx_v == iv)
-            out.append(q[model.joints[jid].idx_q])
-    return np.array(out)
+            if kind in ("x_b", "y_b"):
+                rows[col, 0:3] = rot[0 if kind == "x_b" else 1]  # p ⊕ δ = p + R δ_lin
+            else:  # yaw = atan2(R10, R00), R ⊕ δω = R exp(δω×): ∂R/∂ω_a = R [e_a]×, whose column 0 is
+                den = rot[0, 0] ** 2 + rot[1, 0] ** 2  # (0, R[:, 2] for a = 1 negated, R[:, 1] for a = 2)
+                rows[col, 4] = (rot[1, 0] * rot[0, 2] - rot[0, 0] * rot[1, 2]) / den
+                rows[col, 5] = (rot[0, 0] * rot[1, 1] - rot[1, 0] * rot[0, 1]) / den
+        return rows
 
 
-def _encoder_jacobian(robot: Robot, q: np.ndarray) -> np.ndarray:
-    """``∂ encoders/∂δq`` (n_enc, nv) along tangent perturbations ``q ⊕ δq``."""
-    nv = robot.nv
-    rows = []
-    rot = pin.Quaternion(q[6], q[3], q[4], q[5]).toRotationMatrix() if robot.root == "free_flyer" else None
-    for iv in robot.actuated:
-        row = np.zeros(nv)
-        name = robot.q_names[iv]
-        if rot is not None and iv < 6:
-            if name in ("x_b", "y_b"):
-                row[0:3] = rot[0 if name == "x_b" else 1]  # p ⊕ δ = p + R δ_lin
-            else:  # yaw = atan2(R10, R00), R ⊕ δω = R exp(δω×)
-                den = rot[0, 0] ** 2 + rot[1, 0] ** 2
-                for a in range(3):
-                    e = np.zeros(3)
-                    e[a] = 1.0
-                    d_rot = rot @ pin.skew(e)
-                    row[3 + a] = (rot[0, 0] * d_rot[1, 0] - rot[1, 0] * d_rot[0, 0]) / den
-        else:
-            row[iv] = 1.0
-        rows.append(row)
-    return np.array(rows)
+def _encoders(robot: Robot) -> _Encoders:
+    """The robot's :class:`_Encoders` (cached on the robot object)."""
+    enc = getattr(robot, "_fbmm_encoders", None)
+    if enc is None or enc.nv != robot.nv:
+        enc = _Encoders(robot)
+        robot._fbmm_encoders = enc  # type: ignore[attr-defined]
+    return enc
 
 
 def _channel_names(robot: Robot) -> dict[str, list[str]]:
@@ -206,7 +228,7 @@ def _channels_from_states(sim: Simulator, q: np.ndarray, v: np.ndarray, normal_f
     robot, model = s.robot, s.model
     data = model.createData()
     n = len(q)
-    enc = np.array([_encoder_values(robot, qk) for qk in q])
+    enc = _encoders(robot).values(np.asarray(q))
     n_pts = len(s.accel_ids) - 1
     acc = np.zeros((n, 3 * n_pts))
     filt = np.zeros((n_pts, 3))
@@ -681,12 +703,13 @@ class _Problem:
         lat_val = np.zeros(lin.n_latency)
         lat_der = np.zeros((lin.n_latency, n_th))
         refs = [p.ref for p in self.params] if with_params else []
+        encoders = _encoders(robot)
         acc = np.zeros(3 * len(s.accel_ids))
         prev = np.zeros(3 * len(s.accel_ids))
         for i in range(n):
             k = seg.start + i
-            vals["encoders"][i] = _encoder_values(robot, q)
-            ders["encoders"][i] = _encoder_jacobian(robot, q) @ sens[sl["dq"]]
+            vals["encoders"][i] = encoders.values(q)
+            ders["encoders"][i] = encoders.jacobian(q) @ sens[sl["dq"]]
             cmd = np.concatenate([rec.active[nm][k] if nm in rec.active else np.zeros(s.actuators[nm].size)
                                   for nm in self.act_names]) if self.act_names else np.zeros(0)
             jac = lin.jacobian(q, v, rec.tau[k], cmd, k * dt, has_prev=i > 0, params=refs)

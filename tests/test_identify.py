@@ -261,6 +261,30 @@ def sims_identify():
     return sims.identify
 
 
+def test_encoders_read_the_drive_and_the_joints():
+    """The spatial encoders: the free flyer's x, y and its yaw (Pinocchio's roll-pitch-yaw of the base), the arm's
+    joint coordinates; one configuration or many alike; the Jacobian against central differences on the manifold."""
+    robot = fbmm.load_robot("spatial")
+    model = robot.model
+    rng = np.random.default_rng(5)
+    qs = np.array([pin.integrate(model, robot.q0, 0.5 * rng.standard_normal(model.nv)) for _ in range(5)])
+    enc = ident._encoders(robot)
+    many = enc.values(qs)
+    names = [robot.q_names[i] for i in robot.actuated]
+    for q, row in zip(qs, many, strict=True):
+        np.testing.assert_array_equal(enc.values(q), row)
+        rot = pin.Quaternion(q[6], q[3], q[4], q[5]).toRotationMatrix()
+        expect = {"x_b": q[0], "y_b": q[1], "yaw_b": pin.rpy.matrixToRpy(rot)[2]}
+        for col, name in enumerate(names):
+            if name in expect:
+                assert row[col] == pytest.approx(expect[name], abs=1e-12)
+        h = 1e-6
+        num = np.column_stack([(enc.values(pin.integrate(model, q, h * e))
+                                - enc.values(pin.integrate(model, q, -h * e))) / (2 * h) for e in np.eye(model.nv)])
+        np.testing.assert_allclose(enc.jacobian(q), num, atol=1e-8)
+    assert set(names) >= {"x_b", "y_b", "yaw_b"}
+
+
 def _free_problem(res, stiffness_factor: float = 1.0):
     """The planar free recording's problem in k and c on 0.2 s segments (the suspension's k scaled first)."""
     rec = ident.recording_from_result(res, noise=0.0)
