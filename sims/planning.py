@@ -36,20 +36,23 @@ __all__ = ["Task", "task_of", "WEIGHTS", "EFFORT", "EFFORT_REFERENCES", "MPC_SET
            "mpc_settings", "PLAN_SETTINGS", "plant_of", "task_costs", "hold_torques", "build_mpc", "build_planned",
            "plan_scenario", "smic_guess", "with_planner", "drive_reference"]
 
-#: Cost weights, each with the scale it stands for: 1 mm of EE error ≙ 1 (``position`` 1e3 /m); 1 N of contact
-#: force error ≙ 1 (``force`` 1 /N, with the roof's 1000 N/m the same as its 1 mm of penetration); 10 mm/s of
+#: Cost weights, each with the scale it stands for. The two task terms weigh the reciprocal of the task's tolerance
+#: (Bryson's rule; issue 30's targets): 1 mm of EE error ≙ 1 (``position`` 1e3 /m, the path's 1 mm RMS) and 0.05 N of
+#: contact force error ≙ 1 (``force`` 20 /N, the steady force's 0.05 N; before 0.3 it was 1 /N, the roof's 1 mm of
+#: penetration, which left +0.086 N on the spatial circle: docs/STUDIES.md §8 measures 1, 10 and 20). 10 mm/s of
 #: flexible-coordinate velocity ≙ 1 (``vibration`` 1e2 s/m, about the 3.4 Hz planar base mode's speed at
 #: 0.5 mm); 10 N·m of command off the holding torques ≙ 1 mm (``effort`` 0.1 /(N·m)); 10 mm (or 10 mrad) of the
 #: drive's excursion from the vehicle's path ≙ 1 mm (``drive`` 1e2 /m or /rad on ``robot.base``): a manipulator on
 #: a vehicle paints the wall from where the vehicle stands, as SMIC's redundancy resolution keeps it. Off (0), the
 #: plans drive the vehicle to place the arm (docs/STUDIES.md §8 measures both).
-WEIGHTS = {"position": 1e3, "force": 1.0, "vibration": 1e2, "effort": 1e-1, "drive": 1e2}
+WEIGHTS = {"position": 1e3, "force": 20.0, "vibration": 1e2, "effort": 1e-1, "drive": 1e2}
 #: The effort term's reference: ``"start"``, the torques that hold the start pose (gravity at ``q0``: in contact it
 #: charges the torques of the desired force itself, which the plans trade against that force); ``"static"``, the
 #: torques that hold the present pose against gravity and the surface's present normal force
-#: (:class:`fbmm.ocp.StaticEffort`). docs/STUDIES.md §8 measures both: on the planar roof ``"static"`` removes the
-#: steady force error (−0.0066 N → 0.000 N), on the spatial circle it leaves the force's (+0.077 N) and lets the
-#: base vibrate more (1.49 mm against 0.94 mm), so the published runs keep ``"start"``.
+#: (:class:`fbmm.ocp.StaticEffort`). docs/STUDIES.md §8 measures both at the force weight of 1 /N: on the planar
+#: roof ``"static"`` removes the steady force error (−0.0066 N → 0.000 N), on the spatial circle it leaves the
+#: force's (+0.077 N) and lets the base vibrate more (1.49 mm against 0.94 mm), so the published runs keep
+#: ``"start"``.
 EFFORT = "start"
 EFFORT_REFERENCES = ("static", "start")
 #: MPC: engine steps per node (10 ms at dt = 1 ms), nodes per plan for a scenario :data:`MPC_HORIZON_S` does not
