@@ -51,6 +51,7 @@ from typing import Any
 
 import numpy as np
 import pinocchio as pin
+from scipy import linalg as scipy_linalg
 from scipy import optimize, sparse
 
 from fbmm.controller import Command, Measurement
@@ -1288,10 +1289,100 @@ def _least_squares(prob: _Problem, x0: np.ndarray, jacobian: str, max_nfev: int,
         return r
 
     jac = prob.jacobian if jacobian == "analytic" else prob.jacobian_fd
-    sol = optimize.least_squares(fun, x0, jac=lambda x: jac(x).toarray(), method="lm", x_scale="jac",
-                                 max_nfev=max_nfev, xtol=1e-10, ftol=1e-10, gtol=1e-10)
-    x = sol.x if prob.best_x is None or sol.cost <= prob.best_cost else prob.best_x
-    return x, bool(sol.status > 0), str(sol.message)
+    x, cost, ok, msg = block_levenberg_marquardt(fun, jac, x0, [prob.n_rows(seg) for seg in prob.segments],
+                                                 prob.n_p, 2 * prob.nv, max_nfev)
+    if prob.best_x is not None and prob.best_cost < cost:
+        x = prob.best_x
+    return x, ok, msg
+
+
+#: :func:`block_levenberg_marquardt`'s tolerances (those the fit used with MINPACK's ``lmder`` before).
+LM_TOL = {"ftol": 1e-10, "xtol": 1e-10, "gtol": 1e-10}
+
+
+def block_levenberg_marquardt(fun: Callable[[np.ndarray], np.ndarray],
+                              jac: Callable[[np.ndarray], sparse.spmatrix], x0: np.ndarray, rows: Sequence[int],
+                              n_shared: int, n_own: int, max_nfev: int) -> tuple[np.ndarray, float, bool, str]:
+    r"""Levenberg–Marquardt on a block-arrow least-squares problem; returns ``(x, cost, converged, message)``.
+
+    ``x = (p, ξ_1, …, ξ_S)``: ``n_shared`` parameters seen by every residual block and ``n_own`` of each block's own
+    (a segment's start state); block ``j`` has ``rows[j]`` residuals, which depend on ``p`` and ``ξ_j`` alone.
+    ``jac(x)`` gives the stacked Jacobian (sparse, blocks in order). MINPACK's ``lmder`` (``scipy.optimize.
+    least_squares(method="lm")``) factors the whole dense Jacobian at each iterate, ``O(m n²)`` with ``m`` all the
+    samples (spatial: 190,000 × 525, 43 % of a fit's time); here each block is reduced by its own QR,
+    ``J_j = Q_j R_j``, so ``‖J δ + r‖² = Σ_j ‖R_j δ_j + Q_jᵀ r_j‖² + ‖r_⊥‖²`` exactly, and the damped step
+    ``min ‖R δ + c‖² + λ ‖D δ‖²`` is a dense problem of ``Σ_j (n_shared + n_own)`` rows. The scaling ``D`` is
+    the columns' norms (the largest seen, as MINPACK's ``x_scale="jac"``), ``λ`` follows Nielsen's rule on the
+    gain ratio; the stopping tests are MINPACK's with :data:`LM_TOL`: the relative reduction of the cost, actual
+    and predicted, below ``ftol``; the scaled step below ``xtol`` times the scaled ``x``; the largest cosine of
+    the residual with a column below ``gtol``. ``max_nfev`` counts the residual evaluations.
+    """
+    x = np.array(x0, dtype=float)
+    offsets = np.concatenate([[0], np.cumsum(rows)]).astype(int)
+    n = x.size
+    r = fun(x)
+    nfev = 1
+    cost = 0.5 * float(r @ r)
+    scale = np.zeros(n)
+    lam, nu = -1.0, 2.0
+    while True:
+        big = sparse.csr_matrix(jac(x))
+        blocks, rhs, cols = [], [], []
+        col_sq = np.zeros(n)
+        for j in range(len(rows)):
+            own = np.arange(n_shared + n_own * j, n_shared + n_own * (j + 1))
+            idx = np.concatenate([np.arange(n_shared), own])
+            blk = big[offsets[j]:offsets[j + 1]][:, idx].toarray()
+            col_sq[idx] += np.einsum("ij,ij->j", blk, blk)
+            q_j, r_j = np.linalg.qr(blk)
+            blocks.append(r_j)
+            rhs.append(q_j.T @ r[offsets[j]:offsets[j + 1]])
+            cols.append(idx)
+        norms = np.sqrt(col_sq)
+        scale = np.maximum(scale, np.where(norms > 0.0, norms, 1.0))
+        reduced = np.zeros((sum(b.shape[0] for b in blocks), n))
+        row = 0
+        for blk, idx in zip(blocks, cols, strict=True):
+            reduced[row:row + blk.shape[0], idx] = blk
+            row += blk.shape[0]
+        c = np.concatenate(rhs)
+        gradient = reduced.T @ c  # Jᵀ r
+        r_norm = math.sqrt(2.0 * cost)
+        if r_norm == 0.0 or np.max(np.abs(gradient) / np.where(norms > 0.0, norms * r_norm, np.inf)) <= LM_TOL["gtol"]:
+            return x, cost, True, "gtol: the residual is orthogonal to the Jacobian's columns"
+        scaled = reduced / scale  # in δ_s = D δ
+        if lam < 0.0:
+            lam = 1e-3 * float(np.max(np.einsum("ij,ij->j", scaled, scaled)))
+        while True:
+            damped = np.vstack([scaled, math.sqrt(lam) * np.eye(n)])
+            step_s = -scipy_linalg.lstsq(damped, np.concatenate([c, np.zeros(n)]), lapack_driver="gelsy")[0]
+            step = step_s / scale
+            predicted = 0.5 * float(c @ c) - 0.5 * float(np.sum((scaled @ step_s + c) ** 2))
+            x_new = x + step
+            r_new = fun(x_new)
+            nfev += 1
+            cost_new = 0.5 * float(r_new @ r_new) if np.all(np.isfinite(r_new)) else math.inf
+            actual = cost - cost_new
+            rho = actual / predicted if predicted > 0.0 else -1.0
+            small_step = float(np.linalg.norm(step_s)) <= LM_TOL["xtol"] * (float(np.linalg.norm(scale * x))
+                                                                             + LM_TOL["xtol"])
+            if rho > 0.0:
+                x, r, cost_old, cost = x_new, r_new, cost, cost_new
+                lam *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
+                nu = 2.0
+                if actual <= LM_TOL["ftol"] * cost_old and predicted <= LM_TOL["ftol"] * cost_old:
+                    return x, cost, True, "ftol: the cost's relative reduction is below 1e-10"
+                if small_step:
+                    return x, cost, True, "xtol: the scaled step is below 1e-10 of the scaled x"
+                if nfev >= max_nfev:
+                    return x, cost, False, f"stopped at the evaluation limit ({max_nfev})"
+                break
+            lam *= nu
+            nu *= 2.0
+            if small_step:
+                return x, cost, True, "xtol: the scaled step is below 1e-10 of the scaled x"
+            if nfev >= max_nfev:
+                return x, cost, False, f"stopped at the evaluation limit ({max_nfev})"
 
 
 def _sample_scores(prob: _Problem, jac: np.ndarray, r: np.ndarray) -> list[np.ndarray]:

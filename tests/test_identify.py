@@ -285,6 +285,53 @@ def test_encoders_read_the_drive_and_the_joints():
     assert set(names) >= {"x_b", "y_b", "yaw_b"}
 
 
+def _block_problem(rng):
+    """Damped oscillations sharing a frequency and a decay (p), each with its own amplitude and phase (ξ_j)."""
+    t = np.linspace(0.0, 3.0, 200)
+    truth_p, blocks = np.array([2.0, 0.3]), 6
+    truth_x = np.concatenate([truth_p, *[[1.0 + 0.2 * j, 0.3 * j] for j in range(blocks)]])
+
+    def model(x):
+        w, d = x[:2]
+        return np.concatenate([x[2 + 2 * j] * np.exp(-d * t) * np.sin(w * t + x[3 + 2 * j]) for j in range(blocks)])
+
+    data = model(truth_x) + 0.01 * rng.standard_normal(200 * blocks)
+
+    def fun(x):
+        return model(x) - data
+
+    def jac(x):
+        w, d = x[:2]
+        out = np.zeros((200 * blocks, x.size))
+        for j in range(blocks):
+            a, ph = x[2 + 2 * j], x[3 + 2 * j]
+            e, sn, cs = np.exp(-d * t), np.sin(w * t + ph), np.cos(w * t + ph)
+            rows = slice(200 * j, 200 * (j + 1))
+            out[rows, 0], out[rows, 1] = a * e * cs * t, -a * t * e * sn
+            out[rows, 2 + 2 * j], out[rows, 3 + 2 * j] = e * sn, a * e * cs
+        return out
+
+    x0 = truth_x * 1.15 + 0.05
+    return fun, jac, x0, blocks
+
+
+def test_block_levenberg_marquardt_reaches_minpacks_optimum():
+    """The block-arrow Levenberg–Marquardt of the fits against scipy's MINPACK on the same problem (shared
+    frequency and decay, per-block amplitude and phase): the same optimum; at an evaluation limit it says so."""
+    from scipy import optimize, sparse
+
+    fun, jac, x0, blocks = _block_problem(np.random.default_rng(2))
+    ref = optimize.least_squares(fun, x0, jac=jac, method="lm", x_scale="jac", xtol=1e-12, ftol=1e-12, gtol=1e-12)
+    x, cost, ok, msg = ident.block_levenberg_marquardt(fun, lambda z: sparse.csr_matrix(jac(z)), x0, [200] * blocks,
+                                                       2, 2, 200)
+    assert ok, msg
+    np.testing.assert_allclose(x, ref.x, rtol=1e-7, atol=1e-9)
+    assert cost == pytest.approx(ref.cost, rel=1e-10)
+    x2, cost2, ok2, msg2 = ident.block_levenberg_marquardt(fun, lambda z: sparse.csr_matrix(jac(z)), x0,
+                                                           [200] * blocks, 2, 2, 3)
+    assert not ok2 and "evaluation limit" in msg2 and cost2 <= 0.5 * float(fun(x0) @ fun(x0))
+
+
 def _free_problem(res, stiffness_factor: float = 1.0):
     """The planar free recording's problem in k and c on 0.2 s segments (the suspension's k scaled first)."""
     rec = ident.recording_from_result(res, noise=0.0)
