@@ -57,9 +57,11 @@ EFFORT = "start"
 EFFORT_REFERENCES = ("static", "start")
 #: MPC: engine steps per node (10 ms at dt = 1 ms), nodes per plan for a scenario :data:`MPC_HORIZON_S` does not
 #: list (0.3 s), time between re-plans, solver iterations per re-plan, the force's integral action [1/s] (none: the
-#: published runs; STUDIES §8 measures 2 /s), the effort term's reference (:data:`EFFORT`).
+#: published runs; STUDIES §8 measures 2 /s), the effort term's reference (:data:`EFFORT`), the active actuators
+#: the plans command besides the joints (none in the published runs; None: the scenario's vibration control's,
+#: ``"avcb"`` or ``"avee"``, if it has one; STUDIES §8 measures both on the planar roof).
 MPC_SETTINGS: dict[str, Any] = {"n_steps": 10, "horizon": 30, "replan_period": 0.05, "max_iterations": 2,
-                                "force_integral": 0.0, "effort": EFFORT}
+                                "force_integral": 0.0, "effort": EFFORT, "actuators": ()}
 #: The MPC's horizon [s] by scenario: one period of the scenario's slowest base mode, so that a plan sees a whole
 #: cycle of the vibration it damps (planar: the 3.4 Hz heave, 0.3 s; spatial: the 0.94 Hz roll of docs/STUDIES.md
 #: §1, 1.06 s). The rule was the planar MPC's from the start; the spatial one could afford it once the node's
@@ -88,27 +90,41 @@ class Task:
     controller: Any
     sensors: Any
     base_path: Any = None
+    vibration: str = "none"
+    added: list[Any] = dataclasses.field(default_factory=list)
 
 
 def task_of(scenario: Any) -> Task:
     """The scenario's :class:`Task` (a Task is returned as it is)."""
     if isinstance(scenario, Task):
         return scenario
+    from sims.scenario import actuators
+
     return Task(scenario.surface, scenario.q0, scenario.v0, scenario.dt, scenario.duration,
                 scenario.trajectory, list(scenario.task_rows), float(scenario.params["F_d"]), scenario.controller,
-                scenario.sensors, scenario.base_path)
+                scenario.sensors, scenario.base_path, scenario.vibration, actuators(scenario))
 
 
-def plant_of(scenario: Any, n_steps: int, robot: fbmm.Robot, surface: fbmm.PlaneContact | None = None) -> Plant:
-    """The plant of ``robot`` on the scenario's surface (or the model ``surface`` a study plans with)."""
+def plant_of(scenario: Any, n_steps: int, robot: fbmm.Robot, surface: fbmm.PlaneContact | None = None,
+             actuators: tuple[str, ...] = ()) -> Plant:
+    """The plant of ``robot`` on the scenario's surface (or the model ``surface`` a study plans with).
+
+    ``actuators``: the active actuators it commands besides the joints (``"avcb"``, the robot's; ``"avee"``, the
+    scenario's EE actuator).
+    """
     task = task_of(scenario)
-    return Plant(robot, surface or task.surface, task.dt, n_steps)
+    return Plant(robot, surface or task.surface, task.dt, n_steps, actuators=list(actuators),
+                 added_actuators=task.added if "avee" in actuators else ())
 
 
 def hold_torques(scenario: Any, plant: Plant) -> np.ndarray:
-    """The commanded joints' gravity torques at the start pose (the effort term's reference)."""
+    """The effort term's reference: the commanded joints' gravity torques at the start pose.
+
+    Zero for an active actuator: ``plant.nu`` values.
+    """
     model = plant.robot.model
-    return np.asarray(pin.computeGeneralizedGravity(model, model.createData(), task_of(scenario).q0))[plant.joints]
+    hold = np.asarray(pin.computeGeneralizedGravity(model, model.createData(), task_of(scenario).q0))[plant.joints]
+    return np.concatenate([hold, np.zeros(plant.nu - hold.size)])
 
 
 def drive_reference(scenario: Any, t: float) -> np.ndarray:
@@ -183,9 +199,9 @@ def build_planned(scenario: Any, *, max_iterations: int | None = None, duration:
 
 
 def _mpc_parts(task: Task, n_steps: int, model: fbmm.Robot | None, surface: fbmm.PlaneContact | None,
-               weights: dict[str, float] | None, effort: str, robot: fbmm.Robot
+               weights: dict[str, float] | None, effort: str, actuators: tuple[str, ...], robot: fbmm.Robot
                ) -> tuple[Plant, Costs, Costs, np.ndarray]:
-    plant = plant_of(task, n_steps, model or robot, surface)
+    plant = plant_of(task, n_steps, model or robot, surface, actuators)
     running, terminal = task_costs(task, plant, weights, effort)
     return plant, running, terminal, hold_torques(task, plant)
 
@@ -193,6 +209,10 @@ def _mpc_parts(task: Task, n_steps: int, model: fbmm.Robot | None, surface: fbmm
 def mpc_settings(scenario: Any, **settings: Any) -> dict[str, Any]:
     """:data:`MPC_SETTINGS` with the scenario's horizon (:data:`MPC_HORIZON_S`, in nodes), then ``settings``."""
     s = {**MPC_SETTINGS, **settings}
+    if s["actuators"] is None:  # the scenario's vibration control's actuator, if it has one
+        vibration = getattr(scenario, "vibration", "none")
+        s["actuators"] = (vibration,) if vibration in ("avcb", "avee") else ()
+    s["actuators"] = tuple(s["actuators"])
     name = getattr(scenario, "name", None)
     if "horizon" not in settings and name in MPC_HORIZON_S:
         s["horizon"] = int(round(MPC_HORIZON_S[name] / (s["n_steps"] * task_of(scenario).dt)))
@@ -212,7 +232,8 @@ def build_mpc(scenario: Any, *, warm_start: Plan | None = None, model: fbmm.Robo
     return MPC(None, None, None, s["horizon"], scenario.params["control_period"], s["replan_period"],
                max_iterations=s["max_iterations"], force_integral=s["force_integral"], warm_start=warm_start,
                fallback=task.controller,
-               build=functools.partial(_mpc_parts, task, s["n_steps"], model, surface, weights, s["effort"]),
+               build=functools.partial(_mpc_parts, task, s["n_steps"], model, surface, weights, s["effort"],
+                                       s["actuators"]),
                reference=task.trajectory)
 
 

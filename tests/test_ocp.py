@@ -437,6 +437,18 @@ def test_static_effort_is_the_static_balance_and_its_derivatives(case: str) -> N
     assert np.allclose(r, u - hold[plant.joints], atol=1e-9 * np.abs(hold).max())
 
 
+def test_mpc_commands_the_scenarios_active_actuator_when_asked() -> None:
+    """build_mpc(actuators=None) on the planar AVCB scenario: the plans command the AVCB actuator beside the joints
+    (a non-zero active force in the run), every re-plan usable; by default they command the joints alone."""
+    from sims.planning import build_mpc, mpc_settings
+
+    sc = sims.load_scenario("planar", vibration="avcb", duration=1.75)
+    assert mpc_settings(sc)["actuators"] == () and mpc_settings(sc, actuators=None)["actuators"] == ("avcb",)
+    res = sims.run(dataclasses.replace(sc, controller=build_mpc(sc, actuators=None), controller_kind="mpc"))
+    assert set(np.unique(np.asarray(getattr(res, "info.mpc_status")))) <= {1.0}
+    assert np.max(res.active_force) > 0.1
+
+
 def test_effort_reference_is_a_named_choice() -> None:
     """sims.planning.task_costs: the effort reference is "start" or "static" (StaticEffort), else a named error."""
     from sims.planning import task_costs
