@@ -23,7 +23,7 @@ planned
     time, status and cost, and the run's metrics. Not in ``--quick``.
 planar front (``--planar-front``)
     the planar MPC over the whole run at the vibration and force weights of ``PLANAR_FRONT`` (each alone raised,
-    then both): the metrics, the wall time and the statuses of each, to show what the planar targets trade.
+    then both; no base-deflection term): the metrics, the wall time and the statuses of each.
 robustness
     the planar MPC planning with the nominal model while the plant's suspension stiffness ``k``, damping ``c``
     or the roof's stiffness is 20 % off (each alone, both signs), and with noise on the encoders
@@ -180,8 +180,8 @@ def _mpc_on(plant: Any, nominal: Any, overrides: dict[str, Any], weights: dict[s
                      weights=weights, **settings)
 
 
-#: The planar MPC's (vibration, force) weights of ``--planar-front``: each weight alone at 1, 3, 10 (and the
-#: vibration's 30) times its :data:`sims.planning.WEIGHTS` value, then both raised together.
+#: The planar MPC's (vibration, force) weights of ``--planar-front``, without the base-deflection term: each weight
+#: alone at 1, 3, 10 (and the vibration's 30) times its value before 0.3 (1e2, 1), then both raised together.
 PLANAR_FRONT = ((1e2, 1.0), (3e2, 1.0), (1e3, 1.0), (3e3, 1.0), (1e2, 3.0), (1e2, 10.0), (3e2, 3.0), (3e2, 10.0),
                 (1e3, 10.0), (1e3, 30.0))
 
@@ -191,7 +191,7 @@ def planar_front(pairs: Sequence[tuple[float, float]] = PLANAR_FRONT) -> dict[st
     out: dict[str, Any] = {}
     for vibration, force in pairs:
         sc = sims.load_scenario("planar")
-        weights = {"vibration": vibration, "force": force}
+        weights = {"vibration": vibration, "force": force, "deflection": 0.0}
         ctrl = build_mpc(sc, weights=weights)
         t0 = time.perf_counter()
         res = sims.run(dataclasses.replace(sc, controller=ctrl, controller_kind="mpc"))

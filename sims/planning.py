@@ -5,7 +5,8 @@ is the plant's, unless a study hands it another) with the scenario's task as cos
 
 * the EE's world position on the scenario's trajectory (its task rows), :data:`WEIGHTS` ``position``;
 * the surface's normal force about the scenario's desired force, ``force``;
-* the flexible coordinates' velocities, ``vibration``;
+* the flexible coordinates' velocities, ``vibration``, and their deflection from quasi-static,
+  :data:`DEFLECTION_WEIGHTS` (:class:`fbmm.ocp.BaseDeflection`);
 * the joint commands about the torques that hold the start pose (gravity at ``q0``), ``effort`` (:data:`EFFORT`
   ``"static"``: about the torques that hold the present pose against gravity and the surface's present force,
   :class:`fbmm.ocp.StaticEffort`);
@@ -29,12 +30,22 @@ import pinocchio as pin
 
 import fbmm
 from controllers.planned import MPC, Planned
-from fbmm.ocp import BaseVibration, ContactForce, Costs, EEPosition, Effort, Plant, Posture, StaticEffort
+from fbmm.ocp import (
+    BaseDeflection,
+    BaseVibration,
+    ContactForce,
+    Costs,
+    EEPosition,
+    Effort,
+    Plant,
+    Posture,
+    StaticEffort,
+)
 from fbmm.ocp.solver import Plan, solve
 
-__all__ = ["Task", "task_of", "WEIGHTS", "EFFORT", "EFFORT_REFERENCES", "MPC_SETTINGS", "MPC_HORIZON_S",
-           "mpc_settings", "PLAN_SETTINGS", "plant_of", "task_costs", "hold_torques", "build_mpc", "build_planned",
-           "plan_scenario", "smic_guess", "with_planner", "drive_reference"]
+__all__ = ["Task", "task_of", "WEIGHTS", "DEFLECTION_WEIGHTS", "EFFORT", "EFFORT_REFERENCES", "MPC_SETTINGS",
+           "MPC_HORIZON_S", "mpc_settings", "PLAN_SETTINGS", "plant_of", "task_costs", "hold_torques", "build_mpc",
+           "build_planned", "plan_scenario", "smic_guess", "with_planner", "drive_reference"]
 
 #: Cost weights, each with the scale it stands for. The two task terms weigh the reciprocal of the task's tolerance
 #: (Bryson's rule; issue 30's targets): 1 mm of EE error ≙ 1 (``position`` 1e3 /m, the path's 1 mm RMS) and 0.05 N of
@@ -45,7 +56,14 @@ __all__ = ["Task", "task_of", "WEIGHTS", "EFFORT", "EFFORT_REFERENCES", "MPC_SET
 #: drive's excursion from the vehicle's path ≙ 1 mm (``drive`` 1e2 /m or /rad on ``robot.base``): a manipulator on
 #: a vehicle paints the wall from where the vehicle stands, as SMIC's redundancy resolution keeps it. Off (0), the
 #: plans drive the vehicle to place the arm (docs/STUDIES.md §8 measures both).
-WEIGHTS = {"position": 1e3, "force": 20.0, "vibration": 1e2, "effort": 1e-1, "drive": 1e2}
+WEIGHTS: dict[str, Any] = {"position": 1e3, "force": 20.0, "vibration": 1e2, "effort": 1e-1, "drive": 1e2,
+                           "deflection": None}
+#: The base-deflection term's weight [1/m, 1/rad] by scenario (``WEIGHTS["deflection"]`` None): Bryson's rule on
+#: issue 30's vibration target of the scenario, which is what docs/design.md §7's metric measures (the suspension
+#: points' heights about the quasi-static equilibrium): planar ½ of SMIC alone's 0.216 mm, 0.108 mm; spatial
+#: 1.08 mm. A scenario not listed has no such term. (Before 0.3 there was none: the base was weighed by its
+#: velocities alone; docs/STUDIES.md §8 measures both.)
+DEFLECTION_WEIGHTS = {"planar": 1.0 / 0.108e-3, "spatial": 1.0 / 1.08e-3}
 #: The effort term's reference: ``"start"``, the torques that hold the start pose (gravity at ``q0``: in contact it
 #: charges the torques of the desired force itself, which the plans trade against that force); ``"static"``, the
 #: torques that hold the present pose against gravity and the surface's present normal force
@@ -90,6 +108,7 @@ class Task:
     controller: Any
     sensors: Any
     base_path: Any = None
+    name: str = ""
     vibration: str = "none"
     added: list[Any] = dataclasses.field(default_factory=list)
 
@@ -102,7 +121,7 @@ def task_of(scenario: Any) -> Task:
 
     return Task(scenario.surface, scenario.q0, scenario.v0, scenario.dt, scenario.duration,
                 scenario.trajectory, list(scenario.task_rows), float(scenario.params["F_d"]), scenario.controller,
-                scenario.sensors, scenario.base_path, scenario.vibration, actuators(scenario))
+                scenario.sensors, scenario.base_path, scenario.name, scenario.vibration, actuators(scenario))
 
 
 def plant_of(scenario: Any, n_steps: int, robot: fbmm.Robot, surface: fbmm.PlaneContact | None = None,
@@ -149,6 +168,7 @@ def task_costs(scenario: Any, plant: Plant, weights: dict[str, float] | None = N
     w = {**WEIGHTS, **(weights or {})}
     task = task_of(scenario)
     rows, f_d = task.task_rows, task.f_d
+    deflection = w["deflection"] if w["deflection"] is not None else DEFLECTION_WEIGHTS.get(task.name, 0.0)
     if effort not in EFFORT_REFERENCES:
         raise fbmm.ParameterError("effort", effort, f"one of {', '.join(EFFORT_REFERENCES)}")
     effort_term = StaticEffort(w["effort"], plant.nu) if effort == "static" else \
@@ -157,6 +177,8 @@ def task_costs(scenario: Any, plant: Plant, weights: dict[str, float] | None = N
              BaseVibration(w["vibration"]), effort_term]
     if w["drive"] > 0.0:
         terms.append(Posture(list(plant.robot.base), functools.partial(drive_reference, task), w["drive"]))
+    if deflection > 0.0:
+        terms.append(BaseDeflection(deflection))
     running = Costs(plant, terms)
     terminal = Costs(plant, [EEPosition(task.trajectory, rows, w["position"]), BaseVibration(w["vibration"])])
     return running, terminal

@@ -457,6 +457,11 @@ def test_effort_reference_is_a_named_choice() -> None:
     plant = Plant(sc.robot, sc.surface, sc.dt, 1)
     kinds = {e: type(task_costs(sc, plant, effort=e)[0].terms[3]).__name__ for e in ("start", "static")}
     assert kinds == {"start": "Effort", "static": "StaticEffort"}
+    from sims.planning import DEFLECTION_WEIGHTS
+
+    deflection = [t for t in task_costs(sc, plant)[0].terms if isinstance(t, BaseDeflection)]
+    assert len(deflection) == 1 and np.all(deflection[0].weight == DEFLECTION_WEIGHTS["planar"])
+    assert not any(isinstance(t, BaseDeflection) for t in task_costs(sc, plant, {"deflection": 0.0})[0].terms)
     with pytest.raises(fbmm.ParameterError, match="'effort'"):
         task_costs(sc, plant, effort="gravity")
 
