@@ -1289,11 +1289,23 @@ def _least_squares(prob: _Problem, x0: np.ndarray, jacobian: str, max_nfev: int,
         return r
 
     jac = prob.jacobian if jacobian == "analytic" else prob.jacobian_fd
-    x, cost, ok, msg = block_levenberg_marquardt(fun, jac, x0, [prob.n_rows(seg) for seg in prob.segments],
-                                                 prob.n_p, 2 * prob.nv, max_nfev)
+    rows = [prob.n_rows(seg) for seg in prob.segments]
+    if sum(rows) * prob.n_x ** 2 <= DENSE_LM_MAX:  # small: MINPACK's fewer evaluations win
+        sol = optimize.least_squares(fun, x0, jac=lambda x: jac(x).toarray(), method="lm", x_scale="jac",
+                                     max_nfev=max_nfev, **LM_TOL)
+        x, cost, ok, msg = sol.x, float(sol.cost), bool(sol.status > 0), str(sol.message)
+    else:
+        x, cost, ok, msg = block_levenberg_marquardt(fun, jac, x0, rows, prob.n_p, 2 * prob.nv, max_nfev)
     if prob.best_x is not None and prob.best_cost < cost:
         x = prob.best_x
     return x, ok, msg
+
+
+#: The largest stage problem (rows × columns², the dense QR's cost) that MINPACK's ``lmder`` solves; a larger one
+#: goes to :func:`block_levenberg_marquardt`. Two measurements set it: on the planar experiment (27,344 × 68,
+#: 1.3e8) MINPACK's fits took a median 85 s against the block solver's 114 s (more evaluations in flat valleys),
+#: on the spatial one (210,340 × 405, 3.5e10) 883 s against 347 s (MINPACK's QR 43 % of the time).
+DENSE_LM_MAX = 1e9
 
 
 #: :func:`block_levenberg_marquardt`'s tolerances (those the fit used with MINPACK's ``lmder`` before).
@@ -1309,7 +1321,7 @@ def block_levenberg_marquardt(fun: Callable[[np.ndarray], np.ndarray],
     (a segment's start state); block ``j`` has ``rows[j]`` residuals, which depend on ``p`` and ``ξ_j`` alone.
     ``jac(x)`` gives the stacked Jacobian (sparse, blocks in order). MINPACK's ``lmder`` (``scipy.optimize.
     least_squares(method="lm")``) factors the whole dense Jacobian at each iterate, ``O(m n²)`` with ``m`` all the
-    samples (spatial: 190,000 × 525, 43 % of a fit's time); here each block is reduced by its own QR,
+    samples (spatial: 210,340 × 405, 43 % of a fit's time); here each block is reduced by its own QR,
     ``J_j = Q_j R_j``, so ``‖J δ + r‖² = Σ_j ‖R_j δ_j + Q_jᵀ r_j‖² + ‖r_⊥‖²`` exactly, and the damped step
     ``min ‖R δ + c‖² + λ ‖D δ‖²`` is a dense problem of ``Σ_j (n_shared + n_own)`` rows. The scaling ``D`` is
     the columns' norms (the largest seen, as MINPACK's ``x_scale="jac"``), ``λ`` follows Nielsen's rule on the

@@ -412,7 +412,11 @@ def test_a_warm_up_stage_leaves_out_the_segments_no_start_state_fits(planar_free
     assert same[0] is prob and same[2] == keep
 
 
-def test_recovers_known_parameters_noise_free(planar_free):
+@pytest.mark.parametrize("dense_max", [ident.DENSE_LM_MAX, 0.0])
+def test_recovers_known_parameters_noise_free(planar_free, monkeypatch, dense_max):
+    """k and c from the free motion to 1e-6, with the stages on MINPACK (this problem's size) and on the block-arrow
+    solver (every stage sent there)."""
+    monkeypatch.setattr(ident, "DENSE_LM_MAX", dense_max)
     rec = ident.recording_from_result(planar_free, noise=0.0, truth={"k": 2000.0, "c": 100.0})
     fit = ident.identify(rec, ["k", "c"], start={"k": 3000.0, "c": 50.0})
     assert fit.converged
