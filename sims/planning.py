@@ -29,6 +29,7 @@ import numpy as np
 import pinocchio as pin
 
 import fbmm
+from controllers.avee import avee_actuator
 from controllers.planned import MPC, Planned
 from fbmm.ocp import (
     BaseDeflection,
@@ -117,11 +118,10 @@ def task_of(scenario: Any) -> Task:
     """The scenario's :class:`Task` (a Task is returned as it is)."""
     if isinstance(scenario, Task):
         return scenario
-    from sims.scenario import actuators
-
     return Task(scenario.surface, scenario.q0, scenario.v0, scenario.dt, scenario.duration,
                 scenario.trajectory, list(scenario.task_rows), float(scenario.params["F_d"]), scenario.controller,
-                scenario.sensors, scenario.base_path, scenario.name, scenario.vibration, actuators(scenario))
+                scenario.sensors, scenario.base_path, scenario.name, scenario.vibration,
+                avee_actuator(scenario.robot, [scenario.surface]))  # the EE actuator a scenario adds (its `actuators`)
 
 
 def plant_of(scenario: Any, n_steps: int, robot: fbmm.Robot, surface: fbmm.PlaneContact | None = None,

@@ -10,9 +10,11 @@ import importlib
 import os
 import pkgutil
 import shutil
+import signal
 import sys
 import tempfile
 import warnings
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -71,6 +73,20 @@ def import_local_modules() -> list[str]:
 
 
 LOCAL_MODULES = import_local_modules()
+
+
+@pytest.fixture
+def default_sigint() -> Iterator[None]:
+    """Python's own SIGINT handler for the test (a Ctrl-C test).
+
+    A process started with SIGINT ignored (a background job of a non-interactive shell, ``nohup``) inherits the
+    ignore, and Python then installs no handler: Ctrl-C would never raise KeyboardInterrupt there.
+    """
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 @pytest.fixture(params=["native", "reference"])

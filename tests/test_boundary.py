@@ -265,6 +265,7 @@ def test_stepping_from_a_callback_is_a_named_error(engine: str) -> None:
 # -- 4. Ctrl-C --------------------------------------------------------------------------------------------------
 @pytest.mark.skipif(os.name != "posix", reason="SIGINT from a thread needs POSIX signals")
 @pytest.mark.parametrize("recorded", [False, True], ids=["step", "run"])
+@pytest.mark.usefixtures("default_sigint")
 def test_ctrl_c_stops_a_long_native_step_at_a_consistent_state(planar: sims.Scenario, recorded: bool) -> None:
     sim = sims.simulator(planar)
     state = sim.reset(planar.q0, planar.v0)

@@ -227,6 +227,7 @@ def test_threads_run_cases_at_once_and_write_rows_in_the_calling_thread(tmp_path
     assert len(rows_by_id(tmp_path / "t" / "results.csv")) == 9
 
 
+@pytest.mark.usefixtures("default_sigint")
 def test_ctrl_c_writes_the_running_cases_and_starts_no_other(tmp_path: Path) -> None:
     started: list[int] = []
 
