@@ -271,6 +271,8 @@ class StepLinearisation:
         self._model0 = self.model.copy()
         self._model0.gravity = pin.Motion.Zero()
         self._data0 = self._model0.createData()
+        self._ee_frame = setup.robot.ee_frame_id  # the payload's frame and the body that carries it
+        self._ee_joint = self.model.frames[self._ee_frame].parentJoint
         self._model0_key = self._inertia_key()
         self._reg = self.model.createData()
         self.data = self.model.createData()
@@ -301,8 +303,8 @@ class StepLinearisation:
                 *self._inertia_key())
 
     def _inertia_key(self) -> tuple[float, ...]:
-        """The model's bodies' masses and centres (the payload changes them in place)."""
-        return tuple(x for i in self.model.inertias for x in (float(i.mass), *map(float, i.lever)))
+        """The mass of the EE's body: what :attr:`fbmm.Robot.payload` changes in the model, in place."""
+        return (float(self.model.inertias[self._ee_joint].mass),)
 
     def _sync_model(self) -> None:
         """The gravity-free copy's inertias made the model's again, if the model's changed (the payload)."""
@@ -314,9 +316,7 @@ class StepLinearisation:
 
     def _payload_column(self, q: np.ndarray, v: np.ndarray, a: np.ndarray, minv: np.ndarray) -> np.ndarray:
         """``∂a/∂m`` of the free acceleration ``a`` at ``(q, v)`` in the payload (:data:`PAYLOAD`)."""
-        model = self.model
-        fid = self.setup.robot.ee_frame_id
-        jid = model.frames[fid].parentJoint
+        model, fid, jid = self.model, self._ee_frame, self._ee_joint
         reg = np.asarray(pin.computeJointTorqueRegressor(model, self._reg, q, v, a))
         d_pi = np.asarray(payload_inertia(model, fid, 1.0).toDynamicParameters())
         return -minv @ (reg[:, 10 * (jid - 1):10 * jid] @ d_pi)
@@ -324,9 +324,7 @@ class StepLinearisation:
     def _friction_payload(self, active: list[PlaneContact], q: np.ndarray, w: np.ndarray,
                           fn: np.ndarray) -> np.ndarray:
         """Central difference of the friction solve in the payload, at the slip input ``w`` and forces held."""
-        model = self.model
-        fid = self.setup.robot.ee_frame_id
-        jid = model.frames[fid].parentJoint
+        model, fid, jid = self.model, self._ee_frame, self._ee_joint
         bare = pin.Inertia(model.inertias[jid])
         h = self.eps * max(1.0, float(bare.mass))
         out = []
