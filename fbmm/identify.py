@@ -1378,23 +1378,21 @@ def block_levenberg_marquardt(fun: Callable[[np.ndarray], np.ndarray],
             rho = actual / predicted if predicted > 0.0 else -1.0
             small_step = float(np.linalg.norm(step_s)) <= LM_TOL["xtol"] * (float(np.linalg.norm(scale * x))
                                                                              + LM_TOL["xtol"])
-            if rho > 0.0:
+            if rho > 0.0:  # accepted: less damping
                 x, r, cost_old, cost = x_new, r_new, cost, cost_new
                 lam *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
                 nu = 2.0
                 if actual <= LM_TOL["ftol"] * cost_old and predicted <= LM_TOL["ftol"] * cost_old:
                     return x, cost, True, "ftol: the cost's relative reduction is below 1e-10"
-                if small_step:
-                    return x, cost, True, "xtol: the scaled step is below 1e-10 of the scaled x"
-                if nfev >= max_nfev:
-                    return x, cost, False, f"stopped at the evaluation limit ({max_nfev})"
-                break
-            lam *= nu
-            nu *= 2.0
+            else:  # rejected: more damping, the same point
+                lam *= nu
+                nu *= 2.0
             if small_step:
                 return x, cost, True, "xtol: the scaled step is below 1e-10 of the scaled x"
             if nfev >= max_nfev:
                 return x, cost, False, f"stopped at the evaluation limit ({max_nfev})"
+            if rho > 0.0:
+                break  # a new Jacobian at the accepted point
 
 
 def _sample_scores(prob: _Problem, jac: np.ndarray, r: np.ndarray) -> list[np.ndarray]:
