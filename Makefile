@@ -81,7 +81,9 @@ SAN_BIN := $(SAN_VENV)/bin
 SAN_STAMP := $(SAN_VENV)/.installed-$(SANITIZE)
 SAN_TESTS ?= tests/test_native_build.py tests/test_native_engine.py tests/test_native_controllers.py \
 	tests/test_step_equivalence.py tests/test_spring_damper.py tests/test_maxwell.py tests/test_fuzz_boundary.py \
-	tests/test_native_linearise.py
+	tests/test_native_linearise.py tests/test_identify.py::test_native_channel_pass_equals_the_python_replay_and_step \
+	tests/test_identify.py::test_native_channel_pass_refuses_arrays_of_the_wrong_size \
+	tests/test_identify.py::test_a_fit_on_two_threads_is_the_fit_on_one
 SAN_PRELOAD := $(foreach lib,$(if $(findstring address,$(SANITIZE)),asan) $(if $(findstring undefined,$(SANITIZE)),ubsan),\
 	$(shell $(CXX) -print-file-name=lib$(lib).so))
 

@@ -26,7 +26,7 @@ per step
 Usage::
 
     python benchmarks/bench_identify.py [--robot planar|spatial] [--json PATH] [--seeds N] [--jobs N] [--no-fd]
-        [--payload KG] [--held-out | --held-out-from JSON]
+        [--payload KG] [--threads N] [--held-out | --held-out-from JSON]
 
 JSON keys: ``benchmark, robot, duration_s, noise, offset, truth, start, fits, payload_kg, per_step, coverage, versions,
 machine, source``; ``fits[analytic|fd]`` has ``steps, wall_s, n_fun, n_jac, converged, message, estimate,
@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -60,8 +61,8 @@ from sims import identify as experiment  # noqa: E402
 
 
 def _fit(rec: ident.Recording, names: list[str], start: dict[str, float], kind: str, segment: float,
-         verbose: bool) -> dict[str, Any]:
-    fit = ident.identify(rec, names, start=start, jacobian=kind, segment=segment,
+         verbose: bool, threads: int | None = None) -> dict[str, Any]:
+    fit = ident.identify(rec, names, start=start, jacobian=kind, segment=segment, threads=threads,
                          progress=(lambda m: print(m, file=sys.stderr, flush=True)) if verbose else None)
     truth = np.array([rec.truth[n] for n in names])
     return {"steps": fit.steps, "wall_s": fit.wall, "n_fun": fit.n_fun, "n_jac": fit.n_jac,
@@ -124,16 +125,16 @@ def held_out(robot: str, names: list[str], estimate: dict[str, float], start: di
 
 
 def _coverage_fit(robot: str, overrides: dict[str, Any], noise: float, seed: int, names: list[str],
-                  start: dict[str, float], segment: float) -> dict[str, Any]:
+                  start: dict[str, float], segment: float, threads: int | None) -> dict[str, Any]:
     """One seed of the coverage count (a worker process's task with ``--jobs``)."""
     r, _ = experiment.synthetic_recording(experiment.excitation(robot, **overrides), noise=noise, seed=seed)
-    return _fit(r, names, start, "analytic", segment, False)
+    return _fit(r, names, start, "analytic", segment, False, threads)
 
 
 def run(robot: str = "planar", duration: float | None = None, noise: float = 0.01, offset: float = 0.5,
         seed: int = 0, seeds: int = 0, fd: bool = True, segment: float = 0.5, verbose: bool = False,
         jobs: int = 1, checkpoint: Callable[[dict[str, Any]], None] | None = None,
-        payload: float = 0.0) -> dict[str, Any]:
+        payload: float = 0.0, threads: int | None = None) -> dict[str, Any]:
     """Measure; returns the JSON-ready report (``jobs`` processes fit the coverage seeds).
 
     ``checkpoint`` is called with the report so far after each coverage seed (the JSON a run cut off keeps).
@@ -149,23 +150,27 @@ def run(robot: str = "planar", duration: float | None = None, noise: float = 0.0
     rec, _ = experiment.synthetic_recording(scenario, noise=noise, seed=seed)
     truth = {n: rec.truth[n] for n in names}
     start = {n: truth[n] * (1 + offset if i % 2 == 0 else 1 - offset) for i, n in enumerate(names)}
-    fits = {"analytic": _fit(rec, names, start, "analytic", segment, verbose)}
+    fits = {"analytic": _fit(rec, names, start, "analytic", segment, verbose, threads)}
     if fd:
-        fits["fd"] = _fit(rec, names, start, "fd", segment, verbose)
+        fits["fd"] = _fit(rec, names, start, "fd", segment, verbose, threads)
         fits["fd_over_analytic_steps"] = fits["fd"]["steps"] / fits["analytic"]["steps"]
         fits["fd_over_analytic_wall"] = fits["fd"]["wall_s"] / fits["analytic"]["wall_s"]
 
     def report(coverage: dict[str, Any] | None) -> dict[str, Any]:
         return {"benchmark": "bench_identify", "robot": robot, "duration_s": scenario.duration, "noise": noise,
                 "offset": offset, "segment_s": segment, "truth": truth, "start": start, "fits": fits,
-                "payload_kg": payload, "per_step": steps, "coverage": coverage, **measured}
+                "payload_kg": payload, "threads": threads, "coverage_threads": seed_threads, "per_step": steps,
+                "coverage": coverage, **measured}
 
     steps = per_step(rec, names, segment)
+    # the coverage seeds' fits share the cores among the jobs
+    seed_threads = threads if threads is not None else max(1, (os.cpu_count() or 1) // jobs)
     coverage = None
     if seeds:
         outs: dict[int, dict[str, Any]] = {}
         with ProcessPoolExecutor(max_workers=jobs) as pool:
-            futures = {pool.submit(_coverage_fit, robot, overrides, noise, 1000 + s, names, start, segment): 1000 + s
+            futures = {pool.submit(_coverage_fit, robot, overrides, noise, 1000 + s, names, start, segment,
+                                   seed_threads): 1000 + s
                        for s in range(seeds)}
             for fut in as_completed(futures):  # a line per seed as it finishes
                 out = outs[futures[fut]] = fut.result()
@@ -246,7 +251,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                     "estimate and start of an earlier report of this benchmark (same --robot)")
     ap.add_argument("--payload", type=float, default=0.0, metavar="KG", help="the robot carries this EE payload "
                     "and the fit has 'payload' too (default 0: none)")
+    ap.add_argument("--threads", type=int, metavar="N", help="each fit's threads (identify's threads; default: the "
+                    "cores, shared among the --jobs of a coverage count)")
     args = ap.parse_args(argv)
+    if args.threads is not None and args.threads < 1:
+        ap.error(f"--threads must be at least 1 (got {args.threads})")
     if args.payload < 0.0:
         ap.error(f"--payload must be >= 0 kg (got {args.payload})")
     if args.jobs < 1:
@@ -269,7 +278,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         write(report)
         return 0
     report = run(args.robot, args.duration, args.noise, args.offset, args.seed, args.seeds, not args.no_fd,
-                 args.segment, args.verbose, args.jobs, checkpoint=write, payload=args.payload)
+                 args.segment, args.verbose, args.jobs, checkpoint=write, payload=args.payload, threads=args.threads)
     if args.held_out:
         names = list(report["fits"]["analytic"]["estimate"])
         report["held_out"] = held_out(args.robot, names, report["fits"]["analytic"]["estimate"], report["start"],

@@ -21,8 +21,11 @@ information and keeps the Jacobian block-sparse.
 derivatives, each element's :meth:`~fbmm.forces.ForceElement.param_derivatives`, central differences of the
 friction solve), :math:`S_0 = \partial z_0/\partial \xi_j`. Forward rather than adjoint: the Gauss–Newton fit
 needs the whole Jacobian of every residual (thousands of rows, tens of columns), which the forward pass gives in
-one sweep while the adjoint needs one backward sweep per row. The plain responses (the residuals) come from the
-native engine replaying the commands; the sensitivity pass runs the Python step, and equals it to rounding.
+one sweep while the adjoint needs one backward sweep per row. Both passes, the plain responses (the residuals) and
+the sensitivities, are one native call per segment (``Engine.channel_pass``: the engine's own step replaying the
+commands, the sensor readings, and the chain of the native step's derivatives); the Python step's pass is the
+reference they are tested against, and answers for the derivatives the native step has not (the payload's). The
+segments run on ``threads`` threads, each with its own native twin; the numbers do not depend on how many.
 
 **Channels.** ``encoders`` (the actuated coordinates: the arm's joints and the drive; a free-flying base's
 ``x_b``, ``y_b`` are the world position of its origin and ``yaw_b`` its yaw, as odometry gives them),
@@ -43,8 +46,11 @@ import copy
 import csv
 import json
 import math
+import os
+import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -55,6 +61,7 @@ from scipy import linalg as scipy_linalg
 from scipy import optimize, sparse
 
 from fbmm.controller import Command, Measurement
+from fbmm.core.compiled import divergence_error
 from fbmm.errors import ModelError, ParameterError, ResultFileError, SimulationError
 from fbmm.forces import LinearSuspension, PlaneContact, PointActuator, Tyre
 from fbmm.result import Result, load_result
@@ -188,20 +195,30 @@ class _Encoders:
 
     def jacobian(self, q: np.ndarray) -> np.ndarray:
         """``∂ encoders/∂δq`` (n_enc, nv) along tangent perturbations ``q ⊕ δq``."""
-        rows = np.zeros((len(self.kinds), self.nv))
+        return self.jacobians(np.asarray(q, dtype=float)[None])[0]
+
+    def jacobians(self, qs: np.ndarray) -> np.ndarray:
+        """:meth:`jacobian` of many configurations (n, nq): (n, n_enc, nv)."""
+        qs = np.asarray(qs, dtype=float)
+        rows = np.zeros((qs.shape[0], len(self.kinds), self.nv))
         rot = None
         for col, kind in enumerate(self.kinds):
             if kind == "q":
-                rows[col, self.actuated[col]] = 1.0
+                rows[:, col, self.actuated[col]] = 1.0
                 continue
-            if rot is None:
-                rot = pin.Quaternion(q[6], q[3], q[4], q[5]).toRotationMatrix()
+            if rot is None:  # the rotation of the unit quaternion (x, y, z, w) = q[3:7], one per row
+                x, y, z, w = qs[:, 3], qs[:, 4], qs[:, 5], qs[:, 6]
+                rot = np.stack([np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+                                np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+                                np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)],
+                               axis=1)
             if kind in ("x_b", "y_b"):
-                rows[col, 0:3] = rot[0 if kind == "x_b" else 1]  # p ⊕ δ = p + R δ_lin
+                rows[:, col, 0:3] = rot[:, 0 if kind == "x_b" else 1]  # p ⊕ δ = p + R δ_lin
             else:  # yaw = atan2(R10, R00), R ⊕ δω = R exp(δω×): ∂R/∂ω_a = R [e_a]×, whose column 0 is
-                den = rot[0, 0] ** 2 + rot[1, 0] ** 2  # (0, R[:, 2] for a = 1 negated, R[:, 1] for a = 2)
-                rows[col, 4] = (rot[1, 0] * rot[0, 2] - rot[0, 0] * rot[1, 2]) / den
-                rows[col, 5] = (rot[0, 0] * rot[1, 1] - rot[1, 0] * rot[0, 1]) / den
+                r = rot  # (0, R[:, 2] for a = 1 negated, R[:, 1] for a = 2)
+                den = r[:, 0, 0] ** 2 + r[:, 1, 0] ** 2
+                rows[:, col, 4] = (r[:, 1, 0] * r[:, 0, 2] - r[:, 0, 0] * r[:, 1, 2]) / den
+                rows[:, col, 5] = (r[:, 0, 0] * r[:, 1, 1] - r[:, 1, 0] * r[:, 0, 1]) / den
         return rows
 
 
@@ -470,7 +487,10 @@ class _Problem:
         self.best_x: np.ndarray | None = None
         self.best_cost = math.inf
         self.fd_states = False
-        self._state_cost = math.nan
+        self.python_sensitivities = False  # the sensitivity pass on the Python step even with a native twin (tests)
+        self.threads = 1  # the segments' passes on this many threads (native path), each with its own twin
+        self._lock = threading.Lock()  # the counters, written from those threads
+        self._python_step = threading.Lock()  # the Python step's one workspace (a thread's fallback pass)
         self.state_costs: dict[int, float] = {}  # each segment's start-state cost of the last fit_states
 
     @classmethod
@@ -485,6 +505,35 @@ class _Problem:
         prob.steps = prob.n_fun = prob.n_jac = 0
         prob.best_x, prob.best_cost = None, math.inf
         return prob
+
+    def _count(self, steps: int = 0, n_fun: int = 0, n_jac: int = 0) -> None:
+        """Add to the simulated steps and evaluations (from any thread)."""
+        with self._lock:
+            self.steps += steps
+            self.n_fun += n_fun
+            self.n_jac += n_jac
+
+    def _map(self, fn: Callable[[Any, Any], Any], items: Sequence[Any]) -> list[Any]:
+        """``fn(engine, item)`` for every item, in order, on up to :attr:`threads` threads.
+
+        Each thread takes every n-th item and its own native twin (``engine``; None on the Python path, which runs
+        on the calling thread). The native pass releases the GIL, so the segments' passes run in parallel; the
+        parameters are not changed while they do.
+        """
+        n = min(self.threads, len(items)) if self.lin.engine == "native" else 1
+        if n <= 1:
+            return [fn(None, item) for item in items]
+        engines = self.lin.native_twins(n)
+
+        def work(k: int) -> list[tuple[int, Any]]:
+            return [(i, fn(engines[k], items[i])) for i in range(k, len(items), n)]
+
+        out: list[Any] = [None] * len(items)
+        with ThreadPoolExecutor(max_workers=n) as pool:
+            for fut in [pool.submit(work, k) for k in range(n)]:
+                for i, value in fut.result():
+                    out[i] = value
+        return out
 
     def in_contact(self, seg: _Segment) -> bool:
         """Whether the force sensor reads more than noise in a segment (5 noise levels)."""
@@ -609,13 +658,79 @@ class _Problem:
                        rec.dt, 0.0)
         sim = Simulator(robot, surfaces, ctrl, dt=rec.dt, actuators=self.added)
         res = sim.run(sim.reset(q0, v0), (b - a - 1) * rec.dt)
-        self.steps += b - a - 1
+        self._count(steps=b - a - 1)
         return sim, res
 
-    def simulate(self, seg: _Segment, xi: np.ndarray) -> dict[str, np.ndarray]:
-        """The predicted channels of one segment (native engine, the recorded commands replayed)."""
+    def simulate(self, seg: _Segment, xi: np.ndarray, engine: Any = None) -> dict[str, np.ndarray]:
+        """The predicted channels of one segment (native engine, the recorded commands replayed).
+
+        In one native call (:meth:`_native_channels`, on ``engine``: a twin of :meth:`_map`'s, default the first)
+        where the step has a native twin; else through a :class:`Simulator` with a Python controller replaying the
+        commands (:meth:`_replay`), the same numbers.
+        """
+        if self.lin.engine == "native":
+            return self._native_channels(seg, xi, None, [], engine)[0]
         sim, res = self._replay(seg.start, seg.stop, *self._state(seg, xi))
         return _channels_of(sim, res, _active_of(res))
+
+    def _commands(self, a: int, b: int) -> tuple[np.ndarray, np.ndarray]:
+        """The recorded commands of samples ``a`` to ``b - 1``.
+
+        The joints' (n, nv) and the active actuators' in the engine's order (n, n_active; an actuator the recording
+        lacks commands zero).
+        """
+        rec, s = self.rec, self.lin.setup
+        cols = [np.asarray(rec.active[nm][a:b], dtype=float).reshape(b - a, -1) if nm in rec.active
+                else np.zeros((b - a, s.actuators[nm].size)) for nm in self.act_names]
+        return (np.ascontiguousarray(rec.tau[a:b], dtype=float),
+                np.ascontiguousarray(np.hstack(cols) if cols else np.zeros((b - a, 0))))
+
+    def _native_pass(self, a: int, b: int, q0: np.ndarray, v0: np.ndarray, s0: np.ndarray | None,
+                     refs: Sequence[StepParameter], engine: Any = None) -> dict[str, Any]:
+        """``Engine.channel_pass`` of samples ``a`` to ``b - 1`` from ``(q0, v0)``, its steps counted.
+
+        On ``engine`` (default the first twin). The caller looks at its ``status``.
+        """
+        lin = self.lin
+        tau, active = self._commands(a, b)
+        eng = lin._native_engine() if engine is None else engine
+        out = eng.channel_pass(q0, v0, a, tau, active, np.zeros((0, 0)) if s0 is None else s0,
+                               lin._element_indices(refs))
+        self._count(steps=b - a if s0 is not None else b - a - 1)
+        return dict(out)
+
+    def _native_channels(self, seg: _Segment, xi: np.ndarray, s0: np.ndarray | None,
+                         refs: Sequence[StepParameter], engine: Any = None
+                         ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+        """The channels of one segment replayed by the native twin (``Engine.channel_pass``).
+
+        With ``s0``, also their derivatives along the sensitivities from ``S_0 = s0`` (in ``refs`` in its first
+        columns).
+
+        With ``s0`` the pass goes past the engine's limits, as the Python step does; where it reaches a state that
+        is not finite, the Python step's pass answers instead (its numbers, not finite either).
+
+        Raises:
+            SimulationError: the plain replay diverged (the reference engine's message).
+        """
+        lin, n = self.lin, seg.stop - seg.start
+        out = self._native_pass(seg.start, seg.stop, *self._state(seg, xi), s0, refs, engine)
+        if out["status"] is not None:
+            if s0 is not None:
+                return self._python_sensitivities(seg, xi, bool(refs))
+            raise divergence_error(lin.setup, None, out["status"])
+        q = np.asarray(out["q"])
+        enc = _encoders(self.robot)
+        vals = {"encoders": enc.values(q), "base_acceleration": np.asarray(out["accel"])[:, 3:],
+                "ee_force": np.asarray(out["force"])}
+        if s0 is None:
+            return vals, {}
+        n_th, n3 = s0.shape[1], np.asarray(out["accel"]).shape[1]
+        d_q = np.asarray(out["d_q"]).reshape(n, self.nv, n_th)
+        ders = {"encoders": enc.jacobians(q) @ d_q,
+                "base_acceleration": np.asarray(out["d_accel"]).reshape(n, n3, n_th)[:, 3:],
+                "ee_force": np.asarray(out["d_force"]).reshape(n, 3, n_th)}
+        return vals, ders
 
     def residual_segment(self, seg: _Segment, pred: dict[str, np.ndarray]) -> np.ndarray:
         rows = self._rows(seg)
@@ -629,50 +744,60 @@ class _Problem:
     def residuals(self, x: np.ndarray) -> np.ndarray:
         p, xis = self.split(x)
         self.set_params(p)
-        self.n_fun += 1
-        parts = []
-        for seg, xi in zip(self.segments, xis, strict=True):
+        self._count(n_fun=1)
+
+        def one(engine: Any, item: tuple[_Segment, np.ndarray]) -> np.ndarray:
+            seg, xi = item
             try:
-                parts.append(self.residual_segment(seg, self.simulate(seg, xi)))
+                return self.residual_segment(seg, self.simulate(seg, xi, engine))
             except (SimulationError, ParameterError):  # a trial point far off (diverged, non-finite): a large
-                parts.append(np.full(self.n_rows(seg), 1e6))  # residual sends the step back
-        r = np.concatenate(parts)
+                return np.full(self.n_rows(seg), 1e6)  # residual sends the step back
+
+        r = np.concatenate(self._map(one, list(zip(self.segments, xis, strict=True))))
         cost = 0.5 * float(r @ r)
         if cost < self.best_cost:
             self.best_cost, self.best_x = cost, x.copy()
         return r
 
-    def jacobian_fd(self, x: np.ndarray) -> sparse.csr_matrix:
-        """Forward differences of simulations (the anchors' method).
+    def jacobian_fd(self, x: np.ndarray) -> list[np.ndarray]:
+        """Forward differences of simulations (the anchors' method), by segment as :meth:`jacobian_blocks`.
 
-        One perturbed simulation of every segment per parameter, one of its own segment per state column.
+        One perturbed simulation of every segment per parameter, one of its own segment per state column; the
+        segments on :attr:`threads` threads, as the analytic Jacobian's.
         """
-        self.n_jac += 1
+        self._count(n_jac=1)
         p, xis = self.split(x)
         self.set_params(p)
-        base = [self.residual_segment(seg, self.simulate(seg, xi)) for seg, xi in zip(self.segments, xis,
-                                                                                        strict=True)]
-        offsets = np.cumsum([0] + [len(b) for b in base])
-        jac = np.zeros((int(offsets[-1]), self.n_x))
-        flat = np.concatenate(base)
+        items = list(zip(self.segments, xis, strict=True))
+
+        def plain(engine: Any, item: tuple[_Segment, np.ndarray]) -> np.ndarray:
+            return self.residual_segment(item[0], self.simulate(*item, engine))
+
+        base = self._map(plain, items)
+        blocks = [np.zeros((len(b), self.n_p + 2 * self.nv)) for b in base]
         for m in range(self.n_p):
             h = 1e-6
             xp = x.copy()
             xp[m] += h
             self.set_params(self.split(xp)[0])
-            col = np.concatenate([self.residual_segment(seg, self.simulate(seg, xi))
-                                  for seg, xi in zip(self.segments, xis, strict=True)])
-            jac[:, m] = (col - flat) / h
+            for blk, r, r0 in zip(blocks, self._map(plain, items), base, strict=True):
+                blk[:, m] = (r - r0) / h
         self.set_params(p)
-        for j, (seg, xi) in enumerate(zip(self.segments, xis, strict=True)):
+
+        def states(engine: Any, j: int) -> np.ndarray:
+            seg, xi = items[j]
+            cols = []
             for c in range(2 * self.nv):
                 xp = xi.copy()
                 xp[c] += 1e-7
-                r = self.residual_segment(seg, self.simulate(seg, xp))
-                jac[int(offsets[j]):int(offsets[j + 1]), self.n_p + 2 * self.nv * j + c] = (r - base[j]) / 1e-7
-            if self.progress is not None:
-                self.progress(f"  finite differences: segment {j + 1}/{len(self.segments)}")
-        return sparse.csr_matrix(jac)
+                cols.append((self.residual_segment(seg, self.simulate(seg, xp, engine)) - base[j]) / 1e-7)
+            return np.column_stack(cols)
+
+        for blk, own in zip(blocks, self._map(states, list(range(len(items)))), strict=True):
+            blk[:, self.n_p:] = own
+        if self.progress is not None:
+            self.progress(f"  finite differences: {len(items)} segments")
+        return blocks
 
     def n_rows(self, seg: _Segment) -> int:
         """The number of residuals of a segment."""
@@ -680,22 +805,48 @@ class _Problem:
         return sum(len(rows[c]) * len(self.columns[c]) for c in self.channels)
 
     # -- sensitivities (Python step) ---------------------------------------------------------------------
-    def sensitivities(self, seg: _Segment, xi: np.ndarray, with_params: bool = True
+    def sensitivities(self, seg: _Segment, xi: np.ndarray, with_params: bool = True, engine: Any = None
                       ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
-        """Channels and their derivatives ``∂y/∂(p, ξ)`` (rows, m, n_p + 2nv) over one segment (Python step).
+        """Channels and their derivatives ``∂y/∂(p, ξ)`` (rows, m, n_p + 2nv) over one segment.
+
+        In one native call (:meth:`_native_channels`) where the step has a native twin and no parameter is the
+        payload (its derivative is the Python step's); else, or with :attr:`python_sensitivities`, step by step on
+        the Python step (:class:`~fbmm.step_jacobian.StepLinearisation`). The two are equal to rounding
+        (tests/test_identify.py).
 
         Without ``with_params`` the parameters' columns are left zero and the step is not differentiated in them
         (a start-state fit needs only the states').
         """
+        refs = [p.ref for p in self.params] if with_params else []
+        if self.lin.engine == "native" and not self.python_sensitivities and PAYLOAD not in refs:
+            return self._native_channels(seg, xi, self._start_sensitivity(seg, xi), refs, engine)
+        return self._python_sensitivities(seg, xi, with_params)
+
+    def _start_sensitivity(self, seg: _Segment, xi: np.ndarray) -> np.ndarray:
+        """``S_0 = ∂z_0/∂(p, ξ)`` (nz, n_p + 2nv): the start state's tangent increment and velocity."""
+        lin, nv = self.lin, self.nv
+        sl = lin.slices
+        sens = np.zeros((lin.nz, self.n_p + 2 * nv))
+        sens[sl["dq"], self.n_p:self.n_p + nv] = pin.dIntegrate(lin.model, seg.q_ref, xi[:nv], ARG1)
+        sens[sl["v"], self.n_p + nv:] = np.eye(nv)
+        return sens
+
+    def _python_sensitivities(self, seg: _Segment, xi: np.ndarray, with_params: bool
+                              ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+        """:meth:`sensitivities` step by step on the Python step (one thread at a time: one workspace)."""
+        with self._python_step:
+            return self._python_sensitivities_locked(seg, xi, with_params)
+
+    def _python_sensitivities_locked(self, seg: _Segment, xi: np.ndarray, with_params: bool
+                                     ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
         lin, rec, robot = self.lin, self.rec, self.robot
         s = lin.setup
         model, nv, dt = lin.model, self.nv, rec.dt
         sl = lin.slices
         n_th = self.n_p + 2 * nv
         q, v = self._state(seg, xi)
-        sens = np.zeros((lin.nz, n_th))
-        sens[sl["dq"], self.n_p:self.n_p + nv] = pin.dIntegrate(model, seg.q_ref, xi[:nv], ARG1)
-        sens[sl["v"], self.n_p + nv:] = np.eye(nv)
+        sens = self._start_sensitivity(seg, xi)
+        refs = [p.ref for p in self.params] if with_params else []
         n = seg.stop - seg.start
         n3 = 3 * (len(s.accel_ids) - 1)
         vals = {"encoders": np.zeros((n, len(robot.actuated))), "base_acceleration": np.zeros((n, n3)),
@@ -703,7 +854,6 @@ class _Problem:
         ders = {c: np.zeros((n, vals[c].shape[1], n_th)) for c in vals}
         lat_val = np.zeros(lin.n_latency)
         lat_der = np.zeros((lin.n_latency, n_th))
-        refs = [p.ref for p in self.params] if with_params else []
         encoders = _encoders(robot)
         acc = np.zeros(3 * len(s.accel_ids))
         prev = np.zeros(3 * len(s.accel_ids))
@@ -714,7 +864,7 @@ class _Problem:
             cmd = np.concatenate([rec.active[nm][k] if nm in rec.active else np.zeros(s.actuators[nm].size)
                                   for nm in self.act_names]) if self.act_names else np.zeros(0)
             jac = lin.jacobian(q, v, rec.tau[k], cmd, k * dt, has_prev=i > 0, params=refs)
-            self.steps += 1
+            self._count(steps=1)
             # the force sensor at this step: normal forces now, friction and AVEE of the previous step
             force, d_force = np.zeros(3), np.zeros((3, n_th))
             for j in s.ee_surfaces:
@@ -752,10 +902,10 @@ class _Problem:
             q, v = jac.q_next, jac.v_next
         return vals, ders
 
-    def segment_jacobian(self, seg: _Segment, xi: np.ndarray, p: np.ndarray, with_params: bool = True
-                         ) -> np.ndarray:
+    def segment_jacobian(self, seg: _Segment, xi: np.ndarray, p: np.ndarray, with_params: bool = True,
+                         engine: Any = None) -> np.ndarray:
         """The weighted Jacobian of one segment's residuals in ``(log p, ξ)`` (rows, n_p + 2nv)."""
-        _, ders = self.sensitivities(seg, xi, with_params)
+        _, ders = self.sensitivities(seg, xi, with_params, engine)
         rows = self._rows(seg)
         mats = []
         for c in self.channels:
@@ -765,24 +915,36 @@ class _Problem:
         blk[:, :self.n_p] *= p  # x is log(p / p_start)
         return blk
 
-    def jacobian(self, x: np.ndarray) -> sparse.csr_matrix:
-        """The weighted Jacobian of :meth:`residuals` (block-sparse: each segment sees its own states)."""
+    def jacobian_blocks(self, x: np.ndarray) -> list[np.ndarray]:
+        """The weighted Jacobian of :meth:`residuals`, by segment.
+
+        Block ``j`` (its rows, n_p + 2nv) holds the columns of the parameters and of segment ``j``'s own start
+        state, the only ones its residuals depend on.
+        """
         p, xis = self.split(x)
         self.set_params(p)
-        self.n_jac += 1
-        blocks = []
+        self._count(n_jac=1)
         t0 = time.perf_counter()
-        for j, (seg, xi) in enumerate(zip(self.segments, xis, strict=True)):
-            blk = self.segment_jacobian(seg, xi, p)
-            off = self.n_p + 2 * self.nv * j
-            n = blk.shape[0]
-            blocks.append(sparse.hstack([sparse.csr_matrix(blk[:, :self.n_p]),
-                                         sparse.csr_matrix((n, off - self.n_p)), sparse.csr_matrix(blk[:, self.n_p:]),
-                                         sparse.csr_matrix((n, self.n_x - off - 2 * self.nv))]))
-            if self.progress is not None:
-                self.progress(f"  sensitivities: segment {j + 1}/{len(self.segments)} "
-                              f"({time.perf_counter() - t0:.1f} s)")
-        return sparse.vstack(blocks).tocsr()
+        blocks = self._map(lambda engine, item: self.segment_jacobian(item[0], item[1], p, engine=engine),
+                           list(zip(self.segments, xis, strict=True)))
+        if self.progress is not None:
+            self.progress(f"  sensitivities: {len(self.segments)} segments ({time.perf_counter() - t0:.1f} s)")
+        return blocks
+
+    def dense(self, blocks: Sequence[np.ndarray]) -> np.ndarray:
+        """The whole Jacobian (rows, n_x) of :meth:`jacobian_blocks`' blocks."""
+        n_p, n_own = self.n_p, 2 * self.nv
+        out = np.zeros((sum(b.shape[0] for b in blocks), self.n_x))
+        row = 0
+        for j, blk in enumerate(blocks):
+            out[row:row + blk.shape[0], :n_p] = blk[:, :n_p]
+            out[row:row + blk.shape[0], n_p + n_own * j:n_p + n_own * (j + 1)] = blk[:, n_p:]
+            row += blk.shape[0]
+        return out
+
+    def jacobian(self, x: np.ndarray) -> sparse.csr_matrix:
+        """The weighted Jacobian of :meth:`residuals` (block-sparse: each segment sees its own states)."""
+        return sparse.csr_matrix(self.dense(self.jacobian_blocks(x)))
 
     def fit_states(self, x: np.ndarray, max_nfev: int, skip: Sequence[int] = (),
                    before: Mapping[int, tuple[_Segment, np.ndarray]] | None = None) -> np.ndarray:
@@ -804,6 +966,10 @@ class _Problem:
         out = x.copy()
         fitted: dict[int, np.ndarray] = {}
         self.state_costs = {}
+        # the guesses' fits depend on nothing else (on threads); the carried starts on the fit before (in order)
+        todo = [j for j in range(len(self.segments)) if j not in skip]
+        guessed = dict(zip(todo, self._map(lambda engine, j: self.fit_state_growing(
+            self.segments[j], xis[j], p, max_nfev, engine), todo), strict=True))
         for j, (whole, xi) in enumerate(zip(self.segments, xis, strict=True)):
             if j in skip:
                 fitted[j] = xi
@@ -816,11 +982,11 @@ class _Problem:
                 carried = self.carried(prev[0], prev[1], whole)
                 if carried is not None:
                     starts.append(carried)
-            best, best_cost = xi, math.inf
-            for z in starts:
-                z = self.fit_state_growing(whole, z, p, max_nfev)
-                if self._state_cost < best_cost:
-                    best, best_cost = z, self._state_cost
+            (best, best_cost), rest = guessed[j], starts[1:]
+            for z in rest:
+                z, cost = self.fit_state_growing(whole, z, p, max_nfev)
+                if cost < best_cost:
+                    best, best_cost = z, cost
             fitted[j] = best
             self.state_costs[j] = best_cost
             out[self.n_p + 2 * self.nv * j:self.n_p + 2 * self.nv * (j + 1)] = best
@@ -837,35 +1003,50 @@ class _Problem:
         if prev.stop != seg.start:
             raise ValueError("carried: the segments are not consecutive")
         try:
-            _, res = self._replay(prev.start, seg.start + 1, *self._state(prev, xi))
+            if self.lin.engine == "native":
+                out = self._native_pass(prev.start, seg.start + 1, *self._state(prev, xi), None, [])
+                if out["status"] is not None:
+                    return None
+                q_end, v_end = np.asarray(out["q"])[-1], np.asarray(out["v"])[-1]
+            else:
+                _, res = self._replay(prev.start, seg.start + 1, *self._state(prev, xi))
+                q_end, v_end = np.asarray(res.q)[-1], np.asarray(res.v)[-1]
         except (SimulationError, ParameterError):
             return None
-        q_end, v_end = np.asarray(res.q)[-1], np.asarray(res.v)[-1]
         if not (np.all(np.isfinite(q_end)) and np.all(np.isfinite(v_end))):
             return None
         return np.concatenate([pin.difference(self.robot.model, seg.q_ref, q_end), v_end - seg.v_ref])
 
-    def fit_state_growing(self, seg: _Segment, xi: np.ndarray, p: np.ndarray, max_nfev: int) -> np.ndarray:
-        """One segment's start state fitted on the growing horizon (:data:`HORIZONS`, then the whole segment)."""
+    def fit_state_growing(self, seg: _Segment, xi: np.ndarray, p: np.ndarray, max_nfev: int, engine: Any = None
+                          ) -> tuple[np.ndarray, float]:
+        """One segment's start state fitted on the growing horizon, and its cost over the whole segment.
+
+        The horizons are :data:`HORIZONS`, then the whole segment.
+        """
+        cost = math.nan
         for frac in (*HORIZONS, 1.0):
-            xi = self._fit_state(seg.truncated(frac), xi, p, max_nfev)
-        return xi
+            xi, cost = self._fit_state(seg.truncated(frac), xi, p, max_nfev, engine)
+        return xi, cost
 
     def noise_cost(self, seg: _Segment) -> float:
         """The cost the noise alone leaves on a segment: half its number of (noise-weighted) residuals."""
         return 0.5 * self.n_rows(seg)
 
-    def _fit_state(self, seg: _Segment, xi: np.ndarray, p: np.ndarray, max_nfev: int) -> np.ndarray:
-        """One segment's start state by least squares over the segment ``seg`` (parameters ``p`` held)."""
+    def _fit_state(self, seg: _Segment, xi: np.ndarray, p: np.ndarray, max_nfev: int, engine: Any = None
+                   ) -> tuple[np.ndarray, float]:
+        """One segment's start state by least squares over the segment ``seg``, and its cost.
+
+        The parameters ``p`` are held.
+        """
         def fun(z: np.ndarray) -> np.ndarray:
-            self.n_fun += 1
+            self._count(n_fun=1)
             try:
-                return self.residual_segment(seg, self.simulate(seg, z))
+                return self.residual_segment(seg, self.simulate(seg, z, engine))
             except (SimulationError, ParameterError):
                 return np.full(self.n_rows(seg), 1e6)
 
         def jac(z: np.ndarray) -> np.ndarray:
-            self.n_jac += 1
+            self._count(n_jac=1)
             if self.fd_states:
                 base = fun(z)
                 cols = []
@@ -874,11 +1055,10 @@ class _Problem:
                     zp[c] += 1e-7
                     cols.append((fun(zp) - base) / 1e-7)
                 return np.column_stack(cols)
-            return self.segment_jacobian(seg, z, p, with_params=False)[:, self.n_p:]
+            return self.segment_jacobian(seg, z, p, with_params=False, engine=engine)[:, self.n_p:]
 
         sol = optimize.least_squares(fun, xi, jac=jac, method="lm", x_scale="jac", max_nfev=max_nfev)
-        self._state_cost = float(sol.cost)
-        return np.asarray(sol.x)
+        return np.asarray(sol.x), float(sol.cost)
 
 
 def _noise(rec: Recording, channel: str) -> np.ndarray:
@@ -1021,15 +1201,14 @@ def _stiffness_scale(full: _Problem, own: list[FitParameter], free: list[int], s
     def cost(scale: float) -> float:
         """The start-state fits' cost at ``scale``; infinite where the model has no equilibrium or fails."""
         prob.set_params(base * scale)
-        total = 0.0
         try:
             for seg in prob.segments:
                 seg.q_ref, seg.v_ref = full._guess(seg.start)
-                prob.fit_state_growing(seg, np.zeros(2 * nv), base * scale, state_nfev)
-                total += prob._state_cost
+            fits = prob._map(lambda engine, seg: prob.fit_state_growing(seg, np.zeros(2 * nv), base * scale,
+                                                                         state_nfev, engine), prob.segments)
         except (ModelError, SimulationError, ParameterError):
             return math.inf
-        return total
+        return float(sum(cost for _, cost in fits))
 
     at_start = cost(1.0)
     noise = sum(prob.noise_cost(seg) for seg in prob.segments)
@@ -1087,10 +1266,19 @@ def _drop_unfitted(full: _Problem, prob: _Problem, x: np.ndarray, keep: list[int
     return sub, x_new, new_keep
 
 
+def _threads(threads: int | None) -> int:
+    """The ``threads`` argument of :func:`identify` and :func:`validate`: None is the machine's cores."""
+    if threads is None:
+        return os.cpu_count() or 1
+    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+        raise ParameterError("threads", threads, "an integer >= 1")
+    return threads
+
+
 def identify(recording: Recording, fit: Sequence[str], *, start: Mapping[str, float] | None = None,
              channels: Sequence[str] = CHANNELS, segment: float = 0.5, jacobian: str = "analytic",
              max_nfev: int = 60, state_nfev: int = 20, staged: bool = True, robot: Robot | None = None,
-             covariance: str = "hac", profile_stiffness: bool = True,
+             covariance: str = "hac", profile_stiffness: bool = True, threads: int | None = None,
              progress: Callable[[str], None] | None = None) -> Fit:
     """Fit the parameters ``fit`` to ``recording`` (see the module docstring).
 
@@ -1118,6 +1306,9 @@ def identify(recording: Recording, fit: Sequence[str], *, start: Mapping[str, fl
             ``"iid"``, independent residuals of one variance.
         profile_stiffness: Before stage 1, start the robot's stiffness parameters at the common scale of their
             start values that fits the free motion best (:func:`_stiffness_scale`); staged fits only.
+        threads: The segments' simulations and sensitivity passes on this many threads, each with its own native
+            twin of the step (default: the machine's cores, ``os.cpu_count()``). The same numbers on any count
+            (each segment's pass is one thread's); 1 on the Python path.
         progress: Called with one line of text per evaluation.
 
     Returns:
@@ -1132,6 +1323,7 @@ def identify(recording: Recording, fit: Sequence[str], *, start: Mapping[str, fl
         raise ParameterError("jacobian", jacobian, "'analytic' or 'fd'")
     if covariance not in COVARIANCES:
         raise ParameterError("covariance", covariance, f"one of {', '.join(COVARIANCES)}")
+    threads = _threads(threads)
     channels = list(channels)
     if not channels:
         raise ParameterError("channels", channels, f"one or more of {', '.join(CHANNELS)}")
@@ -1175,6 +1367,7 @@ def identify(recording: Recording, fit: Sequence[str], *, start: Mapping[str, fl
                              f"{friction_starts[par.name][0]:.4g})")
     start_values = np.array([par.value(elements) for par in params])
     full = _Problem(recording, robot, surfaces, params, channels, segment, progress)
+    full.threads = threads
     counters = {"steps": 0, "n_fun": 0, "n_jac": 0}
     states: dict[int, np.ndarray] = {}
     interrupted = False
@@ -1208,11 +1401,12 @@ def identify(recording: Recording, fit: Sequence[str], *, start: Mapping[str, fl
                 short.segments = [seg.truncated(frac) for seg in short.segments]
                 if progress is not None:
                     progress(f"  horizon {frac:g} of each segment")
-                x, _, _ = _least_squares(short, x, jacobian, max_nfev, progress, t_start)
+                x, _, _ = _least_squares(short, x, jacobian, max_nfev, progress, t_start, WARMUP_TOL)
                 _add_counts(counters, short)
             if progress is not None:
                 progress("  whole segments")
-            x, ok, msg = _least_squares(prob, x, jacobian, max_nfev, progress, t_start)
+            x, ok, msg = _least_squares(prob, x, jacobian, max_nfev, progress, t_start,
+                                        WARMUP_TOL if label[0] in "12" else LM_TOL)
         except KeyboardInterrupt:
             interrupted = True
             x = prob.best_x if prob.best_x is not None else x
@@ -1249,7 +1443,7 @@ def identify(recording: Recording, fit: Sequence[str], *, start: Mapping[str, fl
         x[:prob.n_p] += np.log(prob.start_values / start_values)  # the last stage's start is this fit's reference
     prob.start_values = start_values
     r = prob.residuals(x)
-    jac_opt = prob.jacobian(x).toarray()
+    jac_opt = prob.dense(prob.jacobian_blocks(x))
     for key in counters:
         counters[key] += getattr(prob, key) if interrupted else 0
     out = _statistics(prob, x, r, jac_opt, converged and not interrupted, message, time.perf_counter() - t_start,
@@ -1275,9 +1469,23 @@ def friction_ratio(recording: Recording, surface: PlaneContact) -> float | None:
     return float(np.median(f_t[pressed] / f_n[pressed]))
 
 
+#: The tolerances of the fit whose optimum is reported (the last stage's whole segments; MINPACK's and
+#: :func:`block_levenberg_marquardt`'s stopping tests).
+LM_TOL = {"ftol": 1e-10, "xtol": 1e-10, "gtol": 1e-10}
+#: The tolerances of a fit that only gives the next its start: the growing horizons and the warm-up stages' whole
+#: segments (docs/design.md §12). At LM_TOL these crept along flat valleys (spatial, the third stage's half
+#: horizon: 43 evaluations, the cost within 1e-5 of its last value after 11); the last fit starts from where they
+#: stop and reaches its optimum at LM_TOL.
+WARMUP_TOL = {"ftol": 1e-5, "xtol": 1e-8, "gtol": 1e-8}
+
+
 def _least_squares(prob: _Problem, x0: np.ndarray, jacobian: str, max_nfev: int,
-                   progress: Callable[[str], None] | None, t_start: float) -> tuple[np.ndarray, bool, str]:
-    """One Levenberg–Marquardt fit of ``prob`` from ``x0``: its solution (the best point seen), success, message."""
+                   progress: Callable[[str], None] | None, t_start: float,
+                   tol: Mapping[str, float] = LM_TOL) -> tuple[np.ndarray, bool, str]:
+    """One Levenberg–Marquardt fit of ``prob`` from ``x0``: its solution (the best point seen), success, message.
+
+    To the tolerances ``tol``: :data:`LM_TOL`, or :data:`WARMUP_TOL` for a fit that only gives the next one its start.
+    """
     names = [p.name for p in prob.params]
 
     def fun(x: np.ndarray) -> np.ndarray:
@@ -1288,14 +1496,14 @@ def _least_squares(prob: _Problem, x0: np.ndarray, jacobian: str, max_nfev: int,
                      f"{time.perf_counter() - t_start:.1f} s]")
         return r
 
-    jac = prob.jacobian if jacobian == "analytic" else prob.jacobian_fd
+    jac = prob.jacobian_blocks if jacobian == "analytic" else prob.jacobian_fd
     rows = [prob.n_rows(seg) for seg in prob.segments]
     if sum(rows) * prob.n_x ** 2 <= DENSE_LM_MAX:  # small: MINPACK's fewer evaluations win
-        sol = optimize.least_squares(fun, x0, jac=lambda x: jac(x).toarray(), method="lm", x_scale="jac",
-                                     max_nfev=max_nfev, **LM_TOL)
+        sol = optimize.least_squares(fun, x0, jac=lambda x: prob.dense(jac(x)), method="lm", x_scale="jac",
+                                     max_nfev=max_nfev, **tol)
         x, cost, ok, msg = sol.x, float(sol.cost), bool(sol.status > 0), str(sol.message)
     else:
-        x, cost, ok, msg = block_levenberg_marquardt(fun, jac, x0, rows, prob.n_p, 2 * prob.nv, max_nfev)
+        x, cost, ok, msg = block_levenberg_marquardt(fun, jac, x0, rows, prob.n_p, 2 * prob.nv, max_nfev, tol)
     if prob.best_x is not None and prob.best_cost < cost:
         x = prob.best_x
     return x, ok, msg
@@ -1308,27 +1516,30 @@ def _least_squares(prob: _Problem, x0: np.ndarray, jacobian: str, max_nfev: int,
 DENSE_LM_MAX = 1e9
 
 
-#: :func:`block_levenberg_marquardt`'s tolerances (those the fit used with MINPACK's ``lmder`` before).
-LM_TOL = {"ftol": 1e-10, "xtol": 1e-10, "gtol": 1e-10}
 
 
 def block_levenberg_marquardt(fun: Callable[[np.ndarray], np.ndarray],
-                              jac: Callable[[np.ndarray], sparse.spmatrix], x0: np.ndarray, rows: Sequence[int],
-                              n_shared: int, n_own: int, max_nfev: int) -> tuple[np.ndarray, float, bool, str]:
+                              jac: Callable[[np.ndarray], Sequence[np.ndarray]], x0: np.ndarray, rows: Sequence[int],
+                              n_shared: int, n_own: int, max_nfev: int,
+                              tol: Mapping[str, float] | None = None) -> tuple[np.ndarray, float, bool, str]:
     r"""Levenberg–Marquardt on a block-arrow least-squares problem; returns ``(x, cost, converged, message)``.
 
     ``x = (p, ξ_1, …, ξ_S)``: ``n_shared`` parameters seen by every residual block and ``n_own`` of each block's own
     (a segment's start state); block ``j`` has ``rows[j]`` residuals, which depend on ``p`` and ``ξ_j`` alone.
-    ``jac(x)`` gives the stacked Jacobian (sparse, blocks in order). MINPACK's ``lmder`` (``scipy.optimize.
+    ``jac(x)`` gives the blocks of the Jacobian in order, block ``j`` dense (``rows[j]``, ``n_shared + n_own``):
+    the columns of ``p``, then those of ``ξ_j``. MINPACK's ``lmder`` (``scipy.optimize.
     least_squares(method="lm")``) factors the whole dense Jacobian at each iterate, ``O(m n²)`` with ``m`` all the
     samples (spatial: 210,340 × 405, 43 % of a fit's time); here each block is reduced by its own QR,
     ``J_j = Q_j R_j``, so ``‖J δ + r‖² = Σ_j ‖R_j δ_j + Q_jᵀ r_j‖² + ‖r_⊥‖²`` exactly, and the damped step
-    ``min ‖R δ + c‖² + λ ‖D δ‖²`` is a dense problem of ``Σ_j (n_shared + n_own)`` rows. The scaling ``D`` is
-    the columns' norms (the largest seen, as MINPACK's ``x_scale="jac"``), ``λ`` follows Nielsen's rule on the
-    gain ratio; the stopping tests are MINPACK's with :data:`LM_TOL`: the relative reduction of the cost, actual
-    and predicted, below ``ftol``; the scaled step below ``xtol`` times the scaled ``x``; the largest cosine of
-    the residual with a column below ``gtol``. ``max_nfev`` counts the residual evaluations.
+    ``min ‖R δ + c‖² + λ ‖D δ‖²`` is solved block by block: each ``ξ_j`` is eliminated by the QR of its own
+    damped columns, which leaves a small problem in ``p`` alone (then ``ξ_j`` by back-substitution). The scaling
+    ``D`` is the columns' norms (the largest seen, as MINPACK's ``x_scale="jac"``), ``λ`` follows Nielsen's rule on
+    the gain ratio; the stopping tests are MINPACK's with ``tol`` (``ftol``, ``xtol``, ``gtol``; default
+    :data:`LM_TOL`): the relative reduction of the cost, actual and predicted, below ``ftol``; the scaled step
+    below ``xtol`` times the scaled ``x``; the largest cosine of the residual with a column below ``gtol``.
+    ``max_nfev`` counts the residual evaluations.
     """
+    tol = dict(LM_TOL if tol is None else tol)
     x = np.array(x0, dtype=float)
     offsets = np.concatenate([[0], np.cumsum(rows)]).astype(int)
     n = x.size
@@ -1337,62 +1548,84 @@ def block_levenberg_marquardt(fun: Callable[[np.ndarray], np.ndarray],
     cost = 0.5 * float(r @ r)
     scale = np.zeros(n)
     lam, nu = -1.0, 2.0
+    cols = [np.concatenate([np.arange(n_shared), np.arange(n_shared + n_own * j, n_shared + n_own * (j + 1))])
+            for j in range(len(rows))]
     while True:
-        big = sparse.csr_matrix(jac(x))
-        blocks, rhs, cols = [], [], []
+        blocks, rhs = [], []
         col_sq = np.zeros(n)
-        for j in range(len(rows)):
-            own = np.arange(n_shared + n_own * j, n_shared + n_own * (j + 1))
-            idx = np.concatenate([np.arange(n_shared), own])
-            blk = big[offsets[j]:offsets[j + 1]][:, idx].toarray()
+        gradient = np.zeros(n)  # Jᵀ r
+        for j, blk in enumerate(jac(x)):
+            idx = cols[j]
             col_sq[idx] += np.einsum("ij,ij->j", blk, blk)
             q_j, r_j = np.linalg.qr(blk)
             blocks.append(r_j)
             rhs.append(q_j.T @ r[offsets[j]:offsets[j + 1]])
-            cols.append(idx)
+            gradient[idx] += r_j.T @ rhs[-1]
         norms = np.sqrt(col_sq)
         scale = np.maximum(scale, np.where(norms > 0.0, norms, 1.0))
-        reduced = np.zeros((sum(b.shape[0] for b in blocks), n))
-        row = 0
-        for blk, idx in zip(blocks, cols, strict=True):
-            reduced[row:row + blk.shape[0], idx] = blk
-            row += blk.shape[0]
         c = np.concatenate(rhs)
-        gradient = reduced.T @ c  # Jᵀ r
         r_norm = math.sqrt(2.0 * cost)
-        if r_norm == 0.0 or np.max(np.abs(gradient) / np.where(norms > 0.0, norms * r_norm, np.inf)) <= LM_TOL["gtol"]:
+        if r_norm == 0.0 or np.max(np.abs(gradient) / np.where(norms > 0.0, norms * r_norm, np.inf)) <= tol["gtol"]:
             return x, cost, True, "gtol: the residual is orthogonal to the Jacobian's columns"
-        scaled = reduced / scale  # in δ_s = D δ
+        scaled = [blk / scale[idx] for blk, idx in zip(blocks, cols, strict=True)]  # in δ_s = D δ
         if lam < 0.0:
-            lam = 1e-3 * float(np.max(np.einsum("ij,ij->j", scaled, scaled)))
+            lam = 1e-3 * float(np.max(col_sq / scale ** 2))
         while True:
-            damped = np.vstack([scaled, math.sqrt(lam) * np.eye(n)])
-            step_s = -scipy_linalg.lstsq(damped, np.concatenate([c, np.zeros(n)]), lapack_driver="gelsy")[0]
+            step_s = _damped_block_step(scaled, rhs, cols, n_shared, n_own, lam, n)
             step = step_s / scale
-            predicted = 0.5 * float(c @ c) - 0.5 * float(np.sum((scaled @ step_s + c) ** 2))
+            predicted = 0.5 * float(c @ c) - 0.5 * sum(float(np.sum((a @ step_s[idx] + b) ** 2))
+                                                       for a, b, idx in zip(scaled, rhs, cols, strict=True))
             x_new = x + step
             r_new = fun(x_new)
             nfev += 1
             cost_new = 0.5 * float(r_new @ r_new) if np.all(np.isfinite(r_new)) else math.inf
             actual = cost - cost_new
             rho = actual / predicted if predicted > 0.0 else -1.0
-            small_step = float(np.linalg.norm(step_s)) <= LM_TOL["xtol"] * (float(np.linalg.norm(scale * x))
-                                                                             + LM_TOL["xtol"])
+            small_step = float(np.linalg.norm(step_s)) <= tol["xtol"] * (float(np.linalg.norm(scale * x))
+                                                                          + tol["xtol"])
             if rho > 0.0:  # accepted: less damping
                 x, r, cost_old, cost = x_new, r_new, cost, cost_new
                 lam *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
                 nu = 2.0
-                if actual <= LM_TOL["ftol"] * cost_old and predicted <= LM_TOL["ftol"] * cost_old:
-                    return x, cost, True, "ftol: the cost's relative reduction is below 1e-10"
+                if actual <= tol["ftol"] * cost_old and predicted <= tol["ftol"] * cost_old:
+                    return x, cost, True, f"ftol: the cost's relative reduction is below {tol['ftol']:g}"
             else:  # rejected: more damping, the same point
                 lam *= nu
                 nu *= 2.0
             if small_step:
-                return x, cost, True, "xtol: the scaled step is below 1e-10 of the scaled x"
+                return x, cost, True, f"xtol: the scaled step is below {tol['xtol']:g} of the scaled x"
             if nfev >= max_nfev:
                 return x, cost, False, f"stopped at the evaluation limit ({max_nfev})"
             if rho > 0.0:
                 break  # a new Jacobian at the accepted point
+
+
+def _damped_block_step(scaled: Sequence[np.ndarray], rhs: Sequence[np.ndarray], cols: Sequence[np.ndarray],
+                       n_shared: int, n_own: int, lam: float, n: int) -> np.ndarray:
+    """``argmin_δ Σ_j ‖A_j δ[cols_j] + b_j‖² + λ ‖δ‖²`` for blocks ``A_j`` = [shared | own_j] (scaled reduced rows).
+
+    Block ``j``'s own unknowns are eliminated by the QR of ``[A_j,own; √λ I]``: its first ``n_own`` rows give
+    them from the shared ones, the rest is a problem in the shared unknowns alone; those are solved with their own
+    damping, and each block's own unknowns by back-substitution.
+    """
+    root = math.sqrt(lam)
+    shared_rows, shared_rhs, backs = [], [], []
+    for a, b in zip(scaled, rhs, strict=True):
+        own = np.vstack([a[:, n_shared:], root * np.eye(n_own)])
+        q, t = np.linalg.qr(own, mode="complete")
+        qs = q.T @ np.vstack([a[:, :n_shared], np.zeros((n_own, n_shared))])
+        qb = q.T @ np.concatenate([b, np.zeros(n_own)])
+        backs.append((t[:n_own], qs[:n_own], qb[:n_own]))
+        shared_rows.append(qs[n_own:])
+        shared_rhs.append(qb[n_own:])
+    stacked = np.vstack([*shared_rows, root * np.eye(n_shared)])
+    d_shared = scipy_linalg.lstsq(stacked, -np.concatenate([*shared_rhs, np.zeros(n_shared)]),
+                                  lapack_driver="gelsy")[0] if n_shared else np.zeros(0)
+    step = np.zeros(n)
+    step[:n_shared] = d_shared
+    for idx, (t, qs, qb) in zip(cols, backs, strict=True):
+        step[idx[n_shared:]] = scipy_linalg.solve_triangular(t, -(qs @ d_shared + qb))
+    return step
 
 
 def _sample_scores(prob: _Problem, jac: np.ndarray, r: np.ndarray) -> list[np.ndarray]:
@@ -1581,18 +1814,19 @@ class Validation:
 
 
 def validate(recording: Recording, fit: Fit, *, channels: Sequence[str] | None = None, segment: float = 0.5,
-             state_nfev: int = 20, robot: Robot | None = None,
+             state_nfev: int = 20, robot: Robot | None = None, threads: int | None = None,
              progress: Callable[[str], None] | None = None) -> Validation:
     """The fitted model's prediction of ``recording`` (another motion, held out of the fit).
 
     The parameters are held at ``fit.estimate``; only each segment's start state is fitted (the base's deflection
     and rates are not measured, and the recorded torques replayed open loop do not hold the arm over a long
     horizon, docs/design.md §12), as :func:`identify` does. Only the start states see the recording: the
-    prediction error then measures the parameters.
+    prediction error then measures the parameters. ``threads`` as :func:`identify`'s.
 
     Raises:
-        ParameterError: a channel the recording lacks, a bad ``segment``.
+        ParameterError: a channel the recording lacks, a bad ``segment`` or ``threads``.
     """
+    threads = _threads(threads)
     channels = list(channels or fit.noise)
     for c in channels:
         if c not in recording.channels:
@@ -1603,6 +1837,7 @@ def validate(recording: Recording, fit: Fit, *, channels: Sequence[str] | None =
     surfaces = _surfaces(robot, recording.surfaces)
     params = resolve_parameters(robot, surfaces, fit.names)
     prob = _Problem(recording, robot, surfaces, params, channels, segment, progress)
+    prob.threads = threads
     prob.set_params(fit.estimate)
     prob.start_values = np.asarray(fit.estimate, dtype=float).copy()
     for seg in prob.segments:  # guessed with the fitted parameters

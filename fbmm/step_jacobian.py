@@ -289,6 +289,8 @@ class StepLinearisation:
         self.n_latency = 3 * len(self.surfaces) + 3
         self._native: Any = None
         self._native_params: tuple[float, ...] = ()
+        self._twins: list[Any] = []  # more twins of the same parameters (native_twins), one per thread
+        self._twins_params: tuple[float, ...] = ()
         self.engine = "python"
         if engine != "python":
             why = self._build_native() if friction == "analytic" else "friction='fd' is the Python path's"
@@ -336,15 +338,22 @@ class StepLinearisation:
             model.inertias[jid] = bare
         return (out[0] - out[1]) / (2 * h)
 
-    def _build_native(self) -> str | None:
-        """Build the native twin from this object's copies; None, or why there is none."""
-        setup = self.setup
+    def _new_twin(self) -> Any:
+        """A native engine of this object's copies and their present values, with no controller.
+
+        Raises:
+            ImportError, SimulationError: no native twin (no compiled engine, or an element without one).
+        """
         twin_setup = dataclasses.replace(
-            setup, passive=self.passive, surfaces=self.surfaces, actuators=self.actuators,
+            self.setup, passive=self.passive, surfaces=self.surfaces, actuators=self.actuators,
             sensed=list(self.sensed), elements=[*self.passive, *self.surfaces],
             controller=None)
+        return NativeEngine(twin_setup)._eng
+
+    def _build_native(self) -> str | None:
+        """Build the native twin from this object's copies; None, or why there is none."""
         try:
-            eng = NativeEngine(twin_setup)._eng
+            eng = self._new_twin()
         except (ImportError, SimulationError) as exc:
             return str(exc)
         missing = list(eng.without_derivatives())
@@ -359,6 +368,19 @@ class StepLinearisation:
         if self._parameters() != self._native_params:
             self._build_native()
         return self._native
+
+    def native_twins(self, n: int) -> list[Any]:
+        """``n`` native twins of the elements' present values (the first :meth:`_native_engine`'s).
+
+        For ``n`` threads: an engine serves one call at a time, so each thread takes its own. Only where the native
+        path exists (:attr:`engine` ``"native"``).
+        """
+        first = self._native_engine()
+        if self._twins_params != self._native_params:
+            self._twins, self._twins_params = [], self._native_params
+        while len(self._twins) < n - 1:
+            self._twins.append(self._new_twin())
+        return [first, *self._twins[:n - 1]]
 
     def _element_indices(self, params: Sequence[StepParameter]) -> list[tuple[list[int], str]]:
         order = {el.name: i for i, el in enumerate([*self.passive, *self.surfaces])}

@@ -205,6 +205,82 @@ def test_sensitivity_pass_equals_native_and_central_differences():
             np.testing.assert_allclose(ders[c][:, :, j], fd, atol=1e-5 * np.max(np.abs(fd)) + floor)
 
 
+def _avee_on_the_wall():
+    """The spatial robot's first 3 s under SMIC + AVEE (the EE actuator the force sensor reads, commanded), ending
+    pressed on the wall and sliding: its result."""
+    import sims
+
+    sc = sims.load_scenario("spatial", vibration="avee", duration=3.0)
+    return sims.run(sc)
+
+
+@pytest.mark.parametrize("case", ["planar", "spatial"])
+def test_native_channel_pass_equals_the_python_replay_and_step(case):
+    """The native channel pass (one call per segment) against the two references it stands for: its plain channels
+    against a Simulator replaying the commands through a Python controller, to the bit; its sensitivities against
+    the Python step's pass (StepLinearisation step by step), to rounding; with the parameters and without. Planar
+    sliding on the roof; spatial sliding on the wall with the AVEE actuator commanded (the sensor reads it one step
+    late, as the friction)."""
+    if case == "planar":
+        res, names, segment = _sliding_state()[1], ["k", "wall_stiffness", "mu"], 0.05
+    else:
+        res, names, segment = _avee_on_the_wall(), ["K1", "c_t", "wall_stiffness", "mu"], 0.1
+    rec = ident.recording_from_result(res, noise=0.0)
+    robot = res.robot()
+    surfaces = ident._surfaces(robot, rec.surfaces)
+    params = ident.resolve_parameters(robot, surfaces, names)
+    prob = ident._Problem(rec, robot, surfaces, params, ident.CHANNELS, segment, None)
+    assert prob.lin.engine == "native"
+    seg = prob.segments[-1]
+    seg.q_ref, seg.v_ref = res.q[seg.start], res.v[seg.start]
+    if case == "spatial":
+        assert np.max(np.abs(rec.active["avee"][seg.start:seg.stop])) > 0.0
+        assert prob.lin.sensed
+    assert np.all(res.arrays[f"contact.{surfaces[0].name}.in_contact"][seg.start:seg.stop])
+    xi = 1e-5 * np.random.default_rng(3).standard_normal(2 * robot.nv)  # off the recorded state
+    sim, replay = prob._replay(seg.start, seg.stop, *prob._state(seg, xi))
+    reference = ident._channels_of(sim, replay, ident._active_of(replay))
+    native = prob.simulate(seg, xi)
+    for c in ident.CHANNELS:
+        np.testing.assert_array_equal(native[c], reference[c])
+    for with_params in (True, False):
+        vals, ders = prob.sensitivities(seg, xi, with_params)
+        prob.python_sensitivities = True
+        vals_py, ders_py = prob.sensitivities(seg, xi, with_params)
+        prob.python_sensitivities = False
+        for c in ident.CHANNELS:
+            scale = max(1.0, np.max(np.abs(vals_py[c])))
+            np.testing.assert_allclose(vals[c], vals_py[c], rtol=0, atol=1e-12 * scale)
+            np.testing.assert_allclose(ders[c], ders_py[c], rtol=0, atol=1e-9 * np.max(np.abs(ders_py[c])))
+        assert np.any(ders["ee_force"][:, :, :len(names)] != 0.0) == with_params
+
+
+def test_native_channel_pass_refuses_arrays_of_the_wrong_size():
+    """The pass's own arguments checked at the native boundary: a StateError naming the array and its valid size."""
+    from fbmm.errors import StateError
+
+    sc, res, k = _sliding_state()
+    rec = ident.recording_from_result(res, noise=0.0)
+    robot = res.robot()
+    surfaces = ident._surfaces(robot, rec.surfaces)
+    prob = ident._Problem(rec, robot, surfaces, ident.resolve_parameters(robot, surfaces, ["k"]), ident.CHANNELS,
+                          0.05, None)
+    eng = prob.lin._native_engine()
+    tau, active = prob._commands(0, 10)
+    q, v = res.q[0], res.v[0]
+    none = np.zeros((0, 0))
+    with pytest.raises(StateError, match="tau has"):
+        eng.channel_pass(q, v, 0, tau[:, :-1], active, none, [])
+    with pytest.raises(StateError, match="active is"):
+        eng.channel_pass(q, v, 0, tau, np.zeros((10, active.shape[1] + 1)), none, [])
+    with pytest.raises(StateError, match="s0 is"):
+        eng.channel_pass(q, v, 0, tau, active, np.zeros((3, 2)), [])
+    with pytest.raises(StateError, match="not finite"):
+        eng.channel_pass(q, v, 0, np.full_like(tau, np.nan), active, none, [])
+    with pytest.raises(StateError):
+        eng.channel_pass(q[:-1], v, 0, tau, active, none, [])
+
+
 def test_payload_sensitivity_pass_against_central_differences():
     """The sensitivity pass in the payload and the suspension (the payload's column on the Python step) against
     central differences of the simulated channels, on the planar robot carrying 0.4 kg and sliding on the roof."""
@@ -282,6 +358,7 @@ def test_encoders_read_the_drive_and_the_joints():
         num = np.column_stack([(enc.values(pin.integrate(model, q, h * e))
                                 - enc.values(pin.integrate(model, q, -h * e))) / (2 * h) for e in np.eye(model.nv)])
         np.testing.assert_allclose(enc.jacobian(q), num, atol=1e-8)
+    np.testing.assert_allclose(enc.jacobians(qs), np.array([enc.jacobian(q) for q in qs]), rtol=0, atol=1e-15)
     assert set(names) >= {"x_b", "y_b", "yaw_b"}
 
 
@@ -315,20 +392,45 @@ def _block_problem(rng):
     return fun, jac, x0, blocks
 
 
+def test_damped_block_step_is_the_dense_damped_least_squares():
+    """The block solver's step (each block's own unknowns eliminated by QR) against the dense damped problem
+    min ‖A δ + b‖² + λ ‖δ‖² solved whole by scipy."""
+    from scipy import linalg
+
+    rng = np.random.default_rng(4)
+    n_shared, n_own, n_blocks = 3, 4, 5
+    n = n_shared + n_own * n_blocks
+    cols = [np.concatenate([np.arange(n_shared), np.arange(n_shared + n_own * j, n_shared + n_own * (j + 1))])
+            for j in range(n_blocks)]
+    blocks = [rng.standard_normal((7, n_shared + n_own)) for _ in range(n_blocks)]
+    rhs = [rng.standard_normal(7) for _ in range(n_blocks)]
+    whole = np.zeros((7 * n_blocks, n))
+    for j, (blk, idx) in enumerate(zip(blocks, cols, strict=True)):
+        whole[7 * j:7 * (j + 1), idx] = blk
+    for lam in (1e-6, 0.3, 50.0):
+        expect = linalg.lstsq(np.vstack([whole, np.sqrt(lam) * np.eye(n)]),
+                              -np.concatenate([*rhs, np.zeros(n)]))[0]
+        got = ident._damped_block_step(blocks, rhs, cols, n_shared, n_own, lam, n)
+        np.testing.assert_allclose(got, expect, rtol=1e-10, atol=1e-12)
+
+
 def test_block_levenberg_marquardt_reaches_minpacks_optimum():
     """The block-arrow Levenberg–Marquardt of the fits against scipy's MINPACK on the same problem (shared
     frequency and decay, per-block amplitude and phase): the same optimum; at an evaluation limit it says so."""
-    from scipy import optimize, sparse
+    from scipy import optimize
 
     fun, jac, x0, blocks = _block_problem(np.random.default_rng(2))
     ref = optimize.least_squares(fun, x0, jac=jac, method="lm", x_scale="jac", xtol=1e-12, ftol=1e-12, gtol=1e-12)
-    x, cost, ok, msg = ident.block_levenberg_marquardt(fun, lambda z: sparse.csr_matrix(jac(z)), x0, [200] * blocks,
-                                                       2, 2, 200)
+
+    def by_block(z):  # block j: its 200 rows, the shared columns and its own two
+        full = jac(z)
+        return [full[200 * j:200 * (j + 1)][:, [0, 1, 2 + 2 * j, 3 + 2 * j]] for j in range(blocks)]
+
+    x, cost, ok, msg = ident.block_levenberg_marquardt(fun, by_block, x0, [200] * blocks, 2, 2, 200)
     assert ok, msg
     np.testing.assert_allclose(x, ref.x, rtol=1e-7, atol=1e-9)
     assert cost == pytest.approx(ref.cost, rel=1e-10)
-    x2, cost2, ok2, msg2 = ident.block_levenberg_marquardt(fun, lambda z: sparse.csr_matrix(jac(z)), x0,
-                                                           [200] * blocks, 2, 2, 3)
+    x2, cost2, ok2, msg2 = ident.block_levenberg_marquardt(fun, by_block, x0, [200] * blocks, 2, 2, 3)
     assert not ok2 and "evaluation limit" in msg2 and cost2 <= 0.5 * float(fun(x0) @ fun(x0))
 
 
@@ -507,12 +609,26 @@ def test_a_fit_stopped_early_says_so_and_keeps_its_best(planar_free):
     assert "MISFIT" in fit.table() and fit.to_dict()["fits_noise"] is False
 
 
+def test_a_fit_on_two_threads_is_the_fit_on_one(planar_free):
+    """The segments' passes on two threads (each its own native twin) give the one-thread fit to the bit: the
+    same estimate, statistics, steps and evaluations."""
+    rec = ident.recording_from_result(planar_free, noise=0.01, seed=3)
+    fits = [ident.identify(rec, ["k", "c"], start={"k": 3000.0, "c": 30.0}, segment=0.2, threads=n) for n in (1, 2)]
+    np.testing.assert_array_equal(fits[0].estimate, fits[1].estimate)
+    np.testing.assert_array_equal(fits[0].stderr, fits[1].stderr)
+    assert (fits[0].steps, fits[0].n_fun, fits[0].n_jac) == (fits[1].steps, fits[1].n_fun, fits[1].n_jac)
+    assert fits[0].converged and fits[1].converged
+
+
 def test_bad_input_is_a_named_error(planar_free, tmp_path):
     rec = ident.recording_from_result(planar_free, noise=0.0)
     with pytest.raises(ParameterError, match="'fit'.*valid: .*k, c"):
         ident.identify(rec, ["K9"])
     with pytest.raises(ParameterError, match="'covariance' = 'white'.*hac, iid"):
         ident.identify(rec, ["k"], covariance="white")
+    for bad in (0, 1.5, True):
+        with pytest.raises(ParameterError, match="'threads'.*integer >= 1"):
+            ident.identify(rec, ["k"], threads=bad)
     lacking = ident.Recording(rec.t, rec.dt, {"encoders": rec.channels["encoders"]}, rec.tau, {}, "planar")
     with pytest.raises(ParameterError, match="'channels' = 'ee_force'.*encoders"):
         ident.identify(lacking, ["k"], channels=["encoders", "ee_force"])

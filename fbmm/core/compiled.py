@@ -425,8 +425,9 @@ def _check_model(summary: dict[str, Any], model: pin.Model) -> None:
         raise ModelError("the native engine's model differs from the Python model: " + "; ".join(problems))
 
 
-def divergence_error(setup: Setup, state: State, status: tuple[int, int, float, int, float]) -> SimulationDiverged:
-    """The reference engine's divergence errors, from the native status."""
+def divergence_error(setup: Setup, state: State | None, status: tuple[int, int, float, int, float]
+                     ) -> SimulationDiverged:
+    """The reference engine's divergence errors, from the native status (``state`` is not read)."""
     code, step, time, index, value = status
     if code == 1:
         name = setup.coordinate_name(index)

@@ -84,7 +84,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
     channels = parse_list(args.channels, "--channels") if args.channels else list(ident.CHANNELS)
     fit = ident.identify(rec, parse_list(args.fit, "--fit"), start=parse_start(args.start), channels=channels,
                          segment=args.segment, max_nfev=args.max_nfev, covariance=args.covariance,
-                         progress=None if args.quiet else _say)
+                         threads=args.threads, progress=None if args.quiet else _say)
     report: dict[str, Any] = experiment.write_report(fit, rec, out, rec.robot, figure=not args.no_figure,
                                                       modes=not args.no_modes)
     print(fit.table())
@@ -93,7 +93,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
     if "modes_table" in report:
         print(report["modes_table"])
     if held_out is not None:
-        val = ident.validate(held_out, fit, channels=channels, segment=args.segment,
+        val = ident.validate(held_out, fit, channels=channels, segment=args.segment, threads=args.threads,
                              progress=None if args.quiet else _say)
         print("held-out recording, prediction error over noise: "
               + ", ".join(f"{c} {r:.3g}" for c, r in val.error_over_noise.items()))
@@ -117,6 +117,8 @@ def register(sub: Any) -> None:
     s.add_argument("--start", action="append", metavar="NAME=VALUE", help="start value of a parameter (repeatable)")
     s.add_argument("--segment", type=float, default=0.5, help="segment length [s] (default 0.5)")
     s.add_argument("--max-nfev", type=int, default=60, help="most evaluations per stage (default 60)")
+    s.add_argument("--threads", type=int, help="threads for the segments' simulations (default: the cores; the "
+                   "same result on any count)")
     s.add_argument("--covariance", choices=ident.COVARIANCES, default="hac",
                    help="error model of the standard errors (default hac: Newey-West; iid)")
     s.add_argument("--held-out", metavar="RECORDING", help="another recording the fitted model predicts "

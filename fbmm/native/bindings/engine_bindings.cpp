@@ -5,6 +5,7 @@
 // takes it back.
 #include <algorithm>
 #include <cstdint>
+#include <functional>
 #include <memory>
 #include <mutex>
 #include <optional>
@@ -151,6 +152,18 @@ struct PyRecorder {
 };
 
 nb::tuple status_tuple(const fbmm::Status& s) { return nb::make_tuple(s.code, s.step, s.time, s.index, s.value); }
+
+// Ctrl-C: Python runs its signal handlers only when asked, with the GIL. A native loop asks through this (between
+// two steps, every Engine::kInterruptPoll of wall time); the handler's exception (KeyboardInterrupt, or whatever a
+// user's handler raised) is kept in `raised`, for the binding to raise once the loop has stopped at that step.
+std::function<bool()> interrupt_check(std::optional<nb::python_error>& raised) {
+  return [&raised]() {
+    nb::gil_scoped_acquire gil;
+    if (PyErr_CheckSignals() == 0) return false;
+    raised.emplace();  // takes the error indicator the handler set
+    return true;
+  };
+}
 
 using ReadOnly = nb::ndarray<nb::numpy, const double, nb::c_contig>;
 
@@ -688,12 +701,7 @@ void fbmm_bind_engine(nb::module_& m) {
           task.owner = t[5].ptr();
         }
         std::optional<nb::python_error> raised;
-        auto interrupted = [&raised]() {
-          nb::gil_scoped_acquire gil;
-          if (PyErr_CheckSignals() == 0) return false;
-          raised.emplace();
-          return true;
-        };
+        const std::function<bool()> interrupted = interrupt_check(raised);
         std::vector<fbmm::RolloutOutcome> out;
         {
           nb::gil_scoped_release release;
@@ -905,6 +913,38 @@ void fbmm_bind_engine(nb::module_& m) {
           "q"_a, "v"_a, "tau_cmd"_a, "active_cmd"_a, "t"_a, "n_steps"_a,
           "n_steps steps with the command held and the chained derivatives of (dq, v): (q_next, v_next, Fx, Fu "
           "(2 nv, nv + n_active), friction).")
+      .def(
+          "channel_pass",
+          [](fbmm::Engine& e, const Vec& q0, const Vec& v0, std::int64_t k0, const fbmm::RowMat& tau,
+             const fbmm::RowMat& active, const fbmm::Mat& s0,
+             const std::vector<std::pair<std::vector<int>, std::string>>& params) {
+            std::vector<fbmm::StepParam> ps;
+            for (const auto& p : params) ps.push_back(fbmm::StepParam{p.first, p.second});
+            std::optional<nb::python_error> raised;
+            const std::function<bool()> interrupted = interrupt_check(raised);
+            fbmm::ChannelPass out;
+            fbmm::Status st;
+            {
+              nb::gil_scoped_release release;
+              st = e.channel_pass(q0, v0, k0, tau, active, s0, ps, interrupted, out);
+            }
+            if (raised) throw std::move(*raised);
+            nb::dict d;
+            d["status"] = st.code == fbmm::Status::kOk ? nb::object(nb::none()) : nb::object(status_tuple(st));
+            d["rows"] = out.rows;
+            d["q"] = std::move(out.q);
+            d["v"] = std::move(out.v);
+            d["accel"] = std::move(out.accel);
+            d["force"] = std::move(out.force);
+            d["d_q"] = std::move(out.d_q);
+            d["d_accel"] = std::move(out.d_accel);
+            d["d_force"] = std::move(out.d_force);
+            return d;
+          },
+          "q0"_a, "v0"_a, "k0"_a, "tau"_a, "active"_a, "s0"_a, "params"_a,
+          "The sensor channels of the commands replayed open loop, and with s0 (nz, n_th) not empty their "
+          "sensitivities (Engine::channel_pass): a dict of status (None, or advance's status tuple), rows, q, v, "
+          "accel, force, d_q, d_accel, d_force (row-major; a derivative row is (rows, n_th) flattened).")
       .def_prop_ro("n_active", &fbmm::Engine::n_actuator_values)
       .def_prop_ro("n_memory", &fbmm::Engine::n_memory, "The size of State.element_memory.")
       .def(
@@ -913,12 +953,7 @@ void fbmm_bind_engine(nb::module_& m) {
             // The fast path of Simulator.step: no recorder, no Python hooks but the interrupt check.
             fbmm::Hooks hooks;
             std::optional<nb::python_error> raised;
-            hooks.interrupted = [&raised]() {
-              nb::gil_scoped_acquire gil;
-              if (PyErr_CheckSignals() == 0) return false;
-              raised.emplace();
-              return true;
-            };
+            hooks.interrupted = interrupt_check(raised);
             fbmm::Status st;
             {
               nb::gil_scoped_release release;
@@ -954,16 +989,8 @@ void fbmm_bind_engine(nb::module_& m) {
                 record_hook(row);
               };
             }
-            // Ctrl-C: Python runs its signal handlers only when asked, with the GIL. Between two steps (every
-            // Engine::kInterruptPoll of wall time) the loop asks; the handler's exception (KeyboardInterrupt, or
-            // whatever a user's handler raised) is kept and raised once the loop has stopped at that step.
-            std::optional<nb::python_error> raised;
-            hooks.interrupted = [&raised]() {
-              nb::gil_scoped_acquire gil;
-              if (PyErr_CheckSignals() == 0) return false;
-              raised.emplace();  // takes the error indicator the handler set
-              return true;
-            };
+            std::optional<nb::python_error> raised;  // Ctrl-C (interrupt_check)
+            hooks.interrupted = interrupt_check(raised);
             fbmm::Status st;
             {
               nb::gil_scoped_release release;

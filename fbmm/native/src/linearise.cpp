@@ -3,6 +3,7 @@
 // two equal, and both against central differences of the engine's step).
 #include <Eigen/Dense>
 #include <algorithm>
+#include <chrono>
 #include <cmath>
 #include <stdexcept>
 
@@ -33,6 +34,21 @@ Mat2 pinv2(const Mat2& a, double rcond = 1e-10) {
   for (int i = 0; i < 2; ++i)
     if (std::abs(w[i]) > cut) inv[i] = 1.0 / w[i];
   return eig.eigenvectors() * inv.asDiagonal() * eig.eigenvectors().transpose();
+}
+
+/// S⁺ = A S + [P 0] and the latency forces' L = A_lat S + [P_lat 0], by the blocks of linearise_locked's A that are
+/// not zero: the (δq, v) rows, the latency forces and the accelerometer points' velocity rows read (δq, v) only
+/// (nx = 2 nv columns); the filtered accelerations' rows read the points' previous velocities and themselves too.
+void chain(const StepDerivatives& d, Eigen::Index nx, Eigen::Index n3, Mat& s, Mat& next, Mat& lat) {
+  const Eigen::Index n_par = d.P.cols();
+  const auto x = s.topRows(nx);
+  lat.noalias() = d.latency_z.leftCols(nx) * x;
+  lat.leftCols(n_par) += d.latency_p;
+  next.topRows(nx + n3).noalias() = d.A.topLeftCorner(nx + n3, nx) * x;
+  next.bottomRows(n3).noalias() = d.A.bottomLeftCorner(n3, nx) * x;
+  next.bottomRows(n3).noalias() += d.A.bottomRightCorner(n3, 2 * n3) * s.bottomRows(2 * n3);
+  next.leftCols(n_par) += d.P;
+  s.swap(next);
 }
 
 }  // namespace
@@ -389,6 +405,114 @@ void Engine::linearise_locked(const Vec& q, const Vec& v, const Vec& tau_cmd, co
       out.A.block(acc, acc, n3, n3) = Mat::Identity(n3, n3);
     }
   }
+}
+
+Status Engine::channel_pass(const Vec& q0, const Vec& v0, std::int64_t k0, const RowMat& tau, const RowMat& active,
+                            const Mat& s0, const std::vector<StepParam>& params,
+                            const std::function<bool()>& interrupted, ChannelPass& out) {
+  const Exclusive exclusive(*this, "channel_pass");
+  const Eigen::Index n = tau.rows(), nv = model_.nv;
+  const Eigen::Index n3 = 3 * static_cast<Eigen::Index>(accel_frames_.size());
+  const Eigen::Index nz = 2 * nv + 2 * n3;
+  const bool derivatives = s0.size() > 0;
+  const Eigen::Index n_th = s0.cols(), n_par = static_cast<Eigen::Index>(params.size());
+  if (n < 1) throw std::invalid_argument("channel_pass: tau has no rows; valid: at least one sample");
+  if (tau.cols() != nv)
+    throw StateError("tau has " + std::to_string(tau.cols()) + " columns; valid: nv = " + std::to_string(nv));
+  if (active.rows() != n || active.cols() != n_active_)
+    throw StateError("active is (" + std::to_string(active.rows()) + ", " + std::to_string(active.cols()) +
+                     "); valid: (" + std::to_string(n) + ", " + std::to_string(n_active_) + ")");
+  if (k0 < 0 || k0 > kMaxStepIndex - n)
+    throw StateError("k0 = " + std::to_string(k0) + "; valid: 0 <= k0 and k0 + n within 2**53");
+  if (derivatives) {
+    if (s0.rows() != nz || n_th < n_par)
+      throw StateError("s0 is (" + std::to_string(s0.rows()) + ", " + std::to_string(n_th) + "); valid: (nz = " +
+                       std::to_string(nz) + ", at least the " + std::to_string(n_par) + " parameters' columns)");
+    if (!s0.allFinite()) throw StateError("s0 is not finite");
+    for (const auto& p : params)
+      for (int e : p.elements)
+        if (e < 0 || e >= static_cast<int>(elements_.size()))
+          throw std::invalid_argument("parameter '" + p.attr + "': element index " + std::to_string(e) +
+                                      " out of range; valid: 0 <= index < " + std::to_string(elements_.size()));
+  }
+  State state = new_state(q0, v0, 1);
+  state.k = k0;
+  check_fits(state);  // q0, v0: sizes, finite, unit quaternions
+  if (!tau.allFinite() || !active.allFinite()) throw StateError("the commands (tau, active) are not finite");
+  out.q.resize(n, model_.nq);
+  out.v.resize(n, nv);
+  out.accel.resize(n, n3);
+  out.force.resize(n, 3);
+  out.d_q.resize(derivatives ? n : 0, nv * n_th);
+  out.d_accel.resize(derivatives ? n : 0, n3 * n_th);
+  out.d_force.resize(derivatives ? n : 0, 3 * n_th);
+  out.rows = 0;
+  Mat sens = s0, next(s0.rows(), n_th), lat_der;  // S_k; the latency forces' derivative left by the step before
+  Vec lat_val;
+  StepDerivatives d;
+  const Eigen::Index n_lat = 3 * static_cast<Eigen::Index>(contacts_.size()) + 3;
+  using Clock = std::chrono::steady_clock;
+  const auto poll = std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(kInterruptPoll));
+  auto next_poll = Clock::now() + poll;
+  for (Eigen::Index i = 0; i < n; ++i) {
+    if (interrupted && (i & 15) == 0 && Clock::now() >= next_poll) {
+      if (interrupted()) return Status{Status::kInterrupted, state.k, static_cast<double>(state.k) * dt_, -1, 0.0};
+      next_poll = Clock::now() + poll;
+    }
+    const std::int64_t k = state.k;
+    const double t = static_cast<double>(k) * dt_;
+    state.tau_cmd = tau.row(i).transpose();
+    state.active_cmd = active.row(i).transpose();
+    if (derivatives) {  // first, on the linearisation's own workspace; the plain stages below start afresh
+      linearise_locked(state.q, state.v, state.tau_cmd, state.active_cmd, t, i > 0, params, true, d);
+      if (i == 0) {
+        lat_der = Mat::Zero(n_lat, n_th);
+        lat_val = Vec::Zero(n_lat);
+      }
+      const StepContext dctx{model_, lin_->data, state.q, state.v, t, dt_};
+      Eigen::Map<RowMat>(out.d_q.row(i).data(), nv, n_th) = sens.topRows(nv);
+      Mat d_force = Mat::Zero(3, n_th);
+      for (int j : ee_surfaces_) {
+        const PlaneContact* c = contacts_[static_cast<std::size_t>(j)];
+        Vec dq, dv;
+        c->normal_force_derivatives(dctx, point_jacobians(model_, lin_->data, c->frame_id()), dq, dv);
+        Eigen::RowVectorXd d_fn = dq.transpose() * sens.topRows(nv) + dv.transpose() * sens.middleRows(nv, nv);
+        for (Eigen::Index m = 0; m < n_par; ++m) {
+          const StepParam& p = params[static_cast<std::size_t>(m)];
+          for (int e : p.elements)
+            if (elements_[static_cast<std::size_t>(e)].get() == c) d_fn[m] += c->normal_force_param(dctx, p.attr);
+        }
+        d_force += c->normal() * d_fn + lat_der.middleRows(3 * j, 3);
+      }
+      if (!sensed_.empty()) d_force += lat_der.bottomRows(3);
+      Eigen::Map<RowMat>(out.d_force.row(i).data(), 3, n_th) = d_force;
+      chain(d, 2 * nv, n3, sens, next, lat_der);
+      Eigen::Map<RowMat>(out.d_accel.row(i).data(), n3, n_th) = sens.middleRows(2 * nv + n3, n3);
+    }
+    // the engine's own stages (process_step's, the controller left out: the command is the recorded one)
+    // With derivatives, past the engine's limits (a penetration, a speed) as the Python step goes: a Jacobian is
+    // asked of a state the plain replay refused (a least-squares start far off), and stops only where it is not
+    // finite.
+    Status st = stage_kinematics(state, k, t);
+    if (st.code != Status::kOk && !derivatives) return st;
+    const StepContext ctx{model_, data_, state.q, state.v, t, dt_, drift_};
+    stage_forces(ctx, state);
+    stage_sensors(state);
+    out.q.row(i) = state.q.transpose();
+    out.v.row(i) = state.v.transpose();
+    out.accel.row(i) = Eigen::Map<const Eigen::RowVectorXd>(state.sensor_acc.data(), n3);
+    Vec3 force = state.actuator_force_prev;
+    for (int j : ee_surfaces_)
+      force += contacts_[static_cast<std::size_t>(j)]->force() + state.friction_prev.row(j).transpose();
+    out.force.row(i) = force.transpose();
+    out.rows = i + 1;
+    if (i + 1 == n) break;  // the last sample is read, not stepped
+    stage_actuation(ctx, state);
+    stage_dynamics(state);
+    st = stage_integrate(state, k, t);
+    if (st.code != Status::kOk) return st;
+  }
+  return Status{};
 }
 
 }  // namespace fbmm

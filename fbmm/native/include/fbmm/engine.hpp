@@ -561,6 +561,18 @@ class Engine {
   /// n_steps steps from (q, v) with the command held, and the chained derivatives of (δq, v) (NodeDerivatives).
   NodeDerivatives linearise_node(const Vec& q, const Vec& v, const Vec& tau_cmd, const Vec& active_cmd, double t,
                                  int n_steps);
+  /// The sensor channels (ChannelPass) of the commands tau (n, nv) and active (n, n_active) replayed open loop
+  /// from (q0, v0) at step index k0, no controller called: row i is read before step i, as the engine's sensors read
+  /// it (the filtered accelerometers, the EE force sensor: its surfaces' normal forces, the friction and sensed
+  /// actuators of the step before); n - 1 steps are taken. With s0 (nz, n_th) not empty, also the rows'
+  /// derivatives along S_k, S_0 = s0, in the parameters `params` in s0's first columns (Engine::linearise at every
+  /// sample; past the engine's limits, as the Python step goes, to a state that is not finite). Returns how the
+  /// replay ended (out.rows samples written): divergence as advance reports it, kInterrupted when `interrupted`
+  /// (asked every kInterruptPoll) said stop. Throws as linearise does (with
+  /// derivatives) and StateError for arrays of the wrong size or not finite.
+  Status channel_pass(const Vec& q0, const Vec& v0, std::int64_t k0, const RowMat& tau, const RowMat& active,
+                      const Mat& s0, const std::vector<StepParam>& params, const std::function<bool()>& interrupted,
+                      ChannelPass& out);
 
  private:
   /// The engine's workspace held by this thread for one call outside advance (passive_forces, linearise): its

@@ -12,6 +12,7 @@
 
 #include <Eigen/Core>
 #include <array>
+#include <cstdint>
 #include <string>
 #include <vector>
 
@@ -41,6 +42,19 @@ struct NodeDerivatives {
   Eigen::VectorXd q_next, v_next;
   Eigen::MatrixXd Fx, Fu;  ///< (2 nv, 2 nv), (2 nv, nv + n_active)
   bool friction = false;
+};
+
+/// The sensor channels of an open-loop replay (Engine::channel_pass), one row per sample from the start state, and
+/// with a start sensitivity S_0 their forward sensitivities S_{k+1} = A_k S_k + [P_k 0] (the twin of
+/// fbmm/identify.py's _Problem.sensitivities; docs/design.md §12). Row-major: row i of a derivative block is the
+/// (rows, n_th) matrix of sample i flattened, numpy's reshape(n, rows, n_th).
+struct ChannelPass {
+  Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor> q, v;  ///< (n, nq), (n, nv) the state
+  Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor> accel;  ///< (n, 3 n_points) filtered
+  Eigen::Matrix<double, Eigen::Dynamic, 3, Eigen::RowMajor> force;  ///< (n, 3) the EE force sensor, noise-free
+  /// With derivatives: ∂δq (n, nv·n_th), ∂accel (n, 3 n_points·n_th), ∂force (n, 3·n_th); else empty.
+  Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor> d_q, d_accel, d_force;
+  std::int64_t rows = 0;  ///< the samples written (n, or fewer when the replay diverged or was interrupted)
 };
 
 /// The translational LOCAL_WORLD_ALIGNED Jacobian of a frame's origin J (3, nv) and its configuration derivative
