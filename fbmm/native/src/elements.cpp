@@ -14,21 +14,48 @@ constexpr auto kLWA = pinocchio::LOCAL_WORLD_ALIGNED;
 
 }  // namespace
 
-PointJacobians point_jacobians(const Model& model, Data& data, int frame_id) {
+namespace {
+
+/// point_jacobians into `out` (its matrices reused when of the same size), the workspace one per thread.
+void point_jacobians_into(const Model& model, Data& data, int frame_id, PointJacobians& out) {
   const Eigen::Index nv = model.nv;
-  PointJacobians out;
-  Jacobian jac = Jacobian::Zero(6, nv);
+  thread_local Jacobian jac;
+  thread_local pinocchio::Tensor<double, 3> hess;
+  jac.setZero(6, nv);
+  if (hess.dimension(0) != 6 || hess.dimension(1) != nv || hess.dimension(2) != nv) hess.resize(6, nv, nv);
+  hess.setZero();
   pinocchio::getFrameJacobian(model, data, static_cast<pinocchio::FrameIndex>(frame_id), kLWA, jac);
   out.J = jac.topRows<3>();
-  pinocchio::Tensor<double, 3> hess(6, nv, nv);
-  hess.setZero();
   pinocchio::getFrameKinematicHessian(model, data, static_cast<pinocchio::FrameIndex>(frame_id), kLWA, hess);
   for (int a = 0; a < 3; ++a) {
     out.H[static_cast<std::size_t>(a)].resize(nv, nv);
     for (Eigen::Index k = 0; k < nv; ++k)
       for (Eigen::Index i = 0; i < nv; ++i) out.H[static_cast<std::size_t>(a)](i, k) = hess(a, i, k);
   }
+}
+
+}  // namespace
+
+PointJacobians point_jacobians(const Model& model, Data& data, int frame_id) {
+  PointJacobians out;
+  point_jacobians_into(model, data, frame_id, out);
   return out;
+}
+
+const PointJacobians& PointJacobianCache::get(const Model& model, Data& data, int frame_id) {
+  for (std::size_t i = 0; i < used_; ++i)
+    if (items_[i].first == frame_id) return items_[i].second;
+  if (used_ == items_.size()) items_.emplace_back();  // a deque: the references given out stay valid
+  auto& slot = items_[used_++];
+  slot.first = frame_id;
+  point_jacobians_into(model, data, frame_id, slot.second);
+  return slot.second;
+}
+
+const PointJacobians& point_jacobians(const StepContext& ctx, int frame_id, PointJacobians& scratch) {
+  if (ctx.points != nullptr) return ctx.points->get(ctx.model, ctx.data, frame_id);
+  point_jacobians_into(ctx.model, ctx.data, frame_id, scratch);
+  return scratch;
 }
 
 Eigen::Matrix<double, 3, Eigen::Dynamic> contract_velocity(const PointJacobians& pj, const Vec& x) {
@@ -99,7 +126,8 @@ void Tyre::compute(const StepContext& ctx, Vec& tau) {
 
 void Tyre::add_derivatives(const StepContext& ctx, Mat& kq, Mat& kv) const {
   // τ = J_zᵀ f(δ, δ̇): ∂δ/∂q = −J_z, ∂δ̇/∂q = −vᵀH_z, ∂δ̇/∂v = −J_z (Tyre.tau_derivatives)
-  const PointJacobians pj = point_jacobians(ctx.model, ctx.data, frame_id_);
+  PointJacobians scratch;
+  const PointJacobians& pj = point_jacobians(ctx, frame_id_, scratch);
   const Vec jz = pj.J.row(2).transpose();
   const double delta = z0_ - ctx.data.oMf[frame_id_].translation()[2];
   const double delta_dot = -jz.dot(ctx.v);
@@ -164,7 +192,8 @@ void PlaneContact::compute(const StepContext& ctx, Vec& tau) {
 }
 
 double PlaneContact::normal_force_derivatives(const StepContext& ctx, Vec& dq, Vec& dv) const {
-  return normal_force_derivatives(ctx, point_jacobians(ctx.model, ctx.data, frame_id_), dq, dv);
+  PointJacobians scratch;
+  return normal_force_derivatives(ctx, point_jacobians(ctx, frame_id_, scratch), dq, dv);
 }
 
 double PlaneContact::normal_force_derivatives(const StepContext& ctx, const PointJacobians& pj, Vec& dq,
@@ -184,7 +213,8 @@ double PlaneContact::normal_force_derivatives(const StepContext& ctx, const Poin
 
 void PlaneContact::add_derivatives(const StepContext& ctx, Mat& kq, Mat& kv) const {
   // τ = Jᵀn f_n (PlaneContact.tau_derivatives); friction is the engine's solve, differentiated there
-  const PointJacobians pj = point_jacobians(ctx.model, ctx.data, frame_id_);
+  PointJacobians scratch;
+  const PointJacobians& pj = point_jacobians(ctx, frame_id_, scratch);
   Vec dq, dv;
   const double fn = normal_force_derivatives(ctx, pj, dq, dv);
   if (fn == 0.0) return;
@@ -259,8 +289,9 @@ void PointActuator::compute(const StepContext& ctx, const double* command, Vec& 
 void PointActuator::add_derivatives(const StepContext& ctx, const double* command, Mat& kq,
                                     Eigen::Ref<Mat> du) const {
   if (!active()) return;
+  PointJacobians scratch;
   for (std::size_t i = 0; i < frame_ids_.size(); ++i) {
-    const PointJacobians pj = point_jacobians(ctx.model, ctx.data, frame_ids_[i]);
+    const PointJacobians& pj = point_jacobians(ctx, frame_ids_[i], scratch);
     if (command[i] != 0.0) kq += command[i] * contract_force(pj, direction_);
     du.col(static_cast<Eigen::Index>(i)) += pj.J.transpose() * direction_;
   }

@@ -64,6 +64,7 @@ struct Engine::Linearisation {
   }
   Model model0;
   Data data, dyn, data0;
+  PointJacobianCache points;  ///< of data's state, cleared at each linearised step
   State state;
   bool has_state = false;
 };
@@ -179,7 +180,9 @@ void Engine::linearise_locked(const Vec& q, const Vec& v, const Vec& tau_cmd, co
   pinocchio::updateFramePlacements(model_, d);
   pinocchio::computeJointJacobians(model_, d);
   pinocchio::computeJointKinematicHessians(model_, d);
-  const StepContext dctx{model_, d, q, v, t, dt_};
+  w.points.clear();
+  const StepContext dctx{model_, d, q, v, t, dt_, false, &w.points};
+  PointJacobians scratch;
   Mat kq = Mat::Zero(nv, nv), kv = Mat::Zero(nv, nv);
   for (const auto& el : elements_) el->add_derivatives(dctx, kq, kv);
   Mat dtau_p = Mat::Zero(nv, n_par);
@@ -230,7 +233,7 @@ void Engine::linearise_locked(const Vec& q, const Vec& v, const Vec& tau_cmd, co
     for (std::size_t i = 0; i < n; ++i) {
       const PlaneContact* c = contacts_[static_cast<std::size_t>(active[i])];
       const auto& e = c->tangents();
-      const PointJacobians pj = point_jacobians(model_, d, c->frame_id());
+      const PointJacobians& pj = point_jacobians(dctx, c->frame_id(), scratch);
       tr[i] = e * pj.J;
       for (int a = 0; a < 2; ++a) dT[i][a] = e(a, 0) * pj.H[0] + e(a, 1) * pj.H[1] + e(a, 2) * pj.H[2];
       const Vec3 fw(c->values()[2], c->values()[3], c->values()[4]);
@@ -390,7 +393,7 @@ void Engine::linearise_locked(const Vec& q, const Vec& v, const Vec& tau_cmd, co
   if (sensors && n3 > 0) {
     Mat dp = Mat::Zero(n3, nz);
     for (std::size_t i = 0; i < accel_frames_.size(); ++i) {
-      const PointJacobians pj = point_jacobians(model_, d, accel_frames_[i]);
+      const PointJacobians& pj = point_jacobians(dctx, accel_frames_[i], scratch);
       const Eigen::Index r = 3 * static_cast<Eigen::Index>(i);
       dp.block(r, 0, 3, nv) = contract_velocity(pj, v);
       dp.block(r, nv, 3, nv) = pj.J;
@@ -469,13 +472,14 @@ Status Engine::channel_pass(const Vec& q0, const Vec& v0, std::int64_t k0, const
         lat_der = Mat::Zero(n_lat, n_th);
         lat_val = Vec::Zero(n_lat);
       }
-      const StepContext dctx{model_, lin_->data, state.q, state.v, t, dt_};
+      const StepContext dctx{model_, lin_->data, state.q, state.v, t, dt_, false, &lin_->points};  // its state
       Eigen::Map<RowMat>(out.d_q.row(i).data(), nv, n_th) = sens.topRows(nv);
       Mat d_force = Mat::Zero(3, n_th);
       for (int j : ee_surfaces_) {
         const PlaneContact* c = contacts_[static_cast<std::size_t>(j)];
         Vec dq, dv;
-        c->normal_force_derivatives(dctx, point_jacobians(model_, lin_->data, c->frame_id()), dq, dv);
+        PointJacobians scratch;
+        c->normal_force_derivatives(dctx, point_jacobians(dctx, c->frame_id(), scratch), dq, dv);
         Eigen::RowVectorXd d_fn = dq.transpose() * sens.topRows(nv) + dv.transpose() * sens.middleRows(nv, nv);
         for (Eigen::Index m = 0; m < n_par; ++m) {
           const StepParam& p = params[static_cast<std::size_t>(m)];

@@ -97,7 +97,13 @@ struct StepContext {
   double t;
   double dt;
   bool drift = false;  ///< data also holds the accelerations of (q, v) with zero joint accelerations
+  /// The frames' point Jacobians and Hessians at data's state (a derivative's context; null: computed each time).
+  PointJacobianCache* points = nullptr;
 };
+
+/// The point Jacobians of a frame at ctx: ctx.points' (computed once for ctx.data's state), or computed into
+/// `scratch` where ctx has no cache; the reference is to one of the two.
+const PointJacobians& point_jacobians(const StepContext& ctx, int frame_id, PointJacobians& scratch);
 
 /// A named logged channel of an element: `size` doubles in its values buffer.
 struct Channel {

@@ -13,7 +13,9 @@
 #include <Eigen/Core>
 #include <array>
 #include <cstdint>
+#include <deque>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include <pinocchio/multibody.hpp>
@@ -65,6 +67,20 @@ struct PointJacobians {
   std::array<Eigen::MatrixXd, 3> H;
 };
 PointJacobians point_jacobians(const pinocchio::Model& model, pinocchio::Data& data, int frame_id);
+
+/// The PointJacobians of frames at one state of a data, each computed once: one linearised step asks the same frame
+/// of several parts (a contact's normal force for its τ, the friction solve and the force sensor; a tyre and the
+/// accelerometer at its suspension point). clear() when the data's state changes; the storage is kept, and a
+/// reference get() returned stays valid until then.
+class PointJacobianCache {
+ public:
+  const PointJacobians& get(const pinocchio::Model& model, pinocchio::Data& data, int frame_id);
+  void clear() { used_ = 0; }
+
+ private:
+  std::deque<std::pair<int, PointJacobians>> items_;
+  std::size_t used_ = 0;
+};
 
 /// Σ_i H[a](i, ·) x_i for each a: ∂(J x)/∂δq (3, nv) for a fixed x.
 Eigen::Matrix<double, 3, Eigen::Dynamic> contract_velocity(const PointJacobians& pj, const Eigen::VectorXd& x);
