@@ -215,10 +215,9 @@ class _Encoders:
             if kind in ("x_b", "y_b"):
                 rows[:, col, 0:3] = rot[:, 0 if kind == "x_b" else 1]  # p ⊕ δ = p + R δ_lin
             else:  # yaw = atan2(R10, R00), R ⊕ δω = R exp(δω×): ∂R/∂ω_a = R [e_a]×, whose column 0 is
-                r = rot  # (0, R[:, 2] for a = 1 negated, R[:, 1] for a = 2)
-                den = r[:, 0, 0] ** 2 + r[:, 1, 0] ** 2
-                rows[:, col, 4] = (r[:, 1, 0] * r[:, 0, 2] - r[:, 0, 0] * r[:, 1, 2]) / den
-                rows[:, col, 5] = (r[:, 0, 0] * r[:, 1, 1] - r[:, 1, 0] * r[:, 0, 1]) / den
+                den = rot[:, 0, 0] ** 2 + rot[:, 1, 0] ** 2  # (0, R[:, 2] for a = 1 negated, R[:, 1] for a = 2)
+                rows[:, col, 4] = (rot[:, 1, 0] * rot[:, 0, 2] - rot[:, 0, 0] * rot[:, 1, 2]) / den
+                rows[:, col, 5] = (rot[:, 0, 0] * rot[:, 1, 1] - rot[:, 1, 0] * rot[:, 0, 1]) / den
         return rows
 
 

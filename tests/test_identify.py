@@ -655,3 +655,6 @@ def test_cli_template_and_errors(tmp_path, capsys, planar_free):
                  "--out", str(tmp_path / "o")]) == 2  # refused before fitting
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "'recording'" in err[0] and "no.csv" in err[0]
+    assert main(["identify", str(rec), "--fit", "k", "--threads", "0", "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "'threads' = 0" in err[0] and "integer >= 1" in err[0]

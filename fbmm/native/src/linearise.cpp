@@ -451,7 +451,6 @@ Status Engine::channel_pass(const Vec& q0, const Vec& v0, std::int64_t k0, const
   out.d_force.resize(derivatives ? n : 0, 3 * n_th);
   out.rows = 0;
   Mat sens = s0, next(s0.rows(), n_th), lat_der;  // S_k; the latency forces' derivative left by the step before
-  Vec lat_val;
   StepDerivatives d;
   const Eigen::Index n_lat = 3 * static_cast<Eigen::Index>(contacts_.size()) + 3;
   using Clock = std::chrono::steady_clock;
@@ -468,10 +467,7 @@ Status Engine::channel_pass(const Vec& q0, const Vec& v0, std::int64_t k0, const
     state.active_cmd = active.row(i).transpose();
     if (derivatives) {  // first, on the linearisation's own workspace; the plain stages below start afresh
       linearise_locked(state.q, state.v, state.tau_cmd, state.active_cmd, t, i > 0, params, true, d);
-      if (i == 0) {
-        lat_der = Mat::Zero(n_lat, n_th);
-        lat_val = Vec::Zero(n_lat);
-      }
+      if (i == 0) lat_der = Mat::Zero(n_lat, n_th);
       const StepContext dctx{model_, lin_->data, state.q, state.v, t, dt_, false, &lin_->points};  // its state
       Eigen::Map<RowMat>(out.d_q.row(i).data(), nv, n_th) = sens.topRows(nv);
       Mat d_force = Mat::Zero(3, n_th);
