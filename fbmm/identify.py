@@ -58,7 +58,7 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 from scipy import linalg as scipy_linalg
-from scipy import optimize, sparse
+from scipy import optimize
 
 from fbmm.controller import Command, Measurement
 from fbmm.core.compiled import divergence_error
@@ -803,7 +803,7 @@ class _Problem:
         rows = self._rows(seg)
         return sum(len(rows[c]) * len(self.columns[c]) for c in self.channels)
 
-    # -- sensitivities (Python step) ---------------------------------------------------------------------
+    # -- sensitivities (native pass, or the Python step's) -----------------------------------------------
     def sensitivities(self, seg: _Segment, xi: np.ndarray, with_params: bool = True, engine: Any = None
                       ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
         """Channels and their derivatives ``∂y/∂(p, ξ)`` (rows, m, n_p + 2nv) over one segment.
@@ -846,6 +846,7 @@ class _Problem:
         q, v = self._state(seg, xi)
         sens = self._start_sensitivity(seg, xi)
         refs = [p.ref for p in self.params] if with_params else []
+        tau, active = self._commands(seg.start, seg.stop)
         n = seg.stop - seg.start
         n3 = 3 * (len(s.accel_ids) - 1)
         vals = {"encoders": np.zeros((n, len(robot.actuated))), "base_acceleration": np.zeros((n, n3)),
@@ -860,9 +861,7 @@ class _Problem:
             k = seg.start + i
             vals["encoders"][i] = encoders.values(q)
             ders["encoders"][i] = encoders.jacobian(q) @ sens[sl["dq"]]
-            cmd = np.concatenate([rec.active[nm][k] if nm in rec.active else np.zeros(s.actuators[nm].size)
-                                  for nm in self.act_names]) if self.act_names else np.zeros(0)
-            jac = lin.jacobian(q, v, rec.tau[k], cmd, k * dt, has_prev=i > 0, params=refs)
+            jac = lin.jacobian(q, v, tau[i], active[i], k * dt, has_prev=i > 0, params=refs)
             self._count(steps=1)
             # the force sensor at this step: normal forces now, friction and AVEE of the previous step
             force, d_force = np.zeros(3), np.zeros((3, n_th))
@@ -941,10 +940,6 @@ class _Problem:
             row += blk.shape[0]
         return out
 
-    def jacobian(self, x: np.ndarray) -> sparse.csr_matrix:
-        """The weighted Jacobian of :meth:`residuals` (block-sparse: each segment sees its own states)."""
-        return sparse.csr_matrix(self.dense(self.jacobian_blocks(x)))
-
     def fit_states(self, x: np.ndarray, max_nfev: int, skip: Sequence[int] = (),
                    before: Mapping[int, tuple[_Segment, np.ndarray]] | None = None) -> np.ndarray:
         """Each segment's start state fitted alone with the parameters held (segments ``skip`` kept as they are).
@@ -973,17 +968,13 @@ class _Problem:
             if j in skip:
                 fitted[j] = xi
                 continue
-            starts = [xi]
+            best, best_cost = guessed[j]
             prev = (before or {}).get(j)
             if j - 1 in fitted and self.segments[j - 1].stop == whole.start:
                 prev = (self.segments[j - 1], fitted[j - 1])
-            if prev is not None:
-                carried = self.carried(prev[0], prev[1], whole)
-                if carried is not None:
-                    starts.append(carried)
-            (best, best_cost), rest = guessed[j], starts[1:]
-            for z in rest:
-                z, cost = self.fit_state_growing(whole, z, p, max_nfev)
+            carried = None if prev is None else self.carried(prev[0], prev[1], whole)
+            if carried is not None:
+                z, cost = self.fit_state_growing(whole, carried, p, max_nfev)
                 if cost < best_cost:
                     best, best_cost = z, cost
             fitted[j] = best
@@ -991,7 +982,7 @@ class _Problem:
             out[self.n_p + 2 * self.nv * j:self.n_p + 2 * self.nv * (j + 1)] = best
             if self.progress is not None:
                 self.progress(f"  start state of segment {j + 1}/{len(self.segments)}: cost {best_cost:.6g} "
-                              f"(of {len(starts)} start{'s' if len(starts) > 1 else ''}) [{self.steps} steps]")
+                              f"(of {'2 starts' if carried is not None else '1 start'}) [{self.steps} steps]")
         return out
 
     def carried(self, prev: _Segment, xi: np.ndarray, seg: _Segment) -> np.ndarray | None:
@@ -1513,8 +1504,6 @@ def _least_squares(prob: _Problem, x0: np.ndarray, jacobian: str, max_nfev: int,
 #: 1.3e8) MINPACK's fits took a median 85 s against the block solver's 114 s (more evaluations in flat valleys),
 #: on the spatial one (210,340 × 405, 3.5e10) 883 s against 347 s (MINPACK's QR 43 % of the time).
 DENSE_LM_MAX = 1e9
-
-
 
 
 def block_levenberg_marquardt(fun: Callable[[np.ndarray], np.ndarray],

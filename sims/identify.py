@@ -100,7 +100,7 @@ def design(scenario: Scenario, fit: Sequence[str], noise: float = 0.01, segment:
                            result.v[seg.start] - seg.v_ref]) for seg in prob.segments]
     x = np.concatenate([np.zeros(prob.n_p), *xis])
     r = prob.residuals(x)
-    jac = prob.jacobian(x).toarray()
+    jac = prob.dense(prob.jacobian_blocks(x))
     out = ident._statistics(prob, x, r, jac, True, "design at the truth", 0.0, "analytic", rec.truth, "iid")
     # at the truth the residual is the model's rounding: the standard errors are those of unit weighted noise
     scale = np.sqrt(1.0 / max(out.sigma2, 1e-300))
