@@ -165,6 +165,14 @@ std::function<bool()> interrupt_check(std::optional<nb::python_error>& raised) {
   };
 }
 
+/// The parameters of a linearisation as Python passes them: (element indices, attribute) pairs.
+using ParamList = std::vector<std::pair<std::vector<int>, std::string>>;
+std::vector<fbmm::StepParam> step_params(const ParamList& params) {
+  std::vector<fbmm::StepParam> out;
+  for (const auto& p : params) out.push_back(fbmm::StepParam{p.first, p.second});
+  return out;
+}
+
 using ReadOnly = nb::ndarray<nb::numpy, const double, nb::c_contig>;
 
 /// A State's vector `name`: a read-only view, and a write copied into the same memory (same size only).
@@ -875,9 +883,8 @@ void fbmm_bind_engine(nb::module_& m) {
       .def(
           "linearise",
           [](fbmm::Engine& e, const Vec& q, const Vec& v, const Vec& tau_cmd, const Vec& active_cmd, double t,
-             bool has_prev, const std::vector<std::pair<std::vector<int>, std::string>>& params) {
-            std::vector<fbmm::StepParam> ps;
-            for (const auto& p : params) ps.push_back(fbmm::StepParam{p.first, p.second});
+             bool has_prev, const ParamList& params) {
+            const std::vector<fbmm::StepParam> ps = step_params(params);
             fbmm::StepDerivatives d;
             {
               nb::gil_scoped_release release;
@@ -917,9 +924,8 @@ void fbmm_bind_engine(nb::module_& m) {
           "channel_pass",
           [](fbmm::Engine& e, const Vec& q0, const Vec& v0, std::int64_t k0, const fbmm::RowMat& tau,
              const fbmm::RowMat& active, const fbmm::Mat& s0,
-             const std::vector<std::pair<std::vector<int>, std::string>>& params) {
-            std::vector<fbmm::StepParam> ps;
-            for (const auto& p : params) ps.push_back(fbmm::StepParam{p.first, p.second});
+             const ParamList& params) {
+            const std::vector<fbmm::StepParam> ps = step_params(params);
             std::optional<nb::python_error> raised;
             const std::function<bool()> interrupted = interrupt_check(raised);
             fbmm::ChannelPass out;
